@@ -1,0 +1,19 @@
+"""Shared fixtures: maps and compiled functions are built once per module."""
+import os
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+MAPS = os.path.join(ROOT, "maps")
+
+
+@pytest.fixture(scope="session")
+def train_map():
+    from jaxnav.maps import load_map
+    return load_map(os.path.join(MAPS, "train.png"))
+
+
+@pytest.fixture(scope="session")
+def room_map():
+    from jaxnav.maps import load_map
+    return load_map(os.path.join(MAPS, "room16.png"), min_goal_dist=4.0)
