@@ -25,7 +25,7 @@ class EnvParams:
     pairs: jax.Array  # int32[P, 4], valid (start_row, start_col, goal_row, goal_col) cells
     max_speed: jax.Array = 1.0  # cells per step at |action| = 1 on an axis
     goal_radius: jax.Array = 1.0  # the goal is reached when the path passes this close to it
-    goal_scale: jax.Array = 5.0  # goal vector = displacement / max(distance, goal_scale)
+    goal_scale: jax.Array = 10.0  # goal vector = displacement / (distance + goal_scale)
     c1: jax.Array = 0.05  # r_dist = -c1 * d_goal
     c2: jax.Array = 0.3  # r_margin = -c2 * (d_wall + 0.5) ** -c3 ...
     c3: jax.Array = 1.75

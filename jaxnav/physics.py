@@ -137,11 +137,12 @@ def reward(d_goal, d_wall, reached, c1, c2, c3, cutoff, r_goal, use_margin) -> j
 
 
 def goal_vector(pos: jax.Array, goal: jax.Array, scale: jax.Array) -> jax.Array:
-    """Normalised displacement to the goal: (goal - pos) / max(|goal - pos|, scale).
+    """Normalised displacement to the goal: (goal - pos) / (|goal - pos| + scale).
 
-    A unit vector while the goal is farther than `scale`, shrinking linearly to 0 at the goal: the
-    direction is exact, the value is bounded in the unit disc whatever the map size, and the agent can
-    tell when the goal is close.
+    The direction is exact and the length, |d| / (|d| + scale), grows monotonically from 0 at the goal
+    towards 1 far away: bounded in the unit disc whatever the map size, yet the distance stays
+    observable. That matters because the reward (-C1 d_goal per step) depends on the distance: with a
+    plain unit vector the critic could not tell a goal 6 cells away from one 60 cells away.
     """
     d = goal - pos
-    return d / jnp.maximum(jnp.linalg.norm(d), scale)
+    return d / (jnp.linalg.norm(d) + scale)

@@ -200,3 +200,27 @@ def test_actions_are_clipped(train_map):
 def test_unknown_constant_is_refused(train_map):
     with pytest.raises(TypeError, match="c9"):
         env.make_params(train_map, c9=1.0)
+
+
+def test_numpy_oracle_agrees(train_map):
+    from jaxnav.numpy_env import NumpyNavEnv
+    params = env.make_params(train_map)
+    ref = NumpyNavEnv(train_map)
+    rng = np.random.default_rng(0)
+    free = np.argwhere(~train_map.blocked)
+    n = 400
+    pos = (free[rng.integers(len(free), size=n)] + rng.uniform(0, 1, (n, 2))).astype(np.float32)
+    goal = (free[rng.integers(len(free), size=n)] + rng.uniform(0, 1, (n, 2))).astype(np.float32)
+    act = rng.uniform(-1.2, 1.2, (n, 2)).astype(np.float32)
+    state = env.EnvState(pos=jnp.asarray(pos), goal=jnp.asarray(goal), time=jnp.zeros(n, jnp.int32))
+    nxt, r, term, info = jax.jit(jax.vmap(env.step_env, (0, 0, None)))(state, jnp.asarray(act), params)
+    obs = jax.vmap(env.observe, (0, None))(state, params)
+    for k in range(n):
+        ref.pos, ref.goal, ref.t = pos[k].astype(np.float64), goal[k].astype(np.float64), 0
+        patch, g = ref.observe()
+        np.testing.assert_allclose(obs.patch[k], patch, atol=1e-5)
+        np.testing.assert_allclose(obs.goal[k], g, atol=1e-6)
+        _, rr, te, _, inf = ref.step(act[k])
+        np.testing.assert_allclose(nxt.pos[k], inf["final_pos"], atol=1e-4, err_msg=f"case {k}")
+        assert bool(term[k]) == te and bool(info["contact"][k]) == inf["contact"]
+        assert float(r[k]) == pytest.approx(rr, abs=1e-3)

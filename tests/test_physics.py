@@ -237,7 +237,9 @@ def test_reward_terms_hand_computed():
 
 
 def test_goal_vector_convention():
-    g = np.asarray(physics.goal_vector(jnp.array([0.0, 0.0]), jnp.array([30.0, 40.0]), 5.0))
-    np.testing.assert_allclose(g, (0.6, 0.8), atol=1e-6)  # unit vector when far
-    g = np.asarray(physics.goal_vector(jnp.array([0.0, 0.0]), jnp.array([0.0, 2.5]), 5.0))
-    np.testing.assert_allclose(g, (0.0, 0.5), atol=1e-6)  # |d| / scale when near
+    # d = (30, 40), |d| = 50: d / (50 + 10) = (0.5, 0.6667)
+    g = np.asarray(physics.goal_vector(jnp.array([0.0, 0.0]), jnp.array([30.0, 40.0]), 10.0))
+    np.testing.assert_allclose(g, (0.5, 40 / 60), atol=1e-6)
+    # d = (0, 2.5): (0, 2.5 / 12.5) = (0, 0.2); the length grows with the distance
+    g = np.asarray(physics.goal_vector(jnp.array([0.0, 0.0]), jnp.array([0.0, 2.5]), 10.0))
+    np.testing.assert_allclose(g, (0.0, 0.2), atol=1e-6)

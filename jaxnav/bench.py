@@ -1,0 +1,218 @@
+"""Benchmarks: environment and trainer throughput, patch samplers, FLOP efficiency, memory.
+
+    python -m jaxnav.bench            # the full benchmark (several minutes on a 2-core CPU)
+    python -m jaxnav.bench --quick    # every part at small sizes, under a minute
+
+Prints a table and writes JSON (and, in full mode, docs/scaling.png). Every figure comes from this run.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import buffer, ddpg, env, physics, plot, trainer
+from jaxnav.config import TrainConfig
+from jaxnav.maps import load_map, resolve_map_path
+from jaxnav.numpy_env import NumpyNavEnv
+
+
+def timed(fn, *args, repeats: int = 3) -> float:
+    """Best wall time of `fn(*args)` over `repeats` calls (after one warm-up call)."""
+    jax.block_until_ready(fn(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def machine() -> dict:
+    """CPU model, core count and JAX version."""
+    model = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return {"cpu": model, "cores": os.cpu_count(), "jax": jax.__version__, "backend": jax.default_backend(),
+            "devices": [str(d) for d in jax.devices()]}
+
+
+def env_throughput(params: env.EnvParams, sizes: list[int], steps: int) -> list[dict]:
+    """Full environment steps per second (collision, reward, patch, auto-reset) with random actions."""
+    out = []
+    for n in sizes:
+        def roll(key, state):
+            def body(s, k):
+                k1, k2 = jax.random.split(k)
+                obs, s, r, te, tr, info = env.vector_step(k2, s, env.random_actions(k1, n), params)
+                return s, jnp.sum(r) + jnp.sum(obs.patch[:, 5, 5])
+            return jax.lax.scan(body, state, jax.random.split(key, steps))
+
+        state = env.vector_reset(jax.random.PRNGKey(0), params, n)[1]
+        t = time.perf_counter()
+        fn = jax.jit(roll).lower(jax.random.PRNGKey(1), state).compile()
+        compile_s = time.perf_counter() - t
+        dt = timed(fn, jax.random.PRNGKey(1), state)
+        out.append({"num_envs": n, "steps_per_s": n * steps / dt, "compile_s": compile_s})
+    return out
+
+
+def numpy_throughput(m, steps: int) -> float:
+    """The NumPy baseline: one environment stepped in a Python loop."""
+    e = NumpyNavEnv(m, seed=0)
+    e.reset()
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (steps, 2))
+    t = time.perf_counter()
+    for a in acts:
+        e.step(a)
+    return steps / (time.perf_counter() - t)
+
+
+def patch_throughput(params: env.EnvParams, n: int) -> dict:
+    """Patches per second for n agents: map_coordinates (reference) against the window-slice sampler."""
+    h, w = env.map_shape(params)
+    pos = jax.random.uniform(jax.random.PRNGKey(0), (n, 2)) * jnp.array([h, w], jnp.float32)
+    res = {}
+    for name, f in (("map_coordinates", physics.patch_map_coordinates), ("slice", physics.patch_slice)):
+        fn = jax.jit(jax.vmap(lambda p, f=f: f(params.occupancy, p, params.patch_size)))
+        res[name] = n / timed(fn, pos, repeats=10)
+    a = jax.vmap(lambda p: physics.patch_map_coordinates(params.occupancy, p, params.patch_size))(pos)
+    b = jax.vmap(lambda p: physics.patch_slice(params.occupancy, p, params.patch_size))(pos)
+    res["max_abs_difference"] = float(jnp.max(jnp.abs(a - b)))
+    return res
+
+
+def matmul_peak(n: int) -> float:
+    """fp32 dense-matmul GFLOP/s of this machine (an n x n by n x n product)."""
+    a = jnp.ones((n, n), jnp.float32)
+    fn = jax.jit(lambda x, y: x @ y)
+    return 2 * n**3 / timed(fn, a, a, repeats=5) / 1e9
+
+
+def update_flops(cfg: TrainConfig, params: env.EnvParams) -> tuple[float, float]:
+    """XLA's FLOP count of one gradient step, and its achieved GFLOP/s under jit."""
+    nets = ddpg.make_networks(cfg)
+    ls = ddpg.init_learner(jax.random.PRNGKey(0), cfg, params.patch_size)
+    b = cfg.batch_size
+    batch = ddpg.Batch(patch=jnp.zeros((b, 11, 11)), goal=jnp.zeros((b, 2)), action=jnp.zeros((b, 2)),
+                       reward=jnp.zeros(b), terminated=jnp.zeros(b), next_patch=jnp.zeros((b, 11, 11)),
+                       next_goal=jnp.zeros((b, 2)))
+    step = jax.jit(lambda ls, k: ddpg.update(ls, batch, k, nets))
+    compiled = step.lower(ls, jax.random.PRNGKey(0)).compile()
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    flops = float(cost.get("flops", float("nan")))
+
+    def many(ls, key):  # 20 updates in a scan, as in training
+        return jax.lax.scan(lambda l, k: (ddpg.update(l, batch, k, nets)[0], None), ls, jax.random.split(key, 20))[0]
+
+    dt = timed(jax.jit(many), ls, jax.random.PRNGKey(1)) / 20
+    return flops, flops / dt / 1e9
+
+
+def trainer_throughput(cfg: TrainConfig, params: env.EnvParams, iters: int) -> dict:
+    """Env steps and gradient updates per second of the fused loop (after compilation)."""
+    cfg = dataclasses.replace(cfg, chunk_iters=iters, warmup_steps=0)
+    tr = trainer.make_trainer(cfg)
+    ts = tr.init(jax.random.PRNGKey(0), params)
+    t = time.perf_counter()
+    fn = tr.run_chunk.lower(ts, params).compile()
+    compile_s = time.perf_counter() - t
+    ts, _ = fn(ts, params)  # warm-up (the buffer fills a little)
+    jax.block_until_ready(ts)
+    t = time.perf_counter()
+    ts, m = fn(ts, params)
+    jax.block_until_ready(m)
+    dt = time.perf_counter() - t
+    return {"num_envs": cfg.num_envs, "env_steps_per_s": iters * cfg.num_envs / dt,
+            "updates_per_s": iters * cfg.updates_per_iter / dt, "compile_s": compile_s}
+
+
+def training_memory(total_steps: int) -> dict:
+    """Peak resident set of a default `train.py` run in a child process, and the replay buffer's share."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with tempfile.TemporaryDirectory() as out:
+        cmd = [sys.executable, os.path.join(root, "train.py"), "--total-steps", str(total_steps), "--out",
+               os.path.join(out, "run"), "--eval-episodes", "100"]
+        subprocess.run(cmd, check=True, capture_output=True, cwd=root)
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+    buf = buffer.nbytes(buffer.init(TrainConfig().buffer_size))
+    return {"peak_rss_bytes": peak, "buffer_bytes": buf, "buffer_share": buf / peak}
+
+
+def run(quick: bool) -> dict:
+    m = load_map(resolve_map_path("train.png"))
+    params = env.make_params(m)
+    sizes = [1, 64, 512] if quick else [1, 64, 512, 4096, 16384]
+    res = {"machine": machine(), "quick": quick}
+    res["env"] = env_throughput(params, sizes, 20 if quick else 200)
+    res["numpy_steps_per_s"] = numpy_throughput(m, 500 if quick else 5000)
+    best = max(r["steps_per_s"] for r in res["env"])
+    res["speedup_vs_numpy"] = best / res["numpy_steps_per_s"]
+    res["patch"] = patch_throughput(params, 512 if quick else 4096)
+    res["matmul_peak_gflops"] = matmul_peak(512 if quick else 2048)
+    cfg = TrainConfig()
+    flops, gflops = update_flops(dataclasses.replace(cfg, batch_size=64) if quick else cfg, params)
+    res["update"] = {"flops": flops, "gflops": gflops, "fraction_of_peak": gflops / res["matmul_peak_gflops"]}
+    res["trainer"] = [trainer_throughput(dataclasses.replace(cfg, num_envs=n, buffer_size=50_000), params,
+                                         5 if quick else 50) for n in ([64] if quick else [64, 512, 4096])]
+    res["memory"] = training_memory(5120 if quick else 256_000)
+    return res
+
+
+def table(res: dict) -> str:
+    mc = res["machine"]
+    lines = [f"machine: {mc['cpu']}, {mc['cores']} cores, JAX {mc['jax']} ({mc['backend']})",
+             "", "environment (full step, random actions)", f"{'num_envs':>10} {'steps/s':>14} {'compile s':>10}"]
+    lines += [f"{r['num_envs']:>10} {r['steps_per_s']:>14,.0f} {r['compile_s']:>10.2f}" for r in res["env"]]
+    lines += [f"NumPy baseline (1 env, Python loop): {res['numpy_steps_per_s']:,.0f} steps/s; "
+              f"best JAX / NumPy = {res['speedup_vs_numpy']:,.0f}x",
+              f"patches/s: map_coordinates {res['patch']['map_coordinates']:,.0f}, slice {res['patch']['slice']:,.0f} "
+              f"(max |difference| {res['patch']['max_abs_difference']:.1e})",
+              f"fp32 matmul peak {res['matmul_peak_gflops']:.0f} GFLOP/s; one update {res['update']['flops'] / 1e6:.1f} MFLOP "
+              f"at {res['update']['gflops']:.1f} GFLOP/s = {res['update']['fraction_of_peak']:.1%} of peak",
+              "", "trainer (fused loop)", f"{'num_envs':>10} {'env steps/s':>14} {'updates/s':>10} {'compile s':>10}"]
+    lines += [f"{r['num_envs']:>10} {r['env_steps_per_s']:>14,.0f} {r['updates_per_s']:>10,.0f} {r['compile_s']:>10.1f}"
+              for r in res["trainer"]]
+    mem = res["memory"]
+    lines += [f"peak RSS of a default train.py run: {mem['peak_rss_bytes'] / 2**20:,.0f} MiB, replay buffer "
+              f"{mem['buffer_bytes'] / 2**20:.0f} MiB ({mem['buffer_share']:.0%})"]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m jaxnav.bench", description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="small sizes, under a minute")
+    p.add_argument("--json", default="bench.json", help="where to write the results")
+    p.add_argument("--plot", default=None, help="scaling plot PNG (default: docs/scaling.png in full mode)")
+    ns = p.parse_args(argv)
+    res = run(ns.quick)
+    with open(ns.json, "w") as f:
+        json.dump(res, f, indent=1)
+    print(table(res))
+    plot_path = ns.plot or (None if ns.quick else "docs/scaling.png")
+    if plot_path:
+        x = np.log2([r["num_envs"] for r in res["env"]])
+        img = plot.line_plot(x, {"env steps/s (millions)": np.array([r["steps_per_s"] for r in res["env"]]) / 1e6},
+                             "environment steps/s vs log2(num_envs)")
+        img.save(plot_path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,121 @@
+"""The training configuration: one frozen dataclass; train.py's flags are generated from it one-to-one."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from typing import Any
+
+
+def _f(default: Any, help: str) -> Any:
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on. Shape-setting fields are static in the compiled program;
+    the learner's scalars (gamma, tau, noise, reward scale, learning rates) become traced leaves."""
+
+    map: str = _f("train.png", "training map: a name in maps/ or a path (image or Moving AI .map)")
+    num_envs: int = _f(512, "environments stepped in parallel")
+    total_steps: int = _f(1_536_000, "environment steps in total (all envs together, per seed)")
+    seed: int = _f(0, "random seed (seed i of --num-seeds uses seed + i)")
+    num_seeds: int = _f(1, "independent agents trained at once, vmapped in one program")
+    no_margin: bool = _f(False, "drop the wall-margin reward r_margin (the paper's ablation)")
+    max_steps: int = _f(400, "episode time limit (truncation)")
+    min_clearance: float = _f(3.0, "minimum wall clearance of start and goal cells")
+    min_goal_dist: float = _f(10.0, "minimum start-goal distance, in cells")
+    # learner
+    batch_size: int = _f(256, "transitions per gradient step")
+    updates_per_iter: int = _f(4, "gradient steps per environment step (of all envs)")
+    buffer_size: int = _f(500_000, "replay buffer capacity, in transitions")
+    warmup_steps: int = _f(25_600, "initial environment steps taken with uniform random actions")
+    actor_lr: float = _f(3e-4, "actor Adam learning rate")
+    critic_lr: float = _f(1e-3, "critic Adam learning rate")
+    gamma: float = _f(0.99, "discount factor")
+    tau: float = _f(0.005, "Polyak rate of the target networks")
+    expl_noise: float = _f(0.2, "std of the Gaussian exploration noise (actions clipped to [-1, 1])")
+    reward_scale: float = _f(0.1, "rewards are multiplied by this before the TD target")
+    lr_decay: float = _f(1.0, "learning rates decay linearly to this fraction of their start by the last update")
+    action_reg: float = _f(0.0, "weight of the actor's pre-tanh penalty (keeps the tanh out of saturation)")
+    max_grad_norm: float = _f(10.0, "global gradient-norm clip for both networks")
+    conv: str = _f("8x3x1,16x3x2", "convolutions as features x kernel x stride, comma-separated")
+    hidden: str = _f("128,128", "dense layer widths after the convolutions")
+    goal_features: int = _f(32, "width of the goal (and action) branch")
+    td3: bool = _f(False, "TD3: twin critics, target-policy smoothing and delayed actor updates")
+    target_noise: float = _f(0.2, "TD3 target-policy smoothing noise std (used with --td3)")
+    noise_clip: float = _f(0.5, "TD3 target-policy smoothing noise clip (used with --td3)")
+    policy_delay: int = _f(2, "TD3 critic steps per actor step (used with --td3)")
+    # run
+    chunk_iters: int = _f(100, "iterations per compiled call (progress, evaluation, checkpoint between)")
+    eval_episodes: int = _f(1000, "greedy episodes on fresh start/goal pairs after each chunk")
+    out: str = _f("", "output folder (default: runs/<map>-<time>)")
+
+    @property
+    def conv_layers(self) -> tuple[tuple[int, int, int], ...]:
+        return tuple(tuple(int(v) for v in c.split("x")) for c in self.conv.split(",") if c)
+
+    @property
+    def hidden_layers(self) -> tuple[int, ...]:
+        return tuple(int(h) for h in self.hidden.split(",") if h)
+
+    @property
+    def iterations(self) -> int:
+        """Environment steps of all envs together, rounded up to whole iterations."""
+        return -(-self.total_steps // self.num_envs)
+
+
+class ConfigError(ValueError):
+    """A configuration value that cannot work; the message names the flag."""
+
+
+def validate(cfg: TrainConfig) -> TrainConfig:
+    """Check every field; raise ConfigError naming the flag."""
+    positive = ["num_envs", "total_steps", "num_seeds", "max_steps", "batch_size", "updates_per_iter",
+                "buffer_size", "chunk_iters", "eval_episodes", "goal_features", "policy_delay"]
+    for name in positive:
+        if getattr(cfg, name) <= 0:
+            raise ConfigError(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(cfg, name)}")
+    for name in ["warmup_steps"]:
+        if getattr(cfg, name) < 0:
+            raise ConfigError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(cfg, name)}")
+    for name in ["actor_lr", "critic_lr", "tau", "reward_scale"]:
+        if not getattr(cfg, name) > 0:
+            raise ConfigError(f"--{name.replace('_', '-')} must be > 0, got {getattr(cfg, name)}")
+    if not 0 <= cfg.gamma < 1:
+        raise ConfigError(f"--gamma must be in [0, 1), got {cfg.gamma}")
+    try:
+        conv, hidden = cfg.conv_layers, cfg.hidden_layers
+    except ValueError:
+        raise ConfigError(f"--conv must look like 8x3x1,16x3x2 and --hidden like 128,128") from None
+    if any(len(c) != 3 or min(c) <= 0 for c in conv) or not hidden or min(hidden) <= 0:
+        raise ConfigError(f"--conv must look like 8x3x1,16x3x2 and --hidden like 128,128")
+    size = 11
+    for _, k, s in conv:
+        size = (size - k) // s + 1
+        if size < 1:
+            raise ConfigError(f"--conv {cfg.conv}: the convolutions shrink the 11x11 patch to nothing")
+    return cfg
+
+
+def _positive_int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def add_arguments(parser: argparse.ArgumentParser, cls=TrainConfig) -> None:
+    """One flag per field of `cls`, with its help and default."""
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in (bool, "bool"):
+            parser.add_argument(flag, action="store_true", help=f.metadata["help"])
+        else:
+            typ = {"int": _positive_int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
+            parser.add_argument(flag, type=typ, default=f.default, metavar=f.name.upper(),
+                                help=f.metadata["help"] + " (default: %(default)s)")
+
+
+def from_args(ns: argparse.Namespace, cls=TrainConfig) -> Any:
+    """The config named by parsed flags."""
+    return cls(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(cls)})

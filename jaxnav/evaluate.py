@@ -1,0 +1,139 @@
+"""Quantitative evaluation of a trained agent on a map: greedy episodes, per-episode metrics, pictures.
+
+Metrics (per episode, then mean and standard deviation over episodes):
+- success: the goal was reached within max_steps; timeout: it was not (episodes end no other way);
+- contact: fraction of steps that ended in wall contact;
+- length_ratio (successes): path length / shortest 8-connected path between the start and goal cells;
+- min_clearance: smallest exact distance from a visited position to a blocked square (capped at 8);
+- smoothness: mean absolute heading change per step, in radians (0 = straight line);
+- steps (successes): steps to reach the goal.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import checkpoint, ddpg, env, plot, rollout, shortest
+from jaxnav.maps import MapData, build_map, read_blocked, resolve_map_path
+
+CLEARANCE_CAP = 8
+
+
+def clearance(blocked: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Exact distance from each point [N, 2] to the nearest blocked square (border included), capped."""
+    r = CLEARANCE_CAP
+    pad = np.pad(blocked, r + 1, constant_values=True)
+    offs = np.arange(-r, r + 1)
+    out = np.empty(len(pts))
+    for a in range(0, len(pts), 4096):
+        p = pts[a:a + 4096]
+        cell = np.floor(p).astype(int)
+        ii = cell[:, 0, None, None] + offs[None, :, None]  # [n, 2r+1, 1] rows of the window
+        jj = cell[:, 1, None, None] + offs[None, None, :]
+        blk = pad[ii + r + 1, jj + r + 1]
+        dy = np.maximum(np.abs(p[:, 0, None, None] - (ii + 0.5)) - 0.5, 0.0)
+        dx = np.maximum(np.abs(p[:, 1, None, None] - (jj + 0.5)) - 0.5, 0.0)
+        d = np.where(blk, np.hypot(dy, dx), np.inf).reshape(len(p), -1).min(axis=1)
+        out[a:a + 4096] = np.minimum(d, r)
+    return out
+
+
+def heading_change(path: np.ndarray) -> float:
+    """Mean absolute change of heading between consecutive moving steps of one path [T+1, 2]."""
+    step = np.diff(path, axis=0)
+    step = step[np.linalg.norm(step, axis=1) > 1e-6]
+    if len(step) < 2:
+        return 0.0
+    ang = np.arctan2(step[:, 0], step[:, 1])
+    turn = np.angle(np.exp(1j * np.diff(ang)))
+    return float(np.mean(np.abs(turn)))
+
+
+def episode_metrics(blocked: np.ndarray, paths: np.ndarray, length: np.ndarray, success: np.ndarray,
+                    contacts: np.ndarray, shortest_len: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-episode metrics from recorded paths [T+1, n, 2] (NaN where a metric does not apply)."""
+    n = paths.shape[1]
+    plen, clear, turn = np.empty(n), np.empty(n), np.empty(n)
+    for k in range(n):
+        p = paths[: int(length[k]) + 1, k].astype(np.float64)
+        plen[k] = np.linalg.norm(np.diff(p, axis=0), axis=1).sum()
+        clear[k] = clearance(blocked, p).min()
+        turn[k] = heading_change(p)
+    ok = success.astype(bool)
+    return {
+        "success": ok.astype(float), "timeout": (~ok).astype(float),
+        "contact": contacts / np.maximum(length, 1),
+        "length_ratio": np.where(ok, plen / np.maximum(shortest_len, 1e-9), np.nan),
+        "min_clearance": clear, "smoothness": turn,
+        "steps": np.where(ok, length.astype(float), np.nan),
+    }
+
+
+def summarise(metrics: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """Mean and standard deviation of each metric over the episodes where it applies."""
+    out = {}
+    for k, v in metrics.items():
+        v = v[np.isfinite(v)]
+        out[k] = {"mean": float(v.mean()) if v.size else math.nan, "std": float(v.std()) if v.size else math.nan,
+                  "n": int(v.size)}
+    return out
+
+
+@dataclasses.dataclass
+class Evaluation:
+    """Results for one map and every seed of a checkpoint."""
+
+    map_name: str
+    per_seed: list[dict[str, dict[str, float]]]
+    pictures: list  # one PIL image per seed
+
+
+def episode_starts(m: MapData, pairs: np.ndarray | None, n: int, key: jax.Array, params: env.EnvParams):
+    """Start states: scenario cells (centres) or n fresh draws from the map's start/goal table."""
+    if pairs is None:
+        return env.vector_reset(key, params, n)[1]
+    pts = jnp.asarray(pairs, jnp.float32) + 0.5
+    return env.EnvState(pos=pts[:, :2], goal=pts[:, 2:], time=jnp.zeros(len(pairs), jnp.int32))
+
+
+def evaluate(loaded: checkpoint.Loaded, map_path: str, episodes: int, max_steps: int, seed: int,
+             pairs: np.ndarray | None = None, blocked: np.ndarray | None = None, n_pictures: int = 12) -> Evaluation:
+    """Greedy episodes of every seed in a checkpoint on a map; metrics and a path picture per seed."""
+    cfg = loaded.config
+    blocked = read_blocked(resolve_map_path(map_path)) if blocked is None else blocked
+    m = build_map(blocked, name=map_path, min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist,
+                  seed=10_000 + seed) if pairs is None else build_map(blocked, name=map_path, min_clearance=0.0,
+                                                                      min_goal_dist=0.0, max_pairs=1)
+    params = env.make_params(m, use_margin=0.0 if cfg.no_margin else 1.0, max_steps=max_steps)
+    nets = ddpg.make_networks(cfg)
+    actor = loaded.state["learner"]["actor"]
+    starts = episode_starts(m, pairs, episodes, jax.random.PRNGKey(seed), params)
+    act = lambda p, obs: nets.actor_fn(p, obs.patch, obs.goal)
+    run = jax.jit(lambda p, s: rollout.record_paths(act, p, params, jax.random.PRNGKey(0), 0, max_steps, starts=s))
+    s_cells = np.floor(np.asarray(starts.pos)).astype(int)
+    g_cells = np.floor(np.asarray(starts.goal)).astype(int)
+    ref = np.array([shortest.shortest_length(blocked, tuple(a), tuple(b)) for a, b in zip(s_cells, g_cells)])
+    n_seeds = jax.tree_util.tree_leaves(actor)[0].shape[0]
+    per_seed, pictures = [], []
+    for s in range(n_seeds):
+        p = jax.tree_util.tree_map(lambda x: jnp.asarray(x[s]), actor)
+        ep, paths, _ = jax.device_get(run(p, starts))
+        met = episode_metrics(blocked, paths, ep.length, ep.success, ep.contacts, ref)
+        per_seed.append(summarise(met))
+        pictures.append(path_picture(blocked, paths, ep, starts, n_pictures, f"{map_path} - seed {s}"))
+    return Evaluation(map_name=map_path, per_seed=per_seed, pictures=pictures)
+
+
+def path_picture(blocked, paths, ep, starts, n: int, title: str):
+    """A few paths (successes first, then failures, so both show when there are any)."""
+    ok = np.asarray(ep.success)
+    pick = list(np.nonzero(ok)[0][: max(n - min(n // 3, int((~ok).sum())), 0)]) + list(np.nonzero(~ok)[0][: n // 3])
+    pick = pick[:n]
+    scale = max(3, min(8, 600 // max(blocked.shape)))
+    img = plot.draw_paths(blocked, [paths[: int(ep.length[k]) + 1, k] for k in pick], [bool(ok[k]) for k in pick],
+                          scale=scale, title=title)
+    return plot.draw_goals(img, [np.asarray(starts.goal)[k] for k in pick], scale=scale, top=16)

@@ -1,0 +1,87 @@
+"""Actor and critic networks (the paper's section 2.4): convolutions over the patch, then dense layers.
+
+The convolutions are written as patch extraction (static slices) followed by one dense matmul. On CPU,
+XLA's native convolution inside `lax.scan` is several times slower than this form for the tiny 11x11
+inputs here (see the README's benchmark); the two are numerically the same operation.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+def extract_patches(x: jax.Array, k: int, stride: int) -> jax.Array:
+    """[B, H, W, C] -> [B, H', W', k*k*C]: every k x k window (VALID padding), by static slicing."""
+    _, h, w, _ = x.shape
+    ho, wo = (h - k) // stride + 1, (w - k) // stride + 1
+    cols = [x[:, i: i + stride * (ho - 1) + 1: stride, j: j + stride * (wo - 1) + 1: stride, :]
+            for i in range(k) for j in range(k)]
+    return jnp.concatenate(cols, axis=-1)
+
+
+def small_uniform(key: jax.Array, shape: Sequence[int], dtype=jnp.float32) -> jax.Array:
+    """U(-3e-3, 3e-3), the output-layer initialisation of Lillicrap et al.: actions start near zero."""
+    return jax.random.uniform(key, shape, dtype, -3e-3, 3e-3)
+
+
+class PatchConv(nn.Module):
+    """A VALID 2-D convolution computed as window extraction plus a dense layer."""
+
+    features: int
+    kernel: int
+    stride: int = 1
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return nn.Dense(self.features)(extract_patches(x, self.kernel, self.stride))
+
+
+class Trunk(nn.Module):
+    """Shared structure: convolutions over the patch, the goal (and action) joined in, dense layers."""
+
+    conv: Sequence[tuple[int, int, int]]  # (features, kernel, stride) per convolution
+    hidden: Sequence[int]
+    goal_features: int
+
+    @nn.compact
+    def __call__(self, patch: jax.Array, extra: jax.Array) -> jax.Array:
+        x = patch[..., None]
+        for features, kernel, stride in self.conv:
+            x = nn.relu(PatchConv(features, kernel, stride)(x))
+        x = x.reshape(x.shape[0], -1)
+        g = nn.relu(nn.Dense(self.goal_features)(extra))
+        x = jnp.concatenate([x, g], axis=-1)
+        for h in self.hidden:
+            x = nn.relu(nn.Dense(h)(x))
+        return x
+
+
+class Actor(nn.Module):
+    """patch [B, P, P], goal [B, 2] -> action [B, 2] in (-1, 1) (tanh); `pre_tanh=True` returns the
+    activations before the tanh as well."""
+
+    conv: Sequence[tuple[int, int, int]]
+    hidden: Sequence[int]
+    goal_features: int
+
+    @nn.compact
+    def __call__(self, patch: jax.Array, goal: jax.Array, pre_tanh: bool = False):
+        x = Trunk(self.conv, self.hidden, self.goal_features)(patch, goal)
+        u = nn.Dense(2, kernel_init=small_uniform, bias_init=small_uniform)(x)
+        return (jnp.tanh(u), u) if pre_tanh else jnp.tanh(u)
+
+
+class Critic(nn.Module):
+    """patch [B, P, P], goal [B, 2], action [B, 2] -> Q [B] (linear output)."""
+
+    conv: Sequence[tuple[int, int, int]]
+    hidden: Sequence[int]
+    goal_features: int
+
+    @nn.compact
+    def __call__(self, patch: jax.Array, goal: jax.Array, action: jax.Array) -> jax.Array:
+        x = Trunk(self.conv, self.hidden, self.goal_features)(patch, jnp.concatenate([goal, action], -1))
+        return nn.Dense(1)(x)[:, 0]

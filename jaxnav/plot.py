@@ -1,0 +1,128 @@
+"""Pictures drawn with Pillow alone: training curves and path plots."""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+SUCCESS = (30, 110, 220)
+FAILURE = (220, 40, 40)
+START = (20, 160, 60)
+GOAL = (240, 150, 0)
+
+
+def draw_paths(blocked: np.ndarray, paths: Sequence[np.ndarray], success: Sequence[bool], scale: int = 8,
+               title: str = "") -> Image.Image:
+    """The map (black = blocked) with paths ([T, 2] (row, col) arrays): successes blue, failures red
+    and dashed; starts as green discs, goals as orange squares."""
+    h, w = blocked.shape
+    top = 16 if title else 0
+    img = Image.new("RGB", (w * scale, h * scale + top), (255, 255, 255))
+    grid = Image.fromarray(np.where(blocked, 0, 255).astype(np.uint8)).resize((w * scale, h * scale), Image.NEAREST)
+    img.paste(grid.convert("RGB"), (0, top))
+    d = ImageDraw.Draw(img)
+    if title:
+        d.text((4, 2), title, fill=(0, 0, 0))
+    xy = lambda p: (float(p[1]) * scale, float(p[0]) * scale + top)
+    for path, ok in zip(paths, success):
+        pts = [xy(p) for p in path]
+        color = SUCCESS if ok else FAILURE
+        if ok:
+            d.line(pts, fill=color, width=2)
+        else:
+            for k in range(0, len(pts) - 1, 2):  # dashed: every other segment
+                d.line(pts[k:k + 2], fill=color, width=2)
+            x, y = pts[-1]
+            d.line([(x - 4, y - 4), (x + 4, y + 4)], fill=color, width=2)
+            d.line([(x - 4, y + 4), (x + 4, y - 4)], fill=color, width=2)
+    for path in paths:
+        x, y = xy(path[0])
+        d.ellipse([x - 4, y - 4, x + 4, y + 4], fill=START, outline=(0, 0, 0))
+    return img
+
+
+def draw_goals(img: Image.Image, goals: Sequence[np.ndarray], scale: int = 8, top: int = 0) -> Image.Image:
+    """Mark goals as orange squares on a `draw_paths` picture."""
+    d = ImageDraw.Draw(img)
+    for g in goals:
+        x, y = float(g[1]) * scale, float(g[0]) * scale + top
+        d.rectangle([x - 4, y - 4, x + 4, y + 4], fill=GOAL, outline=(0, 0, 0))
+    return img
+
+
+def _nice_ticks(lo: float, hi: float, n: int = 5) -> list[float]:
+    span = hi - lo if hi > lo else 1.0
+    step = 10 ** math.floor(math.log10(span / n))
+    for m in (1, 2, 5, 10):
+        if span / (m * step) <= n:
+            step *= m
+            break
+    start = math.ceil(lo / step) * step
+    return [start + k * step for k in range(int((hi - start) / step) + 1)]
+
+
+def line_plot(x: np.ndarray, series: dict[str, np.ndarray], title: str, size=(560, 300),
+              ylim: tuple[float, float] | None = None) -> Image.Image:
+    """A simple line plot with axes, ticks and a legend; `series` maps label -> y values (NaN = gap)."""
+    colors = [(30, 110, 220), (220, 40, 40), (20, 160, 60), (240, 150, 0), (120, 60, 180)]
+    w, h = size
+    l, r, t, b = 60, 10, 22, 30
+    img = Image.new("RGB", size, (255, 255, 255))
+    d = ImageDraw.Draw(img)
+    ys = np.concatenate([np.asarray(v, float).ravel() for v in series.values()])
+    ys = ys[np.isfinite(ys)]
+    y0, y1 = ylim if ylim else ((ys.min(), ys.max()) if ys.size else (0.0, 1.0))
+    if y1 <= y0:
+        y0, y1 = y0 - 1, y1 + 1
+    x0, x1 = float(np.min(x)), float(np.max(x)) if len(x) else 1.0
+    if x1 <= x0:
+        x1 = x0 + 1
+    px = lambda v: l + (v - x0) / (x1 - x0) * (w - l - r)
+    py = lambda v: h - b - (v - y0) / (y1 - y0) * (h - t - b)
+    d.rectangle([l, t, w - r, h - b], outline=(0, 0, 0))
+    for v in _nice_ticks(y0, y1):
+        d.line([(l - 4, py(v)), (l, py(v))], fill=(0, 0, 0))
+        d.line([(l, py(v)), (w - r, py(v))], fill=(230, 230, 230))
+        d.text((4, py(v) - 6), f"{v:g}", fill=(0, 0, 0))
+    for v in _nice_ticks(x0, x1):
+        d.line([(px(v), h - b), (px(v), h - b + 4)], fill=(0, 0, 0))
+        d.text((px(v) - 12, h - b + 6), f"{v:g}", fill=(0, 0, 0))
+    d.text((l, 4), title, fill=(0, 0, 0))
+    for k, (label, yv) in enumerate(series.items()):
+        c = colors[k % len(colors)]
+        yv = np.asarray(yv, float)
+        seg: list[tuple[float, float]] = []
+        for xi, yi in zip(x, yv):
+            if np.isfinite(yi):
+                seg.append((px(xi), py(min(max(yi, y0), y1))))
+            elif seg:
+                d.line(seg, fill=c, width=2) if len(seg) > 1 else None
+                seg = []
+        if len(seg) > 1:
+            d.line(seg, fill=c, width=2)
+        d.text((w - r - 150, t + 4 + 12 * k), "— " + label, fill=c)
+    return img
+
+
+def stack_vertical(images: Sequence[Image.Image]) -> Image.Image:
+    """Images one above the other."""
+    w = max(i.width for i in images)
+    out = Image.new("RGB", (w, sum(i.height for i in images)), (255, 255, 255))
+    y = 0
+    for i in images:
+        out.paste(i, (0, y))
+        y += i.height
+    return out
+
+
+def side_by_side(images: Sequence[Image.Image], gap: int = 8) -> Image.Image:
+    """Images in a row."""
+    h = max(i.height for i in images)
+    out = Image.new("RGB", (sum(i.width for i in images) + gap * (len(images) - 1), h), (255, 255, 255))
+    x = 0
+    for i in images:
+        out.paste(i, (x, 0))
+        x += i.width + gap
+    return out

@@ -1,0 +1,238 @@
+"""A training run on the host: chunks of the compiled program, greedy evaluation, checkpoints, files.
+
+The output folder holds `checkpoint.ckpt` (config, map, full state: loadable by eval.py and --resume),
+`metrics.csv` (one row per chunk and seed; byte-identical for the same seed and config on CPU),
+`timing.csv` (wall-clock per chunk) and `curves.png`.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import math
+import os
+import signal
+import sys
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import buffer, checkpoint, env, plot, rollout, trainer
+from jaxnav.config import TrainConfig
+from jaxnav.maps import MapData, build_map, load_map, resolve_map_path
+
+COLUMNS = ["seed", "chunk", "env_steps", "greedy_success", "success_rate", "ep_return", "ep_length", "episodes",
+           "reward", "contact", "saturation", "critic_loss", "actor_loss", "q_mean"]
+
+
+class RunError(RuntimeError):
+    """A run that stopped for a reason the user can act on (the message says which)."""
+
+
+class Setup(NamedTuple):
+    """Everything compiled or precomputed for a config."""
+
+    cfg: TrainConfig
+    map: MapData
+    params: env.EnvParams  # training env
+    eval_params: env.EnvParams  # same map, a start/goal table drawn with another seed: fresh pairs
+    init: Callable  # keys [S] -> TrainState [S]
+    run_chunk: Callable  # (TrainState [S], params) -> (TrainState, IterMetrics [S, chunk])
+    evaluate: Callable  # (actor params [S], key) -> Episodes [S, eval_episodes]
+
+
+def env_params_for(m: MapData, cfg: TrainConfig) -> env.EnvParams:
+    """Training-environment constants of a config."""
+    return env.make_params(m, use_margin=0.0 if cfg.no_margin else 1.0, max_steps=cfg.max_steps)
+
+
+def make_setup(cfg: TrainConfig, blocked: np.ndarray | None = None) -> Setup:
+    """Load the map (or use `blocked`), build both start/goal tables and the jitted, seed-vmapped functions."""
+    kw = dict(min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist)
+    path = resolve_map_path(cfg.map)
+    m = load_map(path, **kw) if blocked is None else build_map(blocked, name=path, **kw)
+    m_eval = build_map(m.blocked, name=m.name, seed=1, **kw)
+    params, eval_params = env_params_for(m, cfg), env_params_for(m_eval, cfg)
+    tr = trainer.make_trainer(cfg)
+    act = trainer.policy(tr.nets)
+    init = jax.jit(jax.vmap(lambda k: trainer.init_state(k, params, cfg)))
+    chunk = jax.jit(jax.vmap(lambda ts, p: trainer.run_iterations(ts, p, tr.nets, cfg, cfg.chunk_iters),
+                             in_axes=(0, None)), donate_argnums=0)
+    evaluate = jax.jit(jax.vmap(lambda ap, k: rollout.run_greedy(act, ap, eval_params, k, cfg.eval_episodes),
+                                in_axes=(0, None)))
+    return Setup(cfg, m, params, eval_params, init, chunk, evaluate)
+
+
+def estimate_bytes(cfg: TrainConfig) -> dict[str, int]:
+    """Memory a run needs, from shapes alone: the replay buffer dominates."""
+    per_transition = sum(int(np.prod(x.shape)) * x.dtype.itemsize
+                         for x in jax.tree_util.tree_leaves(buffer.transition_spec()))
+    buf = cfg.buffer_size * per_transition * cfg.num_seeds
+    # the device copy, the host copy made for the checkpoint and its serialised bytes
+    return {"buffer": buf, "total": 3 * buf + 256 * 2**20}
+
+
+def available_bytes() -> int:
+    """Physical memory available now (Linux), or a large number where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 1 << 62
+
+
+def summarise(m: trainer.IterMetrics, greedy: np.ndarray, chunk: int, env_steps: np.ndarray) -> list[dict]:
+    """One metrics row per seed for a chunk of iterations (metrics leaves are [S, iters])."""
+    m = jax.tree_util.tree_map(np.asarray, m)
+    rows = []
+    for s in range(m.reward.shape[0]):
+        ep = float(m.episodes[s].sum())
+        div = lambda x: float(x[s].sum()) / ep if ep else float("nan")
+        rows.append({
+            "seed": s, "chunk": chunk, "env_steps": int(env_steps[s]), "greedy_success": float(greedy[s]),
+            "success_rate": div(m.successes), "ep_return": div(m.return_sum), "ep_length": div(m.length_sum),
+            "episodes": int(ep), "reward": float(m.reward[s].mean()), "contact": float(m.contact[s].mean()),
+            "saturation": float(m.saturation[s].mean()), "critic_loss": float(m.critic_loss[s].mean()),
+            "actor_loss": float(m.actor_loss[s].mean()), "q_mean": float(m.q_mean[s].mean())})
+    return rows
+
+
+def csv_text(rows: list[dict], columns: list[str]) -> str:
+    """Rows as CSV with a fixed float format (so equal runs give equal bytes)."""
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([f"{r[c]:.6g}" if isinstance(r[c], float) else r[c] for c in columns])
+    return out.getvalue()
+
+
+def nonfinite(m: trainer.IterMetrics, ts: trainer.TrainState, cfg: TrainConfig, start_steps: int) -> str | None:
+    """A message naming the first non-finite loss or parameter, or None when all is finite."""
+    for name in ("critic_loss", "actor_loss", "q_mean"):
+        v = np.asarray(getattr(m, name))
+        bad = ~np.isfinite(v)
+        if bad.any():
+            s, it = np.argwhere(bad)[0]
+            return f"non-finite {name} at env step {start_steps + (it + 1) * cfg.num_envs:,} (seed {s})"
+    for name, tree in (("actor parameters", ts.learner.actor), ("critic parameters", ts.learner.critic)):
+        if not all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(tree)):
+            return f"non-finite {name} after env step {int(np.max(np.asarray(ts.env_steps))):,}"
+    return None
+
+
+def draw_curves(rows: list[dict], path: str) -> None:
+    """curves.png: episode return and success rates against environment steps, one line per seed."""
+    seeds = sorted({r["seed"] for r in rows})
+    by = {s: [r for r in rows if r["seed"] == s] for s in seeds}
+    x = np.array([r["env_steps"] for r in by[seeds[0]]], float)
+    ret = {f"seed {s}": np.array([r["ep_return"] for r in by[s]]) for s in seeds}
+    succ = {f"greedy, seed {s}": np.array([r["greedy_success"] for r in by[s]]) for s in seeds}
+    succ["training episodes (mean)"] = np.nanmean([[r["success_rate"] for r in by[s]] for s in seeds], axis=0)
+    img = plot.stack_vertical([
+        plot.line_plot(x, succ, "success rate vs environment steps (greedy: fresh start/goal pairs)", ylim=(0, 1)),
+        plot.line_plot(x, ret, "mean return of finished training episodes vs environment steps"),
+    ])
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    checkpoint.atomic_write(path, buf.getvalue())
+
+
+class Stop:
+    """Ctrl-C (SIGINT) and SIGTERM set a flag; the run saves after the chunk in flight and exits."""
+
+    def __init__(self):
+        self.requested = False
+        self.previous = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self.previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.requested = True
+
+    def __exit__(self, *exc):
+        for sig, h in self.previous.items():
+            signal.signal(sig, h)
+
+
+def seed_keys(cfg: TrainConfig) -> jax.Array:
+    """One key per seed: seed i of the run uses cfg.seed + i."""
+    return jnp.stack([jax.random.PRNGKey(cfg.seed + i) for i in range(cfg.num_seeds)])
+
+
+def progress_line(steps: int, total: int, rate: float, row: dict, width: int = 24) -> str:
+    """The progress bar text: steps, steps per second, success rates, return."""
+    done = min(1.0, steps / total)
+    bar = "#" * int(done * width) + "." * (width - int(done * width))
+    return (f"[{bar}] {steps:>11,}/{total:,} steps  {rate / 1e3:6.1f}k steps/s  greedy {row['greedy_success']:6.1%}"
+            f"  train {row['success_rate']:6.1%}  return {row['ep_return']:8.2f}")
+
+
+def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = None, log=sys.stderr) -> dict:
+    """Run (or continue) training into `out_dir`; returns the summary. Raises RunError on a NaN stop."""
+    t_start = time.time()
+    setup = make_setup(cfg, blocked=resumed.blocked if resumed is not None else None)
+    ts = setup.init(seed_keys(cfg))
+    ckpt_path = os.path.join(out_dir, checkpoint.FILENAME)
+    rows, timing, first = [], [], 0
+    if resumed is not None:
+        ts = jax.device_put(checkpoint.restore_into(jax.device_get(ts), resumed.state, ckpt_path))
+        rows, timing, first = resumed.extra["rows"], resumed.extra["timing"], resumed.extra["chunks"]
+    mb = buffer.nbytes(jax.tree_util.tree_map(lambda x: x[0], ts.buffer)) / 2**20
+    print(f"replay buffer: {cfg.buffer_size:,} transitions, {mb:.1f} MiB per seed x {cfg.num_seeds} seed(s)",
+          file=log, flush=True)
+    t0 = time.time()
+    run_chunk = setup.run_chunk.lower(ts, setup.params).compile()
+    evaluate = setup.evaluate.lower(ts.learner.actor, jax.random.PRNGKey(0)).compile()
+    compile_s = time.time() - t0
+    print(f"compiled the training program in {compile_s:.1f} s", file=log, flush=True)
+    n_chunks = math.ceil(cfg.iterations / cfg.chunk_iters)
+    total = n_chunks * cfg.chunk_iters * cfg.num_envs
+    status = "finished"
+    with Stop() as stop:
+        for c in range(first, n_chunks):
+            tc = time.time()
+            start_steps = int(np.asarray(ts.env_steps).max())
+            ts, m = run_chunk(ts, setup.params)
+            bad = nonfinite(m, ts, cfg, start_steps)
+            if bad:
+                raise RunError(f"{bad}; stopped, the last good checkpoint is kept in {ckpt_path}")
+            ep = evaluate(ts.learner.actor, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000 + c))
+            greedy = np.asarray(ep.success).mean(axis=1)
+            new = summarise(m, greedy, c, np.asarray(ts.env_steps))
+            rows += new
+            dt = time.time() - tc
+            timing.append({"chunk": c, "wall_s": dt, "env_steps_per_s": cfg.chunk_iters * cfg.num_envs * cfg.num_seeds / dt})
+            save_outputs(out_dir, cfg, setup.map, ts, rows, timing, c + 1)
+            steps = int(np.asarray(ts.env_steps).max())
+            mean_row = {k: float(np.nanmean([r[k] for r in new])) for k in ("greedy_success", "success_rate", "ep_return")}
+            print(progress_line(steps, total, timing[-1]["env_steps_per_s"], mean_row), file=log, flush=True)
+            if stop.requested and c + 1 < n_chunks:
+                status = "interrupted"
+                break
+    final = rows[-cfg.num_seeds:]
+    wall = time.time() - t_start
+    summary = {"status": status, "env_steps": int(np.asarray(ts.env_steps).max()), "wall_s": wall,
+               "compile_s": compile_s, "greedy_success": [r["greedy_success"] for r in final],
+               "eval_episodes": cfg.eval_episodes, "out": out_dir}
+    return summary
+
+
+def save_outputs(out_dir: str, cfg: TrainConfig, m: MapData, ts: trainer.TrainState, rows: list[dict],
+                 timing: list[dict], chunks: int) -> None:
+    """Checkpoint first, then the files derived from it, each written atomically."""
+    extra = {"chunks": chunks, "rows": rows, "timing": timing}
+    checkpoint.save(os.path.join(out_dir, checkpoint.FILENAME), cfg, m.blocked, m.name, jax.device_get(ts), extra)
+    checkpoint.atomic_write(os.path.join(out_dir, "metrics.csv"), csv_text(rows, COLUMNS).encode())
+    checkpoint.atomic_write(os.path.join(out_dir, "timing.csv"),
+                            csv_text(timing, ["chunk", "wall_s", "env_steps_per_s"]).encode())
+    draw_curves(rows, os.path.join(out_dir, "curves.png"))

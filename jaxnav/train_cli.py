@@ -1,0 +1,101 @@
+"""train.py's logic: parse flags, check the output folder, run, print a one-line summary."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+
+from jaxnav import checkpoint, config
+from jaxnav.config import ConfigError, TrainConfig
+from jaxnav.maps import MapError, resolve_map_path
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="train.py", description="Train a jaxnav DDPG agent on a map.",
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    config.add_arguments(p)
+    p.add_argument("--resume", metavar="DIR", default=None,
+                   help="continue the run in DIR from its last checkpoint (its stored config is used; "
+                        "--total-steps may extend it)")
+    p.add_argument("--overwrite", action="store_true", help="replace a run already in the output folder")
+    return p
+
+
+def default_out(cfg: TrainConfig) -> str:
+    stem = os.path.splitext(os.path.basename(cfg.map))[0]
+    return os.path.join("runs", f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}")
+
+
+def prepare_out(path: str, overwrite: bool) -> None:
+    """Create the output folder; refuse one holding another run unless told to overwrite."""
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise ConfigError(f"--out {path}: exists and is not a folder")
+    if os.path.exists(os.path.join(path, checkpoint.FILENAME)) and not overwrite:
+        raise ConfigError(f"--out {path}: holds another run; pass --resume {path} to continue it or --overwrite")
+    try:
+        os.makedirs(path, exist_ok=True)
+        probe = os.path.join(path, ".write-test")
+        with open(probe, "w"):
+            pass
+        os.unlink(probe)
+    except OSError as e:
+        raise ConfigError(f"--out {path}: cannot write there ({e.strerror})") from None
+
+
+def resolve(ns: argparse.Namespace, argv: list[str]) -> tuple[TrainConfig, str, checkpoint.Loaded | None]:
+    """The config, output folder and (when resuming) the loaded checkpoint named by the flags."""
+    if ns.resume:
+        loaded = checkpoint.load(ns.resume)
+        cfg = loaded.config
+        if any(a == "--total-steps" or a.startswith("--total-steps=") for a in argv):
+            cfg = dataclasses.replace(cfg, total_steps=ns.total_steps)
+        cfg = dataclasses.replace(cfg, out=ns.resume)
+        return config.validate(cfg), ns.resume, loaded
+    cfg = config.validate(config.from_args(ns))
+    if not os.path.exists(resolve_map_path(cfg.map)):
+        raise MapError(f"map {resolve_map_path(cfg.map)}: file not found (--map {cfg.map})")
+    out = cfg.out or default_out(cfg)
+    return dataclasses.replace(cfg, out=out), out, None
+
+
+def check_memory(cfg: TrainConfig) -> None:
+    from jaxnav.run import available_bytes, estimate_bytes
+    need, have = estimate_bytes(cfg), available_bytes()
+    if need["total"] > have:
+        raise ConfigError(
+            f"--buffer-size {cfg.buffer_size:,} x --num-seeds {cfg.num_seeds} needs about {need['total'] / 2**30:.1f} GiB "
+            f"(replay buffer {need['buffer'] / 2**30:.1f} GiB), only {have / 2**30:.1f} GiB is available")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    ns = parser().parse_args(argv)
+    try:
+        cfg, out, loaded = resolve(ns, argv)
+        check_memory(cfg)
+        if loaded is None:
+            prepare_out(out, ns.overwrite)
+        from jaxnav import run
+        summary = run.train(cfg, out, loaded)
+    except (ConfigError, MapError, checkpoint.CheckpointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except Exception as e:  # noqa: BLE001 - the NaN guard and other run failures: one line, not a traceback
+        from jaxnav.run import RunError
+        if isinstance(e, RunError):
+            print(f"error: {e}", file=sys.stderr)
+            return 3
+        raise
+    g = summary["greedy_success"]
+    succ = ", ".join(f"{x:.1%}" for x in g)
+    rate = summary["env_steps"] * cfg.num_seeds / max(summary["wall_s"], 1e-9)
+    if summary["status"] == "interrupted":
+        print(f"interrupted at {summary['env_steps']:,} env steps; checkpoint saved. "
+              f"Resume with: python train.py --resume {out}")
+        return 130
+    print(f"done: {summary['env_steps']:,} env steps x {cfg.num_seeds} seed(s) in {summary['wall_s']:.0f} s "
+          f"({rate / 1e3:.1f}k steps/s, compile {summary['compile_s']:.0f} s); greedy success {succ} "
+          f"on {summary['eval_episodes']} fresh start/goal pairs; saved to {out}")
+    return 0

@@ -1,0 +1,103 @@
+"""Shortest-path reference, per-episode metrics on hand-made paths, scenario parsing."""
+import math
+import os
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from jaxnav import evaluate, scenarios, shortest
+
+S2 = math.sqrt(2)
+
+
+def grid(text):
+    return np.array([[c == "#" for c in r.strip()] for r in text.strip().splitlines()])
+
+
+def test_shortest_hand_cases():
+    open5 = grid(".....\n.....\n.....\n.....\n.....")
+    assert shortest.shortest_length(open5, (0, 0), (4, 4)) == pytest.approx(4 * S2)
+    assert shortest.shortest_length(open5, (0, 0), (1, 4)) == pytest.approx(S2 + 3)
+    wall = grid("..#..\n..#..\n..#..\n..#..\n.....")
+    # around the wall's bottom end, never cutting its corner (no diagonal (3,1)->(4,2) past (3,2)):
+    # (0,0) -> (4,1): octile S2 + 3; (4,1) -> (4,3): 2; (4,3) -> (0,4): S2 + 3; total 8 + 2 S2
+    assert shortest.shortest_length(wall, (0, 0), (0, 4)) == pytest.approx(8 + 2 * S2)
+    corner = grid("#.\n.#")
+    # (0,1) and (1,0) touch only through a corner between two blocked cells: unreachable
+    assert shortest.shortest_length(np.pad(corner, ((0, 0), (0, 0))), (0, 1), (1, 0)) == math.inf
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10**6))
+def test_astar_matches_relaxation(seed):
+    rng = np.random.default_rng(seed)
+    blocked = rng.random((9, 11)) < 0.3
+    free = np.argwhere(~blocked)
+    if len(free) < 2:
+        return
+    goal = tuple(free[rng.integers(len(free))])
+    field = shortest.distance_field(blocked, goal)
+    for s in free[rng.choice(len(free), size=min(8, len(free)), replace=False)]:
+        assert shortest.shortest_length(blocked, tuple(s), goal) == pytest.approx(field[tuple(s)])
+
+
+OPEN = np.zeros((20, 20), dtype=bool)
+
+
+def test_metrics_straight_path():
+    # 10 steps of 1 cell to the right from (10.5, 2.5): length 10, no turns, clearance of row 10.5 is 9.5 from
+    # the top and bottom borders but 2.5 from the left one at the start (capped at 8 elsewhere)
+    path = np.stack([np.full(11, 10.5), 2.5 + np.arange(11)], axis=1)[:, None, :]
+    m = evaluate.episode_metrics(OPEN, path, np.array([10]), np.array([True]), np.array([0]), np.array([10.0]))
+    assert m["length_ratio"][0] == pytest.approx(1.0)
+    assert m["smoothness"][0] == pytest.approx(0.0)
+    assert m["min_clearance"][0] == pytest.approx(2.5)
+    assert m["steps"][0] == 10 and m["success"][0] == 1 and m["contact"][0] == 0
+
+
+def test_metrics_one_turn():
+    # right 4 steps, then down 4 steps: one 90 degree turn over 7 heading changes -> (pi/2) / 7
+    right = np.stack([np.full(5, 5.5), 5.5 + np.arange(5)], axis=1)
+    down = np.stack([5.5 + np.arange(1, 5), np.full(4, 9.5)], axis=1)
+    path = np.concatenate([right, down])[:, None, :]
+    m = evaluate.episode_metrics(OPEN, path, np.array([8]), np.array([True]), np.array([2]), np.array([4 * S2]))
+    assert m["smoothness"][0] == pytest.approx((math.pi / 2) / 7)
+    assert m["length_ratio"][0] == pytest.approx(8 / (4 * S2))
+    assert m["contact"][0] == pytest.approx(2 / 8)
+
+
+def test_metrics_failed_episode():
+    blocked = OPEN.copy()
+    blocked[5, 8] = True
+    path = np.tile(np.array([[5.5, 7.9]]), (6, 1))[:, None, :]  # stuck against the blocked cell's face
+    m = evaluate.episode_metrics(blocked, path, np.array([5]), np.array([False]), np.array([5]), np.array([3.0]))
+    assert m["timeout"][0] == 1 and m["success"][0] == 0
+    assert math.isnan(m["length_ratio"][0]) and math.isnan(m["steps"][0])
+    assert m["min_clearance"][0] == pytest.approx(0.1, abs=1e-9)
+    assert m["contact"][0] == 1.0
+    s = evaluate.summarise(m)
+    assert s["success"]["mean"] == 0.0 and s["length_ratio"]["n"] == 0
+
+
+def test_scen_and_csv(tmp_path):
+    blocked = np.zeros((12, 15), dtype=bool)
+    blocked[3, 4] = True
+    scen = tmp_path / "a.scen"
+    scen.write_text("version 1\n0\tm.map\t15\t12\t1\t2\t10\t11\t12.5\n1\tm.map\t15\t12\t0\t0\t14\t0\t14\n")
+    np.testing.assert_array_equal(scenarios.load(str(scen), blocked), [[2, 1, 11, 10], [0, 0, 0, 14]])
+    csvf = tmp_path / "a.csv"
+    csvf.write_text("start_row,start_col,goal_row,goal_col\n1,1,10,13\n")
+    np.testing.assert_array_equal(scenarios.load(str(csvf), blocked), [[1, 1, 10, 13]])
+    wrong = tmp_path / "w.scen"
+    wrong.write_text("version 1\n0\tm.map\t16\t12\t1\t2\t10\t11\t12.5\n")
+    with pytest.raises(scenarios.ScenarioError, match="16x12"):
+        scenarios.load(str(wrong), blocked)
+    on_wall = tmp_path / "b.csv"
+    on_wall.write_text("3,4,1,1\n")
+    with pytest.raises(scenarios.ScenarioError, match="blocked"):
+        scenarios.load(str(on_wall), blocked)
+    outside = tmp_path / "c.csv"
+    outside.write_text("3,40,1,1\n")
+    with pytest.raises(scenarios.ScenarioError, match="outside"):
+        scenarios.load(str(outside), blocked)

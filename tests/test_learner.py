@@ -1,0 +1,83 @@
+"""Losses (one hand-computed case each), the replay buffer, Polyak averaging."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav import buffer, ddpg, losses
+
+
+def test_td_target_bootstraps_only_without_termination():
+    # y = s r + gamma (1 - term) min_i Q_i: [0.1*10 + 0.5*3, 0.1*20 + 0] = [2.5, 2.0]
+    y = losses.td_target(jnp.array([10.0, 20.0]), jnp.array([0.0, 1.0]), jnp.array([[3.0, 4.0]]), 0.5, 0.1)
+    np.testing.assert_allclose(y, [2.5, 2.0], rtol=1e-6)
+    # twin critics: min([3, 1]) = 1, min([4, 6]) = 4 -> [1 + 0.5, 2]
+    y = losses.td_target(jnp.array([10.0, 20.0]), jnp.array([0.0, 1.0]), jnp.array([[3.0, 4.0], [1.0, 6.0]]), 0.5, 0.1)
+    np.testing.assert_allclose(y, [1.5, 2.0], rtol=1e-6)
+
+
+def test_critic_loss_hand_computed():
+    # Q = w * (a0 + a1) with w = 1.5: actions sum to [2, 2] -> Q = [3, 3]; y = [2.5, 2]
+    # L = ((3 - 2.5)^2 + (3 - 2)^2) / 2 = (0.25 + 1) / 2 = 0.625; mean Q = 3
+    fn = lambda w, patch, goal, a: (w * a.sum(-1))[None]
+    loss, q = losses.critic_loss(1.5, fn, None, None, jnp.array([[1.0, 1.0], [2.0, 0.0]]), jnp.array([2.5, 2.0]))
+    assert float(loss) == pytest.approx(0.625)
+    assert float(q) == pytest.approx(3.0)
+    # the gradient does not flow into the target: dL/dw = mean(2 (Q - y) * sum a) = (2*0.5*2 + 2*1*2) / 2 = 3
+    g = jax.grad(lambda w: losses.critic_loss(w, fn, None, None, jnp.array([[1.0, 1.0], [2.0, 0.0]]),
+                                              w * jnp.array([2.5, 2.0]) / 1.5)[0])(1.5)
+    assert float(g) == pytest.approx(3.0)
+
+
+def test_actor_loss_hand_computed():
+    # pi(s) = theta * goal; Q(s, a) = c * (a0 + a1). goals [1, 2], [3, -1], theta = 0.5, c = 2:
+    # actions [0.5, 1], [1.5, -0.5]; Q = [3, 2]; L = -(3 + 2) / 2 = -2.5
+    actor = lambda th, patch, goal: (th * goal, th * goal)  # (action, pre-tanh)
+    critic = lambda c, patch, goal, a: (c * a.sum(-1))[None]
+    goal = jnp.array([[1.0, 2.0], [3.0, -1.0]])
+    assert float(losses.actor_loss(0.5, actor, 2.0, critic, None, goal)) == pytest.approx(-2.5)
+    # dL/dtheta = -c * mean(sum goal) = -2 * (3 + 2) / 2 = -5
+    g = jax.grad(losses.actor_loss)(0.5, actor, 2.0, critic, None, goal)
+    assert float(g) == pytest.approx(-5.0)
+    # with the pre-tanh penalty, lambda = 0.1: + 0.1 * mean(|u|^2) = 0.1 * (1.25 + 2.5) / 2 = 0.1875
+    assert float(losses.actor_loss(0.5, actor, 2.0, critic, None, goal, 0.1)) == pytest.approx(-2.5 + 0.1875)
+
+
+def test_target_smoothing_noise_is_clipped():
+    a = jnp.zeros((1000, 2))
+    out = losses.smoothed_target_action(a, jax.random.PRNGKey(0), 10.0, 0.5)
+    assert float(jnp.max(jnp.abs(out))) == pytest.approx(0.5)
+    out = losses.smoothed_target_action(jnp.full((10, 2), 0.9), jax.random.PRNGKey(0), 10.0, 0.5)
+    assert float(jnp.max(out)) <= 1.0  # and clipped to the action bounds
+    np.testing.assert_array_equal(losses.smoothed_target_action(a + 0.3, jax.random.PRNGKey(0), 0.0, 0.5), a + 0.3)
+
+
+def test_polyak_hand_computed():
+    # tau 0.1: 0.1 * 10 + 0.9 * 0 = 1
+    out = ddpg.polyak({"w": jnp.zeros(3)}, {"w": jnp.full(3, 10.0)}, 0.1)
+    np.testing.assert_allclose(out["w"], 1.0)
+
+
+def items(n, start=0):
+    v = jnp.arange(start, start + n, dtype=jnp.float32)
+    two = jnp.stack([v, -v], axis=1)
+    return buffer.Transition(pos=two, goal=two, action=two, reward=v, terminated=jnp.zeros(n),
+                             next_pos=two, next_goal=two)
+
+
+def test_buffer_wraps_around():
+    buf = buffer.init(5)
+    buf = buffer.add(buf, items(3))
+    assert int(buf.size) == 3 and int(buf.insert) == 3
+    buf = buffer.add(buf, items(3, start=3))  # 3, 4 fill slots 3, 4; 5 overwrites slot 0
+    assert int(buf.size) == 5 and int(buf.insert) == 1
+    np.testing.assert_array_equal(buf.data.reward, [5, 1, 2, 3, 4])
+    np.testing.assert_array_equal(buf.data.pos[0], [5, -5])
+
+
+def test_buffer_samples_only_filled_slots():
+    buf = buffer.add(buffer.init(100), items(7, start=1))
+    s = buffer.sample(buf, jax.random.PRNGKey(0), 5000)
+    r = np.asarray(s.reward)
+    assert set(np.unique(r)) == set(range(1, 8))  # every filled slot, nothing from the empty ones
+    assert buffer.nbytes(buf) == 100 * (2 + 2 + 2 + 1 + 1 + 2 + 2) * 4

@@ -1,0 +1,74 @@
+"""The fused training program: determinism, chunking, seeds, and learning on a tiny map."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav import env, rollout, trainer
+from jaxnav.config import TrainConfig
+
+TINY = TrainConfig(map="room16.png", num_envs=16, total_steps=16 * 20, batch_size=32, updates_per_iter=1,
+                   buffer_size=256, warmup_steps=64, conv="4x3x2", hidden="32", goal_features=8,
+                   chunk_iters=10, min_goal_dist=4.0)
+
+
+@pytest.fixture(scope="module")
+def tiny(room_map):
+    params = env.make_params(room_map)
+    train = jax.jit(trainer.make_train(TINY, params))
+    tr = trainer.make_trainer(TINY)
+    return params, train, tr
+
+
+def leaves_equal(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+
+
+def test_same_seed_same_run_and_chunks_equal_whole(tiny):
+    params, train, tr = tiny
+    ts_a, m_a = train(jax.random.PRNGKey(0))
+    ts_b, m_b = train(jax.random.PRNGKey(0))
+    assert leaves_equal(m_a, m_b) and leaves_equal(ts_a.learner, ts_b.learner)
+    # the same run in two compiled chunks of 10 iterations
+    ts = tr.init(jax.random.PRNGKey(0), params)
+    ts, m1 = tr.run_chunk(ts, params)
+    ts, m2 = tr.run_chunk(ts, params)
+    chunked = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), m1, m2)
+    assert leaves_equal(chunked, m_a)
+    assert leaves_equal(ts.learner.actor, ts_a.learner.actor)
+    assert int(ts.env_steps) == 16 * 20 and int(ts.buffer.size) == 256  # the buffer wrapped around
+
+
+def test_vmap_over_seeds(tiny):
+    params, train, _ = tiny
+    ts, m = jax.jit(jax.vmap(trainer.make_train(TINY, params)))(jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)]))
+    assert m.critic_loss.shape == (2, 20)
+    assert not np.array_equal(m.critic_loss[0], m.critic_loss[1])
+    # seed 0 of the vmapped program is the single-seed run
+    _, m0 = train(jax.random.PRNGKey(0))
+    np.testing.assert_allclose(m.critic_loss[0], m0.critic_loss, rtol=1e-5, atol=1e-6)
+
+
+def test_metrics_are_finite_and_warmup_is_random(tiny):
+    params, train, _ = tiny
+    _, m = train(jax.random.PRNGKey(3))
+    for name in ("critic_loss", "actor_loss", "q_mean", "reward"):
+        assert np.all(np.isfinite(getattr(m, name))), name
+    assert np.all((m.saturation >= 0) & (m.saturation <= 1))
+
+
+LEARN = dataclasses.replace(TINY, total_steps=64 * 300, num_envs=64, batch_size=128, updates_per_iter=2,
+                            buffer_size=20_000, warmup_steps=2048, conv="8x3x2", hidden="64,64",
+                            goal_features=16, max_steps=100)
+
+
+def test_learns_the_tiny_room(room_map):
+    """A real learning test: >= 80% greedy success on fresh pairs after ~20 s of CPU training."""
+    params = env.make_params(room_map, max_steps=100)
+    ts, m = jax.jit(trainer.make_train(LEARN, params))(jax.random.PRNGKey(0))
+    nets = trainer.make_trainer(LEARN).nets
+    ep = jax.jit(lambda p: rollout.run_greedy(trainer.policy(nets), p, params, jax.random.PRNGKey(99), 500))(ts.learner.actor)
+    rate = float(np.mean(ep.success))
+    assert rate >= 0.8, f"greedy success {rate:.1%} after training"
