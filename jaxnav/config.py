@@ -17,7 +17,7 @@ class TrainConfig:
 
     map: str = _f("train.png", "training map: a name in maps/ or a path (image or Moving AI .map)")
     num_envs: int = _f(512, "environments stepped in parallel")
-    total_steps: int = _f(1_536_000, "environment steps in total (all envs together, per seed)")
+    total_steps: int = _f(2_048_000, "environment steps in total (all envs together, per seed)")
     seed: int = _f(0, "random seed (seed i of --num-seeds uses seed + i)")
     num_seeds: int = _f(1, "independent agents trained at once, vmapped in one program")
     no_margin: bool = _f(False, "drop the wall-margin reward r_margin (the paper's ablation)")
@@ -35,7 +35,7 @@ class TrainConfig:
     tau: float = _f(0.005, "Polyak rate of the target networks")
     expl_noise: float = _f(0.2, "std of the Gaussian exploration noise (actions clipped to [-1, 1])")
     reward_scale: float = _f(0.1, "rewards are multiplied by this before the TD target")
-    lr_decay: float = _f(1.0, "learning rates decay linearly to this fraction of their start by the last update")
+    lr_decay: float = _f(0.1, "learning rates decay linearly to this fraction of their start by the last update")
     action_reg: float = _f(0.0, "weight of the actor's pre-tanh penalty (keeps the tanh out of saturation)")
     max_grad_norm: float = _f(10.0, "global gradient-norm clip for both networks")
     conv: str = _f("8x3x1,16x3x2", "convolutions as features x kernel x stride, comma-separated")

@@ -110,7 +110,7 @@ def evaluate(loaded: checkpoint.Loaded, map_path: str, episodes: int, max_steps:
                                                                       min_goal_dist=0.0, max_pairs=1)
     params = env.make_params(m, use_margin=0.0 if cfg.no_margin else 1.0, max_steps=max_steps)
     nets = ddpg.make_networks(cfg)
-    actor = loaded.state["learner"]["actor"]
+    actor = checked_actor(loaded, nets, params.patch_size)
     starts = episode_starts(m, pairs, episodes, jax.random.PRNGKey(seed), params)
     act = lambda p, obs: nets.actor_fn(p, obs.patch, obs.goal)
     run = jax.jit(lambda p, s: rollout.record_paths(act, p, params, jax.random.PRNGKey(0), 0, max_steps, starts=s))
@@ -126,6 +126,23 @@ def evaluate(loaded: checkpoint.Loaded, map_path: str, episodes: int, max_steps:
         per_seed.append(summarise(met))
         pictures.append(path_picture(blocked, paths, ep, starts, n_pictures, f"{map_path} - seed {s}"))
     return Evaluation(map_name=map_path, per_seed=per_seed, pictures=pictures)
+
+
+def checked_actor(loaded: checkpoint.Loaded, nets: ddpg.Networks, patch_size: int):
+    """The checkpoint's actor parameters [seeds, ...], checked against the network its config describes."""
+    try:
+        actor = loaded.state["learner"]["actor"]
+    except (KeyError, TypeError):
+        raise checkpoint.CheckpointError("checkpoint: no actor parameters inside") from None
+    z = jnp.zeros((1, patch_size, patch_size))
+    template = jax.eval_shape(lambda: nets.actor.init(jax.random.PRNGKey(0), z, jnp.zeros((1, 2))))
+    ok = jax.tree_util.tree_structure(template) == jax.tree_util.tree_structure(actor) and all(
+        np.shape(a)[1:] == b.shape for a, b in zip(jax.tree_util.tree_leaves(actor), jax.tree_util.tree_leaves(template)))
+    if not ok:
+        raise checkpoint.CheckpointError(
+            f"checkpoint: its actor parameters do not fit the network of its config "
+            f"(conv {loaded.config.conv}, hidden {loaded.config.hidden}, patch {patch_size}x{patch_size})")
+    return actor
 
 
 def path_picture(blocked, paths, ep, starts, n: int, title: str):

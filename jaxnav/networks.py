@@ -39,6 +39,18 @@ class PatchConv(nn.Module):
         return nn.Dense(self.features)(extract_patches(x, self.kernel, self.stride))
 
 
+def expand_goal(goal: jax.Array) -> jax.Array:
+    """[B, 2] goal vector -> [B, 6]: itself, its unit direction, its length r and -log(1 - r).
+
+    The observation's length r = d / (d + scale) squeezes both ends of the distance range; the unit
+    direction keeps full angular precision next to the goal, and -log(1 - r) (about log d far away)
+    keeps distances apart far from it. Fixed features, no parameters.
+    """
+    r = jnp.linalg.norm(goal, axis=-1, keepdims=True)
+    unit = goal / jnp.maximum(r, 1e-6)
+    return jnp.concatenate([goal, unit, r, -jnp.log1p(-jnp.minimum(r, 0.999))], axis=-1)
+
+
 class Trunk(nn.Module):
     """Shared structure: convolutions over the patch, the goal (and action) joined in, dense layers."""
 
@@ -47,7 +59,8 @@ class Trunk(nn.Module):
     goal_features: int
 
     @nn.compact
-    def __call__(self, patch: jax.Array, extra: jax.Array) -> jax.Array:
+    def __call__(self, patch: jax.Array, goal: jax.Array, action: jax.Array | None = None) -> jax.Array:
+        extra = expand_goal(goal) if action is None else jnp.concatenate([expand_goal(goal), action], -1)
         x = patch[..., None]
         for features, kernel, stride in self.conv:
             x = nn.relu(PatchConv(features, kernel, stride)(x))
@@ -83,5 +96,5 @@ class Critic(nn.Module):
 
     @nn.compact
     def __call__(self, patch: jax.Array, goal: jax.Array, action: jax.Array) -> jax.Array:
-        x = Trunk(self.conv, self.hidden, self.goal_features)(patch, jnp.concatenate([goal, action], -1))
+        x = Trunk(self.conv, self.hidden, self.goal_features)(patch, goal, action)
         return nn.Dense(1)(x)[:, 0]

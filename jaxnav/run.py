@@ -177,10 +177,14 @@ def progress_line(steps: int, total: int, rate: float, row: dict, width: int = 2
             f"  train {row['success_rate']:6.1%}  return {row['ep_return']:8.2f}")
 
 
-def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = None, log=sys.stderr) -> dict:
-    """Run (or continue) training into `out_dir`; returns the summary. Raises RunError on a NaN stop."""
+def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = None, log=sys.stderr,
+          blocked: np.ndarray | None = None) -> dict:
+    """Run (or continue) training into `out_dir`; returns the summary. Raises RunError on a NaN stop.
+
+    The map is `blocked` when given, else the resumed checkpoint's, else read from `cfg.map`.
+    """
     t_start = time.time()
-    setup = make_setup(cfg, blocked=resumed.blocked if resumed is not None else None)
+    setup = make_setup(cfg, blocked=resumed.blocked if resumed is not None else blocked)
     ts = setup.init(seed_keys(cfg))
     ckpt_path = os.path.join(out_dir, checkpoint.FILENAME)
     rows, timing, first = [], [], 0

@@ -9,7 +9,7 @@ import time
 
 from jaxnav import checkpoint, config
 from jaxnav.config import ConfigError, TrainConfig
-from jaxnav.maps import MapError, resolve_map_path
+from jaxnav.maps import MapError, build_map, read_blocked, resolve_map_path
 
 
 def parser() -> argparse.ArgumentParser:
@@ -54,8 +54,6 @@ def resolve(ns: argparse.Namespace, argv: list[str]) -> tuple[TrainConfig, str, 
         cfg = dataclasses.replace(cfg, out=ns.resume)
         return config.validate(cfg), ns.resume, loaded
     cfg = config.validate(config.from_args(ns))
-    if not os.path.exists(resolve_map_path(cfg.map)):
-        raise MapError(f"map {resolve_map_path(cfg.map)}: file not found (--map {cfg.map})")
     out = cfg.out or default_out(cfg)
     return dataclasses.replace(cfg, out=out), out, None
 
@@ -75,10 +73,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg, out, loaded = resolve(ns, argv)
         check_memory(cfg)
+        blocked = loaded.blocked if loaded is not None else read_blocked(resolve_map_path(cfg.map))
+        build_map(blocked, name=resolve_map_path(cfg.map), min_clearance=cfg.min_clearance,
+                  min_goal_dist=cfg.min_goal_dist)  # every map error before anything is written
         if loaded is None:
             prepare_out(out, ns.overwrite)
         from jaxnav import run
-        summary = run.train(cfg, out, loaded)
+        summary = run.train(cfg, out, loaded, blocked=blocked)
     except (ConfigError, MapError, checkpoint.CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

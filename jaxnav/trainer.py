@@ -136,12 +136,19 @@ def make_trainer(cfg: TrainConfig) -> Trainer:
 
 
 def make_train(cfg: TrainConfig, env_params: env.EnvParams) -> Callable:
-    """`train(key) -> (TrainState, IterMetrics[iterations])`: the whole run as one jittable function."""
+    """`train(key) -> (TrainState, IterMetrics[iterations])`: the whole run as one jittable function.
+
+    It scans over chunks of `cfg.chunk_iters` iterations, the same inner program that `make_trainer`'s
+    `run_chunk` compiles, so a run cut into host-side chunks gives the same numbers.
+    """
     nets = ddpg.make_networks(cfg)
+    n_chunks = -(-cfg.iterations // cfg.chunk_iters)
 
     def train(key: jax.Array):
         ts = init_state(key, env_params, cfg)
-        return run_iterations(ts, env_params, nets, cfg, cfg.iterations)
+        chunk = lambda ts, _: run_iterations(ts, env_params, nets, cfg, cfg.chunk_iters)
+        ts, m = jax.lax.scan(chunk, ts, None, length=n_chunks)
+        return ts, jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), m)
 
     return train
 

@@ -81,3 +81,14 @@ def test_buffer_samples_only_filled_slots():
     r = np.asarray(s.reward)
     assert set(np.unique(r)) == set(range(1, 8))  # every filled slot, nothing from the empty ones
     assert buffer.nbytes(buf) == 100 * (2 + 2 + 2 + 1 + 1 + 2 + 2) * 4
+
+
+def test_patch_conv_equals_lax_conv():
+    from jaxnav.networks import PatchConv
+    x = jax.random.normal(jax.random.PRNGKey(0), (3, 11, 11, 2))
+    for k, s in ((3, 1), (3, 2), (4, 2)):
+        mod = PatchConv(5, k, s)
+        p = mod.init(jax.random.PRNGKey(1), x)
+        w = p["params"]["Dense_0"]["kernel"].reshape(k, k, 2, 5)  # (di, dj, channel) order of extract_patches
+        ref = jax.lax.conv_general_dilated(x, w, (s, s), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        np.testing.assert_allclose(mod.apply(p, x), ref + p["params"]["Dense_0"]["bias"], atol=1e-5)

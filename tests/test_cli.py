@@ -1,0 +1,239 @@
+"""train.py and eval.py as a user runs them: subprocesses, bad input, checkpoints, resume, determinism."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY = ["--map", "room16.png", "--num-envs", "16", "--total-steps", "4800", "--batch-size", "32",
+        "--updates-per-iter", "1", "--buffer-size", "512", "--warmup-steps", "64", "--conv", "4x3x2",
+        "--hidden", "32", "--goal-features", "8", "--chunk-iters", "10", "--eval-episodes", "20",
+        "--min-goal-dist", "4", "--max-steps", "50"]
+
+
+def cli(script, *args, timeout=240):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    return subprocess.run([sys.executable, os.path.join(ROOT, script), *args], capture_output=True, text=True,
+                          cwd=ROOT, timeout=timeout, env=env)
+
+
+def assert_clean_error(proc, *needles):
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:"), proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+def room(size=24) -> np.ndarray:
+    lum = np.full((size, size), 255, np.uint8)
+    lum[size // 2 - 1: size // 2 + 1, size // 2 - 1: size // 2 + 1] = 0
+    return lum
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("runs") / "a")
+    proc = cli("train.py", *TINY, "--out", out)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, proc
+
+
+def test_train_writes_a_complete_run(tiny_run):
+    out, proc = tiny_run
+    for name in ("checkpoint.ckpt", "metrics.csv", "timing.csv", "curves.png"):
+        assert os.path.getsize(os.path.join(out, name)) > 0
+    rows = open(os.path.join(out, "metrics.csv")).read().splitlines()
+    assert rows[0].startswith("seed,chunk,env_steps,greedy_success") and len(rows) == 1 + 30
+    assert proc.stdout.startswith("done: 4,800 env steps")
+    assert "replay buffer: 512 transitions" in proc.stderr and "steps/s" in proc.stderr
+    assert Image.open(os.path.join(out, "curves.png")).size[0] > 100
+
+
+def test_same_seed_gives_identical_metrics(tiny_run, tmp_path):
+    out, _ = tiny_run
+    proc = cli("train.py", *TINY, "--out", str(tmp_path / "b"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert open(os.path.join(out, "metrics.csv"), "rb").read() == open(tmp_path / "b" / "metrics.csv", "rb").read()
+
+
+def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
+    out, _ = tiny_run
+    run = str(tmp_path / "killed")
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    p = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *TINY, "--out", run],
+                         cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    metrics = os.path.join(run, "metrics.csv")
+    deadline = time.time() + 180
+    while time.time() < deadline and p.poll() is None:
+        if os.path.exists(metrics) and len(open(metrics).read().splitlines()) >= 3:  # two chunks saved
+            break
+        time.sleep(0.005)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert p.returncode == -signal.SIGKILL, "the run ended before it could be killed"
+    done = len(open(metrics).read().splitlines()) - 1
+    assert 2 <= done < 30
+    proc = cli("train.py", "--resume", run)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert open(os.path.join(out, "metrics.csv"), "rb").read() == open(metrics, "rb").read()
+
+
+def test_refuses_existing_run_folder(tiny_run):
+    out, _ = tiny_run
+    assert_clean_error(cli("train.py", *TINY, "--out", out), "--resume", "--overwrite")
+
+
+def test_eval_end_to_end(tiny_run, tmp_path):
+    out, _ = tiny_run
+    proc = cli("eval.py", "--checkpoint", out, "--episodes", "30", "--max-steps", "40", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.load(open(tmp_path / "room16.json"))
+    assert res["episodes"] == 30 and len(res["per_seed"]) == 1
+    s = res["per_seed"][0]
+    assert s["success"]["mean"] + s["timeout"]["mean"] == pytest.approx(1.0)
+    assert Image.open(tmp_path / "room16.png").size[0] > 50
+    assert "success" in proc.stdout and "length_ratio" in proc.stdout
+
+
+def test_eval_scenario_files(tiny_run, tmp_path):
+    out, _ = tiny_run
+    scen = tmp_path / "r.scen"
+    scen.write_text("version 1\n0\troom16.map\t16\t16\t3\t3\t12\t12\t12.7\n0\troom16.map\t16\t16\t12\t3\t3\t12\t12.7\n")
+    proc = cli("eval.py", "--checkpoint", out, "--scenarios", str(scen), "--max-steps", "40", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.load(open(tmp_path / "room16.json"))["episodes"] == 2
+    bad = tmp_path / "bad.scen"
+    bad.write_text("version 1\n0\tx.map\t20\t20\t3\t3\t12\t12\t12.7\n")
+    assert_clean_error(cli("eval.py", "--checkpoint", out, "--scenarios", str(bad)), "20x20", "16x16")
+
+
+@pytest.mark.parametrize("kind", ["L16", "P", "RGBA", "1", "BMP", "MAP"])
+def test_unusual_but_valid_maps_work(tiny_run, tmp_path, kind):
+    out, _ = tiny_run
+    lum = room()
+    path = str(tmp_path / ("m.bmp" if kind == "BMP" else "m.map" if kind == "MAP" else "m.png"))
+    if kind == "L16":
+        Image.fromarray(lum.astype(np.uint16) * 257).save(path)
+    elif kind == "RGBA":
+        rgba = np.zeros(lum.shape + (4,), np.uint8)
+        rgba[..., 3] = 255 - lum  # transparent = free
+        Image.fromarray(rgba).save(path)
+    elif kind == "MAP":
+        rows = ["".join("@" if v == 0 else "." for v in r) for r in lum]
+        open(path, "w").write(f"type octile\nheight {lum.shape[0]}\nwidth {lum.shape[1]}\nmap\n" + "\n".join(rows) + "\n")
+    else:
+        Image.fromarray(lum).convert(kind if kind != "BMP" else "RGB").save(path)
+    proc = cli("eval.py", "--checkpoint", out, "--map", path, "--episodes", "8", "--max-steps", "10",
+               "--paths", "2", "--out", str(tmp_path / "ev"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+
+def write_bad_map(tmp_path, case):
+    p = tmp_path / f"{case}.png"
+    if case == "missing":
+        return str(p)
+    if case == "directory":
+        os.mkdir(p)
+    elif case == "empty":
+        p.write_bytes(b"")
+    elif case == "text":
+        p.write_text("not an image\n" * 20)
+    elif case == "truncated":
+        Image.fromarray(np.random.default_rng(0).integers(0, 255, (64, 64), dtype=np.uint8)).save(p)
+        data = p.read_bytes()
+        p.write_bytes(data[: len(data) // 2])
+    elif case == "1x1":
+        Image.new("L", (1, 1), 255).save(p)
+    elif case == "small":
+        Image.new("L", (10, 30), 255).save(p)
+    elif case == "black":
+        Image.new("L", (20, 20), 0).save(p)
+    elif case == "narrow":
+        a = np.zeros((20, 20), np.uint8)
+        a[8:12] = 255
+        Image.fromarray(a).save(p)
+    elif case == "fragmented":
+        a = np.zeros((30, 30), np.uint8)
+        for i in range(3):
+            for j in range(3):
+                a[1 + 10 * i: 8 + 10 * i, 1 + 10 * j: 8 + 10 * j] = 255
+        Image.fromarray(a).save(p)
+    return str(p)
+
+
+BAD_MAPS = {"missing": "not found", "directory": "directory", "empty": "empty", "text": "not an image",
+            "truncated": "truncated", "1x1": "smaller than", "small": "smaller than", "black": "no free cell",
+            "narrow": "clearance", "fragmented": "no valid start/goal pair"}
+
+
+@pytest.mark.parametrize("case", list(BAD_MAPS))
+def test_bad_maps(tmp_path, case):
+    path = write_bad_map(tmp_path, case)
+    out = tmp_path / "out"
+    proc = cli("train.py", "--map", path, "--out", str(out))
+    assert_clean_error(proc, path, BAD_MAPS[case])
+    assert not out.exists(), "a bad map must not leave an output folder behind"
+
+
+@pytest.mark.parametrize("flags,needle", [
+    (["--num-envs", "0"], "--num-envs"), (["--num-envs", "-4"], "--num-envs"), (["--total-steps", "0"], "--total-steps"),
+    (["--batch-size", "2.5"], "--batch-size"), (["--gamma", "1.5"], "--gamma"), (["--conv", "3x3"], "--conv"),
+])
+def test_bad_flags(tmp_path, flags, needle):
+    proc = cli("train.py", *flags, "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert needle in proc.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "o").exists()
+
+
+def test_unknown_flag_and_unwritable_out(tmp_path):
+    proc = cli("train.py", "--num-envz", "4")
+    assert proc.returncode == 2 and "unrecognized arguments" in proc.stderr
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert_clean_error(cli("train.py", *TINY, "--out", str(blocker / "sub")), "--out", "cannot write")
+
+
+def test_memory_estimate_refuses_huge_buffer(tmp_path):
+    proc = cli("train.py", "--buffer-size", str(10**12), "--out", str(tmp_path / "o"))
+    assert_clean_error(proc, "GiB", "--buffer-size")
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_checkpoints(tiny_run, tmp_path):
+    out, _ = tiny_run
+    good = open(os.path.join(out, "checkpoint.ckpt"), "rb").read()
+    assert_clean_error(cli("eval.py", "--checkpoint", str(tmp_path / "none.ckpt")), "not found")
+    (tmp_path / "trunc.ckpt").write_bytes(good[: len(good) // 2])
+    assert_clean_error(cli("eval.py", "--checkpoint", str(tmp_path / "trunc.ckpt")), "truncated")
+    flipped = bytearray(good)
+    flipped[len(good) // 2] ^= 0xFF
+    (tmp_path / "flip.ckpt").write_bytes(bytes(flipped))
+    assert_clean_error(cli("eval.py", "--checkpoint", str(tmp_path / "flip.ckpt")), "corrupted")
+    (tmp_path / "junk.ckpt").write_bytes(b"hello")
+    assert_clean_error(cli("eval.py", "--checkpoint", str(tmp_path / "junk.ckpt")), "not a jaxnav checkpoint")
+    assert_clean_error(cli("train.py", "--resume", str(tmp_path / "trunc.ckpt")), "truncated")
+
+
+def test_incompatible_checkpoint(tiny_run, tmp_path):
+    """A checkpoint whose parameters do not fit its network (edited config) is refused, not crashed on."""
+    import dataclasses
+    from jaxnav import checkpoint
+    out, _ = tiny_run
+    ld = checkpoint.load(out)
+    other = dataclasses.replace(ld.config, hidden="48")
+    path = str(tmp_path / "other.ckpt")
+    tree_state = ld.state
+    checkpoint.save(path, other, ld.blocked, ld.map_name, tree_state, ld.extra)
+    assert_clean_error(cli("eval.py", "--checkpoint", path), "do not fit")
+    os.makedirs(tmp_path / "run")
+    os.replace(path, tmp_path / "run" / "checkpoint.ckpt")
+    assert_clean_error(cli("train.py", "--resume", str(tmp_path / "run")), "this configuration")
