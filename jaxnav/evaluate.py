@@ -3,7 +3,9 @@
 Metrics (per episode, then mean and standard deviation over episodes):
 - success: the goal was reached within max_steps; timeout: it was not (episodes end no other way);
 - contact: fraction of steps that ended in wall contact;
-- length_ratio (successes): path length / shortest 8-connected path between the start and goal cells;
+- length_ratio (successes): (path length + the last gap to the goal, at most the goal radius) / the
+  shortest 8-connected path between the start and goal cells' centres (an any-angle path can beat it
+  by up to 8%, so values a little under 1 occur);
 - min_clearance: smallest exact distance from a visited position to a blocked square (capped at 8);
 - smoothness: mean absolute heading change per step, in radians (0 = straight line);
 - steps (successes): steps to reach the goal.
@@ -54,13 +56,15 @@ def heading_change(path: np.ndarray) -> float:
 
 
 def episode_metrics(blocked: np.ndarray, paths: np.ndarray, length: np.ndarray, success: np.ndarray,
-                    contacts: np.ndarray, shortest_len: np.ndarray) -> dict[str, np.ndarray]:
+                    contacts: np.ndarray, shortest_len: np.ndarray, goals: np.ndarray | None = None
+                    ) -> dict[str, np.ndarray]:
     """Per-episode metrics from recorded paths [T+1, n, 2] (NaN where a metric does not apply)."""
     n = paths.shape[1]
     plen, clear, turn = np.empty(n), np.empty(n), np.empty(n)
     for k in range(n):
         p = paths[: int(length[k]) + 1, k].astype(np.float64)
-        plen[k] = np.linalg.norm(np.diff(p, axis=0), axis=1).sum()
+        gap = 0.0 if goals is None else float(np.linalg.norm(p[-1] - goals[k]))
+        plen[k] = np.linalg.norm(np.diff(p, axis=0), axis=1).sum() + gap
         clear[k] = clearance(blocked, p).min()
         turn[k] = heading_change(p)
     ok = success.astype(bool)
@@ -122,7 +126,7 @@ def evaluate(loaded: checkpoint.Loaded, map_path: str, episodes: int, max_steps:
     for s in range(n_seeds):
         p = jax.tree_util.tree_map(lambda x: jnp.asarray(x[s]), actor)
         ep, paths, _ = jax.device_get(run(p, starts))
-        met = episode_metrics(blocked, paths, ep.length, ep.success, ep.contacts, ref)
+        met = episode_metrics(blocked, paths, ep.length, ep.success, ep.contacts, ref, np.asarray(starts.goal))
         per_seed.append(summarise(met))
         pictures.append(path_picture(blocked, paths, ep, starts, n_pictures, f"{map_path} - seed {s}"))
     return Evaluation(map_name=map_path, per_seed=per_seed, pictures=pictures)

@@ -52,6 +52,14 @@ def draw_goals(img: Image.Image, goals: Sequence[np.ndarray], scale: int = 8, to
     return img
 
 
+def _label(v: float) -> str:
+    """Short tick label: 1500000 -> 1.5M, 2000 -> 2k."""
+    for div, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(v) >= div:
+            return f"{v / div:g}{suffix}"
+    return f"{v:g}"
+
+
 def _nice_ticks(lo: float, hi: float, n: int = 5) -> list[float]:
     span = hi - lo if hi > lo else 1.0
     step = 10 ** math.floor(math.log10(span / n))
@@ -85,10 +93,10 @@ def line_plot(x: np.ndarray, series: dict[str, np.ndarray], title: str, size=(56
     for v in _nice_ticks(y0, y1):
         d.line([(l - 4, py(v)), (l, py(v))], fill=(0, 0, 0))
         d.line([(l, py(v)), (w - r, py(v))], fill=(230, 230, 230))
-        d.text((4, py(v) - 6), f"{v:g}", fill=(0, 0, 0))
+        d.text((4, py(v) - 6), _label(v), fill=(0, 0, 0))
     for v in _nice_ticks(x0, x1):
         d.line([(px(v), h - b), (px(v), h - b + 4)], fill=(0, 0, 0))
-        d.text((px(v) - 12, h - b + 6), f"{v:g}", fill=(0, 0, 0))
+        d.text((px(v) - 12, h - b + 6), _label(v), fill=(0, 0, 0))
     d.text((l, 4), title, fill=(0, 0, 0))
     for k, (label, yv) in enumerate(series.items()):
         c = colors[k % len(colors)]
@@ -102,7 +110,8 @@ def line_plot(x: np.ndarray, series: dict[str, np.ndarray], title: str, size=(56
                 seg = []
         if len(seg) > 1:
             d.line(seg, fill=c, width=2)
-        d.text((w - r - 150, t + 4 + 12 * k), "— " + label, fill=c)
+        d.line([(w - r - 170, t + 10 + 12 * k), (w - r - 156, t + 10 + 12 * k)], fill=c, width=2)
+        d.text((w - r - 152, t + 4 + 12 * k), label, fill=c)
     return img
 
 

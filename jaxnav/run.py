@@ -2,7 +2,8 @@
 
 The output folder holds `checkpoint.ckpt` (config, map, full state: loadable by eval.py and --resume),
 `metrics.csv` (one row per chunk and seed; byte-identical for the same seed and config on CPU),
-`timing.csv` (wall-clock per chunk) and `curves.png`.
+`timing.csv` (wall-clock per chunk, and elapsed since the start including set-up and compilation) and
+`curves.png`.
 """
 from __future__ import annotations
 
@@ -191,6 +192,7 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
     if resumed is not None:
         ts = jax.device_put(checkpoint.restore_into(jax.device_get(ts), resumed.state, ckpt_path))
         rows, timing, first = resumed.extra["rows"], resumed.extra["timing"], resumed.extra["chunks"]
+    offset = timing[-1]["elapsed_s"] if timing else 0.0  # wall time of the earlier processes of this run
     mb = buffer.nbytes(jax.tree_util.tree_map(lambda x: x[0], ts.buffer)) / 2**20
     print(f"replay buffer: {cfg.buffer_size:,} transitions, {mb:.1f} MiB per seed x {cfg.num_seeds} seed(s)",
           file=log, flush=True)
@@ -215,7 +217,8 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
             new = summarise(m, greedy, c, np.asarray(ts.env_steps))
             rows += new
             dt = time.time() - tc
-            timing.append({"chunk": c, "wall_s": dt, "env_steps_per_s": cfg.chunk_iters * cfg.num_envs * cfg.num_seeds / dt})
+            timing.append({"chunk": c, "wall_s": dt, "elapsed_s": offset + time.time() - t_start,
+                           "env_steps_per_s": cfg.chunk_iters * cfg.num_envs * cfg.num_seeds / dt})
             save_outputs(out_dir, cfg, setup.map, ts, rows, timing, c + 1)
             steps = int(np.asarray(ts.env_steps).max())
             mean_row = {k: float(np.nanmean([r[k] for r in new])) for k in ("greedy_success", "success_rate", "ep_return")}
@@ -238,5 +241,5 @@ def save_outputs(out_dir: str, cfg: TrainConfig, m: MapData, ts: trainer.TrainSt
     checkpoint.save(os.path.join(out_dir, checkpoint.FILENAME), cfg, m.blocked, m.name, jax.device_get(ts), extra)
     checkpoint.atomic_write(os.path.join(out_dir, "metrics.csv"), csv_text(rows, COLUMNS).encode())
     checkpoint.atomic_write(os.path.join(out_dir, "timing.csv"),
-                            csv_text(timing, ["chunk", "wall_s", "env_steps_per_s"]).encode())
+                            csv_text(timing, ["chunk", "wall_s", "elapsed_s", "env_steps_per_s"]).encode())
     draw_curves(rows, os.path.join(out_dir, "curves.png"))

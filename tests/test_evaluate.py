@@ -51,6 +51,10 @@ def test_metrics_straight_path():
     path = np.stack([np.full(11, 10.5), 2.5 + np.arange(11)], axis=1)[:, None, :]
     m = evaluate.episode_metrics(OPEN, path, np.array([10]), np.array([True]), np.array([0]), np.array([10.0]))
     assert m["length_ratio"][0] == pytest.approx(1.0)
+    # stopped 0.8 short of the goal (inside the goal radius): the gap counts, (10 + 0.8) / 10
+    m = evaluate.episode_metrics(OPEN, path, np.array([10]), np.array([True]), np.array([0]), np.array([10.0]),
+                                 goals=np.array([[10.5, 13.3]]))
+    assert m["length_ratio"][0] == pytest.approx(1.08)
     assert m["smoothness"][0] == pytest.approx(0.0)
     assert m["min_clearance"][0] == pytest.approx(2.5)
     assert m["steps"][0] == 10 and m["success"][0] == 1 and m["contact"][0] == 0
