@@ -169,6 +169,11 @@ def run(quick: bool) -> dict:
     cfg = TrainConfig()
     flops, gflops = update_flops(dataclasses.replace(cfg, batch_size=64) if quick else cfg, params)
     res["update"] = {"flops": flops, "gflops": gflops, "fraction_of_peak": gflops / res["matmul_peak_gflops"]}
+    res["update_by_batch"] = []
+    for b in ([] if quick else [1024, 4096]):  # how the efficiency grows with the matmul sizes
+        f, g = update_flops(dataclasses.replace(cfg, batch_size=b), params)
+        res["update_by_batch"].append({"batch_size": b, "flops": f, "gflops": g,
+                                       "fraction_of_peak": g / res["matmul_peak_gflops"]})
     res["trainer"] = [trainer_throughput(dataclasses.replace(cfg, num_envs=n, buffer_size=50_000), params,
                                          5 if quick else 50) for n in ([64] if quick else [64, 512, 4096])]
     res["memory"] = training_memory(5120 if quick else 256_000)
@@ -186,6 +191,8 @@ def table(res: dict) -> str:
               f"(max |difference| {res['patch']['max_abs_difference']:.1e})",
               f"fp32 matmul peak {res['matmul_peak_gflops']:.0f} GFLOP/s; one update {res['update']['flops'] / 1e6:.1f} MFLOP "
               f"at {res['update']['gflops']:.1f} GFLOP/s = {res['update']['fraction_of_peak']:.1%} of peak",
+              *[f"  at batch {u['batch_size']}: {u['flops'] / 1e6:.0f} MFLOP at {u['gflops']:.1f} GFLOP/s = "
+                f"{u['fraction_of_peak']:.1%} of peak" for u in res.get("update_by_batch", [])],
               "", "trainer (fused loop)", f"{'num_envs':>10} {'env steps/s':>14} {'updates/s':>10} {'compile s':>10}"]
     lines += [f"{r['num_envs']:>10} {r['env_steps_per_s']:>14,.0f} {r['updates_per_s']:>10,.0f} {r['compile_s']:>10.1f}"
               for r in res["trainer"]]

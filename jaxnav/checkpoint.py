@@ -13,6 +13,7 @@ import os
 import tempfile
 from typing import Any
 
+import jax
 import numpy as np
 from flax import serialization
 
@@ -30,7 +31,10 @@ def atomic_write(path: str, data: bytes) -> None:
     """Write `data` to `path` so that readers see either the old file or the new one, never a part."""
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    umask = os.umask(0)
+    os.umask(umask)
     try:
+        os.chmod(tmp, 0o666 & ~umask)  # what a plain open() would have given, not mkstemp's 0600
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -95,7 +99,6 @@ def restore_into(template: Any, state: dict, path: str) -> Any:
         restored = serialization.from_state_dict(template, state)
     except (KeyError, ValueError, TypeError) as e:
         raise CheckpointError(f"checkpoint {path}: does not match this configuration ({e})") from None
-    import jax
     bad = [(a.shape, b.shape) for a, b in zip(jax.tree_util.tree_leaves(template), jax.tree_util.tree_leaves(restored))
            if np.shape(a) != np.shape(b)]
     if bad:

@@ -97,7 +97,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     return cfg
 
 
-def _positive_int(text: str) -> int:
+def _int(text: str) -> int:
     try:
         return int(text)
     except ValueError:
@@ -111,7 +111,7 @@ def add_arguments(parser: argparse.ArgumentParser, cls=TrainConfig) -> None:
         if f.type in (bool, "bool"):
             parser.add_argument(flag, action="store_true", help=f.metadata["help"])
         else:
-            typ = {"int": _positive_int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
+            typ = {"int": _int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
             parser.add_argument(flag, type=typ, default=f.default, metavar=f.name.upper(),
                                 help=f.metadata["help"] + " (default: %(default)s)")
 

@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         os.makedirs(out, exist_ok=True)
         result = {"map": map_name, "checkpoint": path, "episodes": n, "max_steps": ns.max_steps, "seed": ns.seed,
                   "scenarios": ns.scenarios, "per_seed": ev.per_seed}
-        checkpoint.atomic_write(os.path.join(out, f"{stem}.json"), json.dumps(result, indent=1).encode())
+        checkpoint.atomic_write(os.path.join(out, f"{stem}.json"), json.dumps(evaluate.jsonable(result), indent=1).encode())
         buf = io.BytesIO()
         plot.side_by_side(ev.pictures).save(buf, format="PNG")
         checkpoint.atomic_write(os.path.join(out, f"{stem}.png"), buf.getvalue())

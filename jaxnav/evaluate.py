@@ -87,6 +87,17 @@ def summarise(metrics: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
     return out
 
 
+def jsonable(x):
+    """A copy of nested results with NaN replaced by None, so the JSON written is strict."""
+    if isinstance(x, dict):
+        return {k: jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
 @dataclasses.dataclass
 class Evaluation:
     """Results for one map and every seed of a checkpoint."""

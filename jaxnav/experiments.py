@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
     table = results_table(results)
     with open(os.path.join(ns.docs, "results.json"), "w") as f:
-        json.dump({"results": results, "timing": timing, "args": vars(ns)}, f, indent=1)
+        json.dump(evaluate.jsonable({"results": results, "timing": timing, "args": vars(ns)}), f, indent=1)
     with open(os.path.join(ns.docs, "results.md"), "w") as f:
         f.write(table + "\n")
     strip = [plot.side_by_side([Image.open(os.path.join(ns.docs, f"paths-{t}-{os.path.splitext(n)[0]}.png"))

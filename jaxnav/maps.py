@@ -16,6 +16,7 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 PATCH_SIZE = 11
+MAX_PAIRS = 1 << 17  # size of the start/goal table
 
 
 class MapError(ValueError):
@@ -206,7 +207,7 @@ def start_goal_pairs(
 
 def build_map(
     blocked: np.ndarray, name: str = "map", min_clearance: float = 3.0, min_goal_dist: float = 10.0,
-    max_pairs: int = 1 << 17, seed: int = 0, patch_size: int = PATCH_SIZE,
+    max_pairs: int = MAX_PAIRS, seed: int = 0, patch_size: int = PATCH_SIZE,
 ) -> MapData:
     """Check a `blocked` grid and precompute its fields and start/goal table."""
     blocked = np.asarray(blocked, dtype=bool)

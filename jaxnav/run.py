@@ -21,9 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import buffer, checkpoint, env, plot, rollout, trainer
+from jaxnav import buffer, checkpoint, env, physics, plot, rollout, trainer
 from jaxnav.config import TrainConfig
-from jaxnav.maps import MapData, build_map, load_map, resolve_map_path
+from jaxnav.maps import MAX_PAIRS, MapData, build_map, load_map, resolve_map_path
 
 COLUMNS = ["seed", "chunk", "env_steps", "greedy_success", "success_rate", "ep_return", "ep_length", "episodes",
            "reward", "contact", "saturation", "critic_loss", "actor_loss", "q_mean"]
@@ -67,13 +67,18 @@ def make_setup(cfg: TrainConfig, blocked: np.ndarray | None = None) -> Setup:
     return Setup(cfg, m, params, eval_params, init, chunk, evaluate)
 
 
-def estimate_bytes(cfg: TrainConfig) -> dict[str, int]:
-    """Memory a run needs, from shapes alone: the replay buffer dominates."""
+def estimate_bytes(cfg: TrainConfig, map_shape: tuple[int, int]) -> dict[str, int]:
+    """Memory a run needs, from shapes alone: replay buffer, map arrays and per-environment state."""
     per_transition = sum(int(np.prod(x.shape)) * x.dtype.itemsize
                          for x in jax.tree_util.tree_leaves(buffer.transition_spec()))
     buf = cfg.buffer_size * per_transition * cfg.num_seeds
+    h, w = map_shape
+    pad = 2 * physics.PAD
+    maps = 2 * (4 * ((h + pad) * (w + pad) + h * w) + 16 * MAX_PAIRS)  # training and evaluation copies
+    # per env and step: observation, state, action, transition and their auto-reset copies (~4 KB)
+    envs = (cfg.num_envs + cfg.eval_episodes) * cfg.num_seeds * 4096
     # the device copy, the host copy made for the checkpoint and its serialised bytes
-    return {"buffer": buf, "total": 3 * buf + 256 * 2**20}
+    return {"buffer": buf, "maps": maps, "envs": envs, "total": 3 * buf + maps + envs + 256 * 2**20}
 
 
 def available_bytes() -> int:

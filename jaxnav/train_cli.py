@@ -58,13 +58,16 @@ def resolve(ns: argparse.Namespace, argv: list[str]) -> tuple[TrainConfig, str, 
     return dataclasses.replace(cfg, out=out), out, None
 
 
-def check_memory(cfg: TrainConfig) -> None:
+def check_memory(cfg: TrainConfig, map_shape: tuple[int, int]) -> None:
+    """Refuse up front a run that cannot fit in the memory available now."""
     from jaxnav.run import available_bytes, estimate_bytes
-    need, have = estimate_bytes(cfg), available_bytes()
+    need, have = estimate_bytes(cfg, map_shape), available_bytes()
     if need["total"] > have:
+        gib = lambda b: f"{b / 2**30:.1f} GiB"
         raise ConfigError(
-            f"--buffer-size {cfg.buffer_size:,} x --num-seeds {cfg.num_seeds} needs about {need['total'] / 2**30:.1f} GiB "
-            f"(replay buffer {need['buffer'] / 2**30:.1f} GiB), only {have / 2**30:.1f} GiB is available")
+            f"this run needs about {gib(need['total'])} (replay buffer {gib(need['buffer'])} for --buffer-size "
+            f"{cfg.buffer_size:,} x --num-seeds {cfg.num_seeds}, {gib(need['envs'])} for --num-envs "
+            f"{cfg.num_envs:,}, map {gib(need['maps'])}) but only {gib(have)} is available")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -72,8 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     ns = parser().parse_args(argv)
     try:
         cfg, out, loaded = resolve(ns, argv)
-        check_memory(cfg)
         blocked = loaded.blocked if loaded is not None else read_blocked(resolve_map_path(cfg.map))
+        check_memory(cfg, blocked.shape)
         build_map(blocked, name=resolve_map_path(cfg.map), min_clearance=cfg.min_clearance,
                   min_goal_dist=cfg.min_goal_dist)  # every map error before anything is written
         if loaded is None:

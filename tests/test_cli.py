@@ -202,9 +202,11 @@ def test_unknown_flag_and_unwritable_out(tmp_path):
     assert_clean_error(cli("train.py", *TINY, "--out", str(blocker / "sub")), "--out", "cannot write")
 
 
-def test_memory_estimate_refuses_huge_buffer(tmp_path):
+def test_memory_estimate_refuses_huge_runs(tmp_path):
     proc = cli("train.py", "--buffer-size", str(10**12), "--out", str(tmp_path / "o"))
     assert_clean_error(proc, "GiB", "--buffer-size")
+    proc = cli("train.py", "--num-envs", str(10**9), "--out", str(tmp_path / "o"))
+    assert_clean_error(proc, "GiB", "--num-envs 1,000,000,000")
     assert not (tmp_path / "o").exists()
 
 
@@ -237,3 +239,42 @@ def test_incompatible_checkpoint(tiny_run, tmp_path):
     os.makedirs(tmp_path / "run")
     os.replace(path, tmp_path / "run" / "checkpoint.ckpt")
     assert_clean_error(cli("train.py", "--resume", str(tmp_path / "run")), "this configuration")
+
+
+def test_sigint_saves_and_says_how_to_resume(tmp_path):
+    run = str(tmp_path / "int")
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    p = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *TINY, "--total-steps", "480000", "--out", run],
+                         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    metrics = os.path.join(run, "metrics.csv")
+    deadline = time.time() + 180
+    while time.time() < deadline and not os.path.exists(metrics):
+        time.sleep(0.05)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err[-2000:]
+    assert f"python train.py --resume {run}" in out and "Traceback" not in err
+    rows = len(open(metrics).read().splitlines()) - 1
+    assert 1 <= rows < 3000
+    from jaxnav import checkpoint
+    assert checkpoint.load(run).extra["chunks"] == rows  # the checkpoint holds exactly the rows written
+
+
+def test_nan_guard_keeps_last_good_checkpoint(tiny_run, tmp_path):
+    """Resume a good run with an exploding critic learning rate: the run stops naming the quantity and
+    the step, exit code 3, and the checkpoint on disk is the last good one, byte for byte."""
+    import dataclasses
+    import shutil
+    from jaxnav import checkpoint
+    out, _ = tiny_run
+    run = tmp_path / "nan"
+    shutil.copytree(out, run)
+    ld = checkpoint.load(str(run))
+    bad = dataclasses.replace(ld.config, critic_lr=1e30, actor_lr=1e30, max_grad_norm=1e30, total_steps=9600)
+    checkpoint.save(str(run / "checkpoint.ckpt"), bad, ld.blocked, ld.map_name, ld.state, ld.extra)
+    before = (run / "checkpoint.ckpt").read_bytes()
+    proc = cli("train.py", "--resume", str(run))
+    assert proc.returncode == 3, proc.stderr[-2000:]
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: non-finite") and "env step" in last and "last good checkpoint" in last
+    assert (run / "checkpoint.ckpt").read_bytes() == before

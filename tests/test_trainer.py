@@ -80,3 +80,14 @@ def test_learns_the_tiny_room(room_map):
     ep = jax.jit(lambda p: rollout.run_greedy(trainer.policy(nets), p, params, jax.random.PRNGKey(99), 500))(ts.learner.actor)
     rate = float(np.mean(ep.success))
     assert rate >= 0.8, f"greedy success {rate:.1%} after training"
+
+
+def test_nonfinite_names_quantity_and_step():
+    from jaxnav.run import nonfinite
+    nan = jnp.array([[0.1, jnp.nan, 0.2]])
+    ok = jnp.zeros((1, 3))
+    m = trainer.IterMetrics(reward=ok, episodes=ok, successes=ok, return_sum=ok, length_sum=ok, contact=ok,
+                            saturation=ok, critic_loss=ok, actor_loss=nan, q_mean=ok)
+    fake = type("S", (), {})()  # parameters are not reached when a loss is already non-finite
+    msg = nonfinite(m, fake, TINY, start_steps=160)
+    assert msg == "non-finite actor_loss at env step 192 (seed 0)"  # 160 + 2 iterations x 16 envs

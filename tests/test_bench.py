@@ -1,0 +1,19 @@
+"""The benchmark's --quick mode runs end to end, so the benchmark never rots."""
+import json
+import math
+
+from jaxnav import bench
+
+
+def test_quick_benchmark(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert bench.main(["--quick", "--json", str(out)]) == 0
+    res = json.load(open(out))
+    rates = [r["steps_per_s"] for r in res["env"]] + [res["numpy_steps_per_s"], res["patch"]["slice"],
+                                                      res["patch"]["map_coordinates"], res["matmul_peak_gflops"]]
+    assert all(math.isfinite(r) and r > 0 for r in rates)
+    assert res["patch"]["max_abs_difference"] < 1e-5
+    assert res["update"]["flops"] > 0 and 0 < res["update"]["fraction_of_peak"] < 1.5
+    assert res["trainer"][0]["updates_per_s"] > 0
+    assert res["memory"]["peak_rss_bytes"] > res["memory"]["buffer_bytes"] > 0
+    assert "NumPy baseline" in capsys.readouterr().out
