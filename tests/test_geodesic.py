@@ -1,0 +1,57 @@
+"""The JAX geodesic distance field against the NumPy reference, and in a U-shaped trap."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from jaxnav import geodesic, shortest
+
+field = jax.jit(geodesic.distance_field)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10**6))
+def test_matches_numpy_reference(seed):
+    rng = np.random.default_rng(seed)
+    blocked = rng.random((9, 11)) < 0.3
+    free = np.argwhere(~blocked)
+    if len(free) == 0:
+        return
+    goal = free[rng.integers(len(free))]
+    got = np.asarray(field(jnp.asarray(blocked), jnp.asarray(goal, jnp.int32)))
+    want = shortest.distance_field(blocked, tuple(goal))
+    np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
+    np.testing.assert_allclose(got[np.isfinite(want)], want[np.isfinite(want)], rtol=1e-5)
+
+
+U_TRAP = """
+...........
+...........
+...#####...
+...#...#...
+...#...#...
+...#...#...
+...........
+...........
+"""
+
+
+def test_u_trap_sends_the_agent_away_from_the_straight_line():
+    blocked = np.array([[c == "#" for c in r.strip()] for r in U_TRAP.strip().splitlines()])
+    goal, agent = (0, 5), (4, 5)  # goal above the U's closed top, agent inside the U
+    d = np.asarray(field(jnp.asarray(blocked), jnp.asarray(goal, jnp.int32)))
+    # out of the open bottom, round a side and over the top: 8 + 2 sqrt 2 = 12.83, against 4 in a straight line
+    assert d[agent] == pytest.approx(shortest.shortest_length(blocked, agent, goal), rel=1e-6)
+    assert d[agent] > 4 + 3
+    # the steepest-descent neighbour points downwards, away from the goal straight above
+    nbrs = [(agent[0] + a, agent[1] + b) for a in (-1, 0, 1) for b in (-1, 0, 1) if (a, b) != (0, 0)]
+    best = min(nbrs, key=lambda c: d[c])
+    assert best[0] > agent[0]
+
+
+def test_vmap_over_goals():
+    blocked = jnp.zeros((6, 7), bool)
+    goals = jnp.array([[0, 0], [5, 6]], jnp.int32)
+    d = jax.vmap(geodesic.distance_field, (None, 0))(blocked, goals)
+    assert float(d[0, 5, 6]) == np.float32(5 * 2**0.5 + 1) and float(d[1, 0, 0]) == float(d[0, 5, 6])
