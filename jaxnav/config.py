@@ -75,9 +75,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     for name in positive:
         if getattr(cfg, name) <= 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(cfg, name)}")
-    for name in ["warmup_steps"]:
-        if getattr(cfg, name) < 0:
-            raise ConfigError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(cfg, name)}")
+    if cfg.warmup_steps < 0:
+        raise ConfigError(f"--warmup-steps must be >= 0, got {cfg.warmup_steps}")
     for name in ["actor_lr", "critic_lr", "tau", "reward_scale"]:
         if not getattr(cfg, name) > 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be > 0, got {getattr(cfg, name)}")
@@ -86,9 +85,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     try:
         conv, hidden = cfg.conv_layers, cfg.hidden_layers
     except ValueError:
-        raise ConfigError(f"--conv must look like 8x3x1,16x3x2 and --hidden like 128,128") from None
+        raise ConfigError("--conv must look like 8x3x1,16x3x2 and --hidden like 128,128") from None
     if any(len(c) != 3 or min(c) <= 0 for c in conv) or not hidden or min(hidden) <= 0:
-        raise ConfigError(f"--conv must look like 8x3x1,16x3x2 and --hidden like 128,128")
+        raise ConfigError("--conv must look like 8x3x1,16x3x2 and --hidden like 128,128")
     size = 11
     for _, k, s in conv:
         size = (size - k) // s + 1

@@ -8,7 +8,6 @@ Writes the runs under --out, and under --docs: results.md (the table), results.j
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys

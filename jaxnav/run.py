@@ -8,7 +8,6 @@ The output folder holds `checkpoint.ckpt` (config, map, full state: loadable by 
 from __future__ import annotations
 
 import csv
-import dataclasses
 import io
 import math
 import os
@@ -21,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import buffer, checkpoint, env, physics, plot, rollout, trainer
+from jaxnav import buffer, checkpoint, ddpg, env, physics, plot, rollout, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import MAX_PAIRS, MapData, build_map, load_map, resolve_map_path
 
@@ -36,10 +35,8 @@ class RunError(RuntimeError):
 class Setup(NamedTuple):
     """Everything compiled or precomputed for a config."""
 
-    cfg: TrainConfig
     map: MapData
     params: env.EnvParams  # training env
-    eval_params: env.EnvParams  # same map, a start/goal table drawn with another seed: fresh pairs
     init: Callable  # keys [S] -> TrainState [S]
     run_chunk: Callable  # (TrainState [S], params) -> (TrainState, IterMetrics [S, chunk])
     evaluate: Callable  # (actor params [S], key) -> Episodes [S, eval_episodes]
@@ -50,21 +47,27 @@ def env_params_for(m: MapData, cfg: TrainConfig) -> env.EnvParams:
     return env.make_params(m, use_margin=0.0 if cfg.no_margin else 1.0, max_steps=cfg.max_steps)
 
 
-def make_setup(cfg: TrainConfig, blocked: np.ndarray | None = None) -> Setup:
-    """Load the map (or use `blocked`), build both start/goal tables and the jitted, seed-vmapped functions."""
+def map_for(cfg: TrainConfig, blocked: np.ndarray | None = None) -> MapData:
+    """The training map of a config, read from `cfg.map` or built from `blocked`."""
     kw = dict(min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist)
     path = resolve_map_path(cfg.map)
-    m = load_map(path, **kw) if blocked is None else build_map(blocked, name=path, **kw)
-    m_eval = build_map(m.blocked, name=m.name, seed=1, **kw)
+    return load_map(path, **kw) if blocked is None else build_map(blocked, name=path, **kw)
+
+
+def make_setup(cfg: TrainConfig, m: MapData) -> Setup:
+    """Both start/goal tables (evaluation draws fresh pairs from its own) and the jitted, seed-vmapped
+    functions."""
+    m_eval = build_map(m.blocked, name=m.name, seed=1, min_clearance=cfg.min_clearance,
+                       min_goal_dist=cfg.min_goal_dist)
     params, eval_params = env_params_for(m, cfg), env_params_for(m_eval, cfg)
-    tr = trainer.make_trainer(cfg)
-    act = trainer.policy(tr.nets)
+    nets = ddpg.make_networks(cfg)
+    act = trainer.policy(nets)
     init = jax.jit(jax.vmap(lambda k: trainer.init_state(k, params, cfg)))
-    chunk = jax.jit(jax.vmap(lambda ts, p: trainer.run_iterations(ts, p, tr.nets, cfg, cfg.chunk_iters),
+    chunk = jax.jit(jax.vmap(lambda ts, p: trainer.run_iterations(ts, p, nets, cfg, cfg.chunk_iters),
                              in_axes=(0, None)), donate_argnums=0)
     evaluate = jax.jit(jax.vmap(lambda ap, k: rollout.run_greedy(act, ap, eval_params, k, cfg.eval_episodes),
                                 in_axes=(0, None)))
-    return Setup(cfg, m, params, eval_params, init, chunk, evaluate)
+    return Setup(m, params, init, chunk, evaluate)
 
 
 def estimate_bytes(cfg: TrainConfig, map_shape: tuple[int, int]) -> dict[str, int]:
@@ -184,13 +187,15 @@ def progress_line(steps: int, total: int, rate: float, row: dict, width: int = 2
 
 
 def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = None, log=sys.stderr,
-          blocked: np.ndarray | None = None) -> dict:
+          m: MapData | None = None) -> dict:
     """Run (or continue) training into `out_dir`; returns the summary. Raises RunError on a NaN stop.
 
-    The map is `blocked` when given, else the resumed checkpoint's, else read from `cfg.map`.
+    The map is `m` when given, else the resumed checkpoint's, else read from `cfg.map`.
     """
     t_start = time.time()
-    setup = make_setup(cfg, blocked=resumed.blocked if resumed is not None else blocked)
+    if m is None:
+        m = map_for(cfg, resumed.blocked if resumed is not None else None)
+    setup = make_setup(cfg, m)
     ts = setup.init(seed_keys(cfg))
     ckpt_path = os.path.join(out_dir, checkpoint.FILENAME)
     rows, timing, first = [], [], 0

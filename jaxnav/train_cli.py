@@ -9,7 +9,7 @@ import time
 
 from jaxnav import checkpoint, config
 from jaxnav.config import ConfigError, TrainConfig
-from jaxnav.maps import MapError, build_map, read_blocked, resolve_map_path
+from jaxnav.maps import MapError, read_blocked, resolve_map_path
 
 
 def parser() -> argparse.ArgumentParser:
@@ -75,14 +75,13 @@ def main(argv: list[str] | None = None) -> int:
     ns = parser().parse_args(argv)
     try:
         cfg, out, loaded = resolve(ns, argv)
+        from jaxnav import run
         blocked = loaded.blocked if loaded is not None else read_blocked(resolve_map_path(cfg.map))
         check_memory(cfg, blocked.shape)
-        build_map(blocked, name=resolve_map_path(cfg.map), min_clearance=cfg.min_clearance,
-                  min_goal_dist=cfg.min_goal_dist)  # every map error before anything is written
+        m = run.map_for(cfg, blocked)  # every map error before anything is written
         if loaded is None:
             prepare_out(out, ns.overwrite)
-        from jaxnav import run
-        summary = run.train(cfg, out, loaded, blocked=blocked)
+        summary = run.train(cfg, out, loaded, m=m)
     except (ConfigError, MapError, checkpoint.CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

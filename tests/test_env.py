@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from jaxnav import env, physics
-from jaxnav.maps import build_map, components
+from jaxnav.maps import components
 
 
 def segment_enters_square(p0, p1, cell, depth=1e-5):

@@ -1,6 +1,5 @@
 """Shortest-path reference, per-episode metrics on hand-made paths, scenario parsing."""
 import math
-import os
 
 import numpy as np
 import pytest

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav import env, rollout, trainer
+from jaxnav import ddpg, env, rollout, trainer
 from jaxnav.config import TrainConfig
 
 TINY = TrainConfig(map="room16.png", num_envs=16, total_steps=16 * 20, batch_size=32, updates_per_iter=1,
@@ -76,7 +76,7 @@ def test_learns_the_tiny_room(room_map):
     """A real learning test: >= 80% greedy success on fresh pairs after ~10 s of CPU training (seeds 0-2 all reach 100%)."""
     params = env.make_params(room_map, max_steps=100)
     ts, m = jax.jit(trainer.make_train(LEARN, params))(jax.random.PRNGKey(0))
-    nets = trainer.make_trainer(LEARN).nets
+    nets = ddpg.make_networks(LEARN)
     ep = jax.jit(lambda p: rollout.run_greedy(trainer.policy(nets), p, params, jax.random.PRNGKey(99), 500))(ts.learner.actor)
     rate = float(np.mean(ep.success))
     assert rate >= 0.8, f"greedy success {rate:.1%} after training"
