@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import buffer, ddpg, env, physics, plot, trainer
+from jaxnav import buffer, ddpg, env, geodesic, physics, plot, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import load_map, resolve_map_path
 from jaxnav.numpy_env import NumpyNavEnv
@@ -97,6 +97,25 @@ def patch_throughput(params: env.EnvParams, n: int) -> dict:
     return res
 
 
+def geodesic_cost(name: str, n_goals: int, n_envs: int, steps: int) -> dict:
+    """What geodesic guidance costs: building the distance-field table (its price at reset: fields are
+    precomputed per goal cell, a reset is one table index) and the env step with it, against euclidean."""
+    m = load_map(resolve_map_path(name))
+    rng = np.random.default_rng(0)
+    goals = np.unique(m.pairs[:, 2:], axis=0)
+    goals = goals[rng.permutation(len(goals))[:n_goals]]
+    build = lambda: geodesic.field_table(m.blocked, goals)
+    table_s = timed(build)
+    table = np.concatenate([np.asarray(m.pairs[:4096, :2]), np.repeat(goals, -(-4096 // len(goals)), axis=0)[:4096]], 1)
+    rates = {}
+    for mode in ("euclidean", "geodesic"):
+        params = env.make_bank_params([m], [table], guidance=mode)
+        rates[mode] = env_throughput(params, [n_envs], steps)[0]["steps_per_s"]
+    return {"map": name, "shape": list(m.blocked.shape), "goals": len(goals), "table_s": table_s,
+            "ms_per_field": 1e3 * table_s / len(goals), "num_envs": n_envs,
+            "env_steps_per_s": rates}
+
+
 def matmul_peak(n: int) -> float:
     """fp32 dense-matmul GFLOP/s of this machine (an n x n by n x n product)."""
     a = jnp.ones((n, n), jnp.float32)
@@ -165,6 +184,8 @@ def run(quick: bool) -> dict:
     best = max(r["steps_per_s"] for r in res["env"])
     res["speedup_vs_numpy"] = best / res["numpy_steps_per_s"]
     res["patch"] = patch_throughput(params, 512 if quick else 4096)
+    res["geodesic"] = geodesic_cost("room16.png" if quick else "maze2.png", 16 if quick else 256, 64 if quick else 512,
+                                    20 if quick else 200)
     res["matmul_peak_gflops"] = matmul_peak(512 if quick else 2048)
     cfg = TrainConfig()
     flops, gflops = update_flops(dataclasses.replace(cfg, batch_size=64) if quick else cfg, params)
@@ -189,6 +210,10 @@ def table(res: dict) -> str:
               f"best JAX / NumPy = {res['speedup_vs_numpy']:,.0f}x",
               f"patches/s: map_coordinates {res['patch']['map_coordinates']:,.0f}, slice {res['patch']['slice']:,.0f} "
               f"(max |difference| {res['patch']['max_abs_difference']:.1e})",
+              f"geodesic fields on {res['geodesic']['map']} ({res['geodesic']['shape'][0]}x{res['geodesic']['shape'][1]}): "
+              f"{res['geodesic']['goals']} goals in {res['geodesic']['table_s']:.2f} s = {res['geodesic']['ms_per_field']:.2f} ms "
+              f"per field; env steps/s at {res['geodesic']['num_envs']} envs: euclidean "
+              f"{res['geodesic']['env_steps_per_s']['euclidean']:,.0f}, geodesic {res['geodesic']['env_steps_per_s']['geodesic']:,.0f}",
               f"fp32 matmul peak {res['matmul_peak_gflops']:.0f} GFLOP/s; one update {res['update']['flops'] / 1e6:.1f} MFLOP "
               f"at {res['update']['gflops']:.1f} GFLOP/s = {res['update']['fraction_of_peak']:.1%} of peak",
               *[f"  at batch {u['batch_size']}: {u['flops'] / 1e6:.0f} MFLOP at {u['gflops']:.1f} GFLOP/s = "

@@ -46,11 +46,12 @@ def atomic_write(path: str, data: bytes) -> None:
         raise
 
 
-def save(path: str, cfg: TrainConfig, blocked: np.ndarray, map_name: str, state: Any, extra: dict) -> None:
-    """Write a checkpoint: config, map, training state pytree and `extra` (chunk count, metrics rows)."""
+def save(path: str, cfg: TrainConfig, maps: list[tuple[str, np.ndarray]], state: Any, extra: dict) -> None:
+    """Write a checkpoint: config, the training maps as (name, blocked), training state and `extra`."""
     tree = {
         "config": json.dumps(dataclasses.asdict(cfg)),
-        "map": {"blocked": np.asarray(blocked, np.uint8), "name": map_name},
+        "map": {"blocked": np.asarray(maps[0][1], np.uint8), "name": maps[0][0]},
+        "bank": {str(k): {"blocked": np.asarray(b, np.uint8), "name": n} for k, (n, b) in enumerate(maps)},
         "state": serialization.to_state_dict(state),
         "extra": json.dumps(extra),
     }
@@ -63,10 +64,11 @@ class Loaded:
     """A checkpoint's contents; `state` is a nested dict (see `restore_into`)."""
 
     config: TrainConfig
-    blocked: np.ndarray
+    blocked: np.ndarray  # the first (for most runs the only) training map
     map_name: str
     state: dict
     extra: dict
+    bank: list[tuple[str, np.ndarray]]  # every training map, as (name, blocked)
 
 
 def load(path: str) -> Loaded:
@@ -87,8 +89,11 @@ def load(path: str) -> Loaded:
         fields = {f.name for f in dataclasses.fields(TrainConfig)}
         cfg_dict = json.loads(tree["config"])
         cfg = TrainConfig(**{k: v for k, v in cfg_dict.items() if k in fields})
-        return Loaded(config=cfg, blocked=np.asarray(tree["map"]["blocked"]).astype(bool),
-                      map_name=str(tree["map"]["name"]), state=tree["state"], extra=json.loads(tree["extra"]))
+        stored = tree.get("bank") or {"0": tree["map"]}
+        bank = [(str(stored[k]["name"]), np.asarray(stored[k]["blocked"]).astype(bool))
+                for k in sorted(stored, key=int)]
+        return Loaded(config=cfg, blocked=bank[0][1], map_name=bank[0][0], state=tree["state"],
+                      extra=json.loads(tree["extra"]), bank=bank)
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"checkpoint {path}: unreadable contents ({e.__class__.__name__}: {e})") from None
 

@@ -15,7 +15,14 @@ class TrainConfig:
     """Everything a training run depends on. Shape-setting fields are static in the compiled program;
     the learner's scalars (gamma, tau, noise, reward scale, learning rates) become traced leaves."""
 
-    map: str = _f("train.png", "training map: a name in maps/ or a path (image or Moving AI .map)")
+    map: str = _f("", "training map: a name in maps/ or a path (image or Moving AI .map); repeat the flag or "
+                      "use a glob for a bank of maps (default: train.png, or none with --procedural)")
+    procedural: int = _f(0, "generated maps added to the bank (scattered shapes, rooms, corridors, U-traps, mazes)")
+    procedural_size: int = _f(64, "side of the generated maps, in cells")
+    procedural_seed: int = _f(0, "generated map i uses seed procedural_seed + i")
+    guidance: str = _f("euclidean", "goal guidance: euclidean (straight line, the paper's) or geodesic "
+                                    "(along the shortest path; d_goal is the shortest-path distance)")
+    goals_per_map: int = _f(64, "distinct goal cells per map under geodesic guidance (one distance field each)")
     num_envs: int = _f(512, "environments stepped in parallel")
     total_steps: int = _f(2_048_000, "environment steps in total (all envs together, per seed)")
     seed: int = _f(0, "random seed (seed i of --num-seeds uses seed + i)")
@@ -59,6 +66,12 @@ class TrainConfig:
         return tuple(int(h) for h in self.hidden.split(",") if h)
 
     @property
+    def map_names(self) -> list[str]:
+        """The map files named by --map (globs not yet expanded); train.png when none and no --procedural."""
+        names = [n for n in self.map.split(",") if n]
+        return names or ([] if self.procedural else ["train.png"])
+
+    @property
     def iterations(self) -> int:
         """Environment steps of all envs together, rounded up to whole iterations."""
         return -(-self.total_steps // self.num_envs)
@@ -71,10 +84,16 @@ class ConfigError(ValueError):
 def validate(cfg: TrainConfig) -> TrainConfig:
     """Check every field; raise ConfigError naming the flag."""
     positive = ["num_envs", "total_steps", "num_seeds", "max_steps", "batch_size", "updates_per_iter",
-                "buffer_size", "chunk_iters", "eval_episodes", "goal_features", "policy_delay"]
+                "buffer_size", "chunk_iters", "eval_episodes", "goal_features", "policy_delay", "goals_per_map"]
     for name in positive:
         if getattr(cfg, name) <= 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(cfg, name)}")
+    if not 0 <= cfg.procedural <= 100_000:
+        raise ConfigError(f"--procedural must be in [0, 100000], got {cfg.procedural}")
+    if not 16 <= cfg.procedural_size <= 1024:
+        raise ConfigError(f"--procedural-size must be in [16, 1024], got {cfg.procedural_size}")
+    if cfg.guidance not in ("euclidean", "geodesic"):
+        raise ConfigError(f"--guidance must be euclidean or geodesic, got {cfg.guidance!r}")
     if cfg.warmup_steps < 0:
         raise ConfigError(f"--warmup-steps must be >= 0, got {cfg.warmup_steps}")
     for name in ["actor_lr", "critic_lr", "tau", "reward_scale"]:
@@ -107,7 +126,9 @@ def add_arguments(parser: argparse.ArgumentParser, cls=TrainConfig) -> None:
     """One flag per field of `cls`, with its help and default."""
     for f in dataclasses.fields(cls):
         flag = "--" + f.name.replace("_", "-")
-        if f.type in (bool, "bool"):
+        if f.name == "map":
+            parser.add_argument(flag, action="append", default=None, metavar="MAP", help=f.metadata["help"])
+        elif f.type in (bool, "bool"):
             parser.add_argument(flag, action="store_true", help=f.metadata["help"])
         else:
             typ = {"int": _int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
@@ -117,4 +138,7 @@ def add_arguments(parser: argparse.ArgumentParser, cls=TrainConfig) -> None:
 
 def from_args(ns: argparse.Namespace, cls=TrainConfig) -> Any:
     """The config named by parsed flags."""
-    return cls(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(cls)})
+    values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(cls)}
+    if isinstance(values.get("map"), list) or values.get("map") is None:
+        values["map"] = ",".join(values.get("map") or [])
+    return cls(**values)

@@ -19,7 +19,8 @@ METRICS = ["success", "timeout", "contact", "length_ratio", "min_clearance", "sm
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="eval.py", description="Evaluate a trained jaxnav agent on a map.",
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--map", default=None, help="map: a name in maps/ or a path (default: the training map)")
+    p.add_argument("--map", default=None, help="map: a name in maps/ or a path (default: the training map, "
+                                                "when there was one)")
     p.add_argument("--checkpoint", default=None, help="checkpoint file or run folder (default: latest under runs/)")
     p.add_argument("--episodes", type=int, default=1000, help="greedy episodes from random valid start/goal pairs")
     p.add_argument("--max-steps", type=int, default=500, help="episode time limit")
@@ -63,8 +64,10 @@ def main(argv: list[str] | None = None) -> int:
         path = ns.checkpoint or latest_run()
         loaded = checkpoint.load(path)
         run_dir = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
-        map_name = ns.map or loaded.config.map
-        blocked = read_blocked(resolve_map_path(map_name))
+        if ns.map is None and len(loaded.bank) > 1:
+            raise ValueError(f"--map: the checkpoint was trained on a bank of {len(loaded.bank)} maps; name the map")
+        map_name = ns.map or loaded.map_name
+        blocked = read_blocked(resolve_map_path(map_name)) if ns.map else loaded.blocked
         pairs = scenarios.load(ns.scenarios, blocked) if ns.scenarios else None
         n = len(pairs) if pairs is not None else ns.episodes
         ev = evaluate.evaluate(loaded, map_name, n, ns.max_steps, ns.seed, pairs=pairs, blocked=blocked,

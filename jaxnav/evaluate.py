@@ -112,12 +112,25 @@ def episode_starts(m: MapData, pairs: np.ndarray | None, n: int, key: jax.Array,
     if pairs is None:
         return env.vector_reset(key, params, n)[1]
     pts = jnp.asarray(pairs, jnp.float32) + 0.5
-    return env.EnvState(pos=pts[:, :2], goal=pts[:, 2:], time=jnp.zeros(len(pairs), jnp.int32))
+    zeros = jnp.zeros(len(pairs), jnp.int32)
+    return env.EnvState(pos=pts[:, :2], goal=pts[:, 2:], time=zeros, slot=zeros)
+
+
+def guided(m: MapData, starts: env.EnvState, params: env.EnvParams, guidance: str):
+    """Params and starts for a guidance mode. The episodes are drawn the same way for both modes; geodesic
+    guidance then gets a distance field for each distinct goal cell of them."""
+    if guidance == "euclidean":
+        return params, starts
+    cells = np.floor(np.concatenate([np.asarray(starts.pos), np.asarray(starts.goal)], axis=1)).astype(np.int32)
+    consts = {k: getattr(params, k) for k in env.SCALARS}
+    geo = env.make_bank_params([m], [cells], params.patch_size, guidance, **consts)
+    return geo, starts.replace(slot=geo.pair_slot)
 
 
 def evaluate(loaded: checkpoint.Loaded, map_path: str, episodes: int, max_steps: int, seed: int,
              pairs: np.ndarray | None = None, blocked: np.ndarray | None = None, n_pictures: int = 12) -> Evaluation:
-    """Greedy episodes of every seed in a checkpoint on a map; metrics and a path picture per seed."""
+    """Greedy episodes of every seed in a checkpoint on a map, under the checkpoint's guidance; metrics and
+    a path picture per seed."""
     cfg = loaded.config
     blocked = read_blocked(resolve_map_path(map_path)) if blocked is None else blocked
     m = build_map(blocked, name=map_path, min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist,
@@ -127,6 +140,7 @@ def evaluate(loaded: checkpoint.Loaded, map_path: str, episodes: int, max_steps:
     nets = ddpg.make_networks(cfg)
     actor = checked_actor(loaded, nets, params.patch_size)
     starts = episode_starts(m, pairs, episodes, jax.random.PRNGKey(seed), params)
+    params, starts = guided(m, starts, params, cfg.guidance)
     act = trainer.policy(nets)
     run = jax.jit(lambda p, s: rollout.record_paths(act, p, params, jax.random.PRNGKey(0), 0, max_steps, starts=s))
     s_cells = np.floor(np.asarray(starts.pos)).astype(int)

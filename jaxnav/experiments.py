@@ -1,9 +1,13 @@
-"""The paper's experiments, reproduced with numbers: train with and without r_margin (several seeds,
-vmapped in one program each), then evaluate every seed on the training map and the unseen maps.
+"""The experiments, with numbers. Several seeds are trained at once (vmapped), then every seed is
+evaluated on the training map, the unseen maps, maze2 and (guidance study) the held-out maps.
 
-    python -m jaxnav.experiments --seeds 3 --out runs/paper --docs docs
+    python -m jaxnav.experiments --seeds 3 --out runs/paper --docs docs                   # the paper's ablation
+    python -m jaxnav.experiments --study guidance --seeds 3 --out runs/guidance --docs docs
 
-Writes the runs under --out, and under --docs: results.md (the table), results.json and path pictures.
+The paper's study trains on train.png with and without r_margin; the guidance study trains the paper's
+method (train.png, euclidean guidance) against an agent trained on a bank of procedural maps with
+geodesic guidance. Writes the runs under --out, and under --docs the table (<study>.md), the JSON and
+path pictures.
 """
 from __future__ import annotations
 
@@ -20,6 +24,15 @@ from jaxnav import checkpoint, evaluate, plot, run
 from jaxnav.config import TrainConfig
 
 MAPS = ["train.png", "shapes.png", "corridor.png", "maze2.png"]
+HELDOUT = ["heldout/clutter.png", "heldout/rooms.png", "heldout/corridors.png", "heldout/maze3.png",
+           "heldout/utrap.png"]  # never used for training or tuning
+STUDIES = {
+    "paper": {"with r_margin": {}, "without r_margin": {"no_margin": True}},
+    "guidance": {"paper (train.png, euclidean)": {},
+                 "bank (32 procedural maps, geodesic)": {"procedural": 32, "guidance": "geodesic"}},
+}
+TAGS = {"with r_margin": "margin", "without r_margin": "no-margin", "paper (train.png, euclidean)": "paper",
+        "bank (32 procedural maps, geodesic)": "bank-geodesic"}
 COLUMNS = [("success", "success", "{:.1%}"), ("length_ratio", "length / shortest", "{:.3f}"),
            ("contact", "wall contact", "{:.3f}"), ("min_clearance", "min clearance", "{:.2f}"),
            ("smoothness", "heading change (rad/step)", "{:.3f}"), ("steps", "steps to goal", "{:.1f}")]
@@ -47,6 +60,7 @@ def results_table(results: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxnav.experiments", description=__doc__.splitlines()[0])
+    p.add_argument("--study", choices=sorted(STUDIES), default="paper", help="which comparison to run")
     p.add_argument("--seeds", type=int, default=3, help="seeds per variant (vmapped)")
     p.add_argument("--total-steps", type=int, default=TrainConfig.total_steps, help="env steps per seed")
     p.add_argument("--episodes", type=int, default=1000, help="evaluation episodes per map and seed")
@@ -54,34 +68,41 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--docs", default="docs", help="folder for the table and pictures")
     ns = p.parse_args(argv)
     os.makedirs(ns.docs, exist_ok=True)
+    maps = MAPS + (HELDOUT if ns.study == "guidance" else [])
+    stem = "results" if ns.study == "paper" else ns.study
     results, timing = {}, {}
-    for variant, no_margin in (("with r_margin", False), ("without r_margin", True)):
-        tag = "margin" if not no_margin else "no-margin"
+    for variant, changes in STUDIES[ns.study].items():
+        tag = TAGS[variant]
         out = os.path.join(ns.out, tag)
         os.makedirs(out, exist_ok=True)
-        cfg = TrainConfig(num_seeds=ns.seeds, no_margin=no_margin, total_steps=ns.total_steps, out=out)
+        cfg = TrainConfig(num_seeds=ns.seeds, total_steps=ns.total_steps, out=out, **changes)
         t = time.time()
         summary = run.train(cfg, out)
         timing[variant] = {"train_s": time.time() - t, "env_steps_per_seed": summary["env_steps"]}
         loaded = checkpoint.load(out)
         results[variant] = {}
-        for name in MAPS:
+        for name in maps:
             ev = evaluate.evaluate(loaded, name, ns.episodes, 500, seed=0)
             results[variant][name] = ev.per_seed
-            ev.pictures[0].save(os.path.join(ns.docs, f"paths-{tag}-{os.path.splitext(name)[0]}.png"))
+            ev.pictures[0].save(os.path.join(ns.docs, f"paths-{tag}-{picture_name(name)}.png"))
             print(f"{variant:>18} {name:>14}: success " + ", ".join(f"{r['success']['mean']:.1%}" for r in ev.per_seed),
                   flush=True)
     table = results_table(results)
-    with open(os.path.join(ns.docs, "results.json"), "w") as f:
+    with open(os.path.join(ns.docs, f"{stem}.json"), "w") as f:
         json.dump(evaluate.jsonable({"results": results, "timing": timing, "args": vars(ns)}), f, indent=1)
-    with open(os.path.join(ns.docs, "results.md"), "w") as f:
+    with open(os.path.join(ns.docs, f"{stem}.md"), "w") as f:
         f.write(table + "\n")
-    strip = [plot.side_by_side([Image.open(os.path.join(ns.docs, f"paths-{t}-{os.path.splitext(n)[0]}.png"))
-                                for n in MAPS]) for t in ("no-margin", "margin")]
-    plot.stack_vertical(strip).save(os.path.join(ns.docs, "paths.png"))
+    strip = [plot.side_by_side([Image.open(os.path.join(ns.docs, f"paths-{TAGS[v]}-{picture_name(n)}.png"))
+                                for n in maps]) for v in reversed(list(STUDIES[ns.study]))]
+    plot.stack_vertical(strip).save(os.path.join(ns.docs, "paths.png" if ns.study == "paper" else f"paths-{stem}.png"))
     print(table)
     print(json.dumps(timing))
     return 0
+
+
+def picture_name(map_name: str) -> str:
+    """File-name part for a map's picture: heldout/maze3.png -> heldout-maze3."""
+    return os.path.splitext(map_name)[0].replace("/", "-")
 
 
 if __name__ == "__main__":

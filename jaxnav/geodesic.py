@@ -43,13 +43,80 @@ def distance_field(blocked: jax.Array, goal: jax.Array) -> jax.Array:
     start = jnp.where(blocked, jnp.inf, start)
 
     def relax(d: jax.Array) -> jax.Array:
-        cand = jnp.stack([_shift(d, di, dj, jnp.inf) for di, dj, _ in MOVES]) + cost[:, None, None]
-        return jnp.minimum(d, jnp.min(jnp.where(masks, cand, jnp.inf), axis=0))
+        p = jnp.pad(d, 1, constant_values=jnp.inf)
+        best = d
+        for k, (di, dj, _) in enumerate(MOVES):
+            nb = jax.lax.slice(p, (1 + di, 1 + dj), (1 + di + h, 1 + dj + w))
+            best = jnp.minimum(best, jnp.where(masks[k], nb + cost[k], jnp.inf))
+        return best
 
     def body(c):
         d, _ = c
-        new = relax(d)
+        new = relax(relax(d))  # two sweeps per convergence check
         return new, jnp.any(new < d)
 
     d, _ = jax.lax.while_loop(lambda c: c[1], body, (start, jnp.bool_(True)))
     return d
+
+
+FIELD_PAD = 2  # BIG cells around every stored field, so a 4x4 window around any map position is in bounds
+BIG = 1e6  # stored on blocked and unreachable cells
+TABLE_BATCH = 64  # goals relaxed at once when building a table
+
+
+@jax.jit
+def _fields(blocked: jax.Array, goals: jax.Array) -> jax.Array:
+    d = jax.vmap(distance_field, (None, 0))(blocked, goals)
+    d = jnp.where(jnp.isfinite(d), d, BIG)
+    return jnp.pad(d, ((0, 0), (FIELD_PAD, FIELD_PAD), (FIELD_PAD, FIELD_PAD)), constant_values=BIG)
+
+
+def field_table(blocked, goals) -> jax.Array:
+    """float32[K, H + 4, W + 4]: the distance field to each goal cell (int[K, 2]), `BIG` off the free space
+    reachable from the goal, padded by `FIELD_PAD`. Built `TABLE_BATCH` goals at a time."""
+    blocked = jnp.asarray(blocked, bool)
+    goals = jnp.asarray(goals, jnp.int32).reshape(-1, 2)
+    n = goals.shape[0]
+    padded = jnp.concatenate([goals, jnp.repeat(goals[:1], (-n) % TABLE_BATCH, axis=0)])
+    parts = [_fields(blocked, padded[a:a + TABLE_BATCH]) for a in range(0, padded.shape[0], TABLE_BATCH)]
+    return jnp.concatenate(parts)[:n]
+
+
+def _difference(lo, mid, hi, f_lo, f_hi):
+    """Central difference where both neighbours are free (reachable), one-sided where one is, else 0.
+    Values across a wall never enter, so the gradient cannot point through a thin wall."""
+    return jnp.where(f_lo & f_hi, (hi - lo) / 2, jnp.where(f_hi, hi - mid, jnp.where(f_lo, mid - lo, 0.0)))
+
+
+def sample(fields: jax.Array, slot: jax.Array, pos: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Geodesic distance and its gradient (float32[2]) at map position `pos` in field `slot` of a table.
+
+    Bilinear over the four cell centres around `pos`, weighted over the reachable ones only; each centre's
+    gradient is a finite difference over its reachable neighbours.
+    """
+    base = jnp.floor(pos - 0.5)
+    fy, fx = (pos - 0.5) - base
+    b = base.astype(jnp.int32) - 1 + FIELD_PAD
+    win = jax.lax.dynamic_slice(fields, (slot, b[0], b[1]), (1, 4, 4))[0]
+    free = win < BIG / 2
+    mid, f_mid = win[1:3, 1:3], free[1:3, 1:3]
+    g_row = _difference(win[0:2, 1:3], mid, win[2:4, 1:3], free[0:2, 1:3], free[2:4, 1:3])
+    g_col = _difference(win[1:3, 0:2], mid, win[1:3, 2:4], free[1:3, 0:2], free[1:3, 2:4])
+    w = jnp.array([[1 - fy, 1 - fy], [fy, fy]]) * jnp.array([[1 - fx, fx], [1 - fx, fx]]) * f_mid
+    w = w / jnp.maximum(jnp.sum(w), 1e-6)
+    dist = jnp.sum(w * jnp.where(f_mid, mid, 0.0))
+    return dist, jnp.stack([jnp.sum(w * g_row), jnp.sum(w * g_col)])
+
+
+NEAR = 1.5  # within this geodesic distance of the goal cell the straight line is used
+
+
+def guidance_vector(dist: jax.Array, grad: jax.Array, pos: jax.Array, goal: jax.Array, scale) -> jax.Array:
+    """The observed goal vector under geodesic guidance: the direction of steepest descent of the distance
+    field, with length dist / (dist + scale) (the euclidean goal vector's form); near the goal, or where
+    the gradient vanishes, the straight-line vector."""
+    d = goal - pos
+    straight = d / (jnp.linalg.norm(d) + scale)
+    norm = jnp.linalg.norm(grad)
+    along = -grad / jnp.maximum(norm, 1e-6) * dist / (dist + scale)
+    return jnp.where((dist < NEAR) | (norm < 1e-3), straight, along)

@@ -123,12 +123,111 @@ def room_map(size: int = 16) -> np.ndarray:
     return blocked
 
 
+def rooms_map(h: int, w: int, seed: int) -> np.ndarray:
+    """Rooms of random sizes on a grid, walls 1-2 cells thick, a door 3-6 wide in every inner wall, a few
+    obstacles inside the rooms."""
+    rng = np.random.default_rng(seed)
+    blocked = np.zeros((h, w), dtype=bool)
+    t = int(rng.integers(1, 3))
+
+    def cuts(n: int) -> list[int]:
+        out, x = [], int(rng.integers(12, 20))
+        while x < n - 12:
+            out.append(x)
+            x += int(rng.integers(12, 22))
+        return out
+
+    rows, cols = cuts(h), cuts(w)
+    r_edges, c_edges = [0] + rows + [h], [0] + cols + [w]
+    for r in rows:
+        blocked[r:r + t, :] = True
+    for c in cols:
+        blocked[:, c:c + t] = True
+    for r in rows:  # a door in each wall segment between two rooms stacked vertically
+        for a, b in zip(c_edges[:-1], c_edges[1:]):
+            lo, hi = a + t + 1, b - 7
+            if hi > lo:
+                d = int(rng.integers(lo, hi))
+                blocked[r:r + t, d:d + int(rng.integers(3, 7))] = False
+    for c in cols:
+        for a, b in zip(r_edges[:-1], r_edges[1:]):
+            lo, hi = a + t + 1, b - 7
+            if hi > lo:
+                d = int(rng.integers(lo, hi))
+                blocked[d:d + int(rng.integers(3, 7)), c:c + t] = False
+    clutter = scattered(h, w, seed + 7, target=rng.uniform(0.0, 0.04), r_min=1.0, r_max=2.5)
+    return blocked | clutter
+
+
+def corridors_map(h: int, w: int, seed: int) -> np.ndarray:
+    """Solid rock with corridors 7-10 wide carved between random waypoints (L-shaped legs)."""
+    rng = np.random.default_rng(seed)
+    blocked = np.ones((h, w), dtype=bool)
+    width = int(rng.integers(7, 11))
+    pts = [(int(rng.integers(1, h - width)), int(rng.integers(1, w - width))) for _ in range(int(rng.integers(4, 8)))]
+    for (r0, c0), (r1, c1) in zip(pts[:-1], pts[1:]):
+        if rng.random() < 0.5:
+            r0, c0, r1, c1 = r1, c1, r0, c0
+        blocked[min(r0, r1):max(r0, r1) + width, c0:c0 + width] = False
+        blocked[r1:r1 + width, min(c0, c1):max(c0, c1) + width] = False
+    return blocked
+
+
+def traps_map(h: int, w: int, seed: int) -> np.ndarray:
+    """U-shaped traps (three sides of a rectangle, random orientation) among sparse clutter."""
+    rng = np.random.default_rng(seed)
+    blocked = scattered(h, w, seed + 11, target=rng.uniform(0.0, 0.05), r_min=1.0, r_max=2.5)
+    for _ in range(int(rng.integers(2, 5))):
+        sh, sw = int(rng.integers(10, 22)), int(rng.integers(10, 22))
+        r, c, t = int(rng.integers(0, h - sh)), int(rng.integers(0, w - sw)), int(rng.integers(1, 3))
+        u = np.zeros((sh, sw), dtype=bool)
+        u[:t, :] = u[:, :t] = u[:, -t:] = True
+        blocked[r:r + sh, c:c + sw] |= np.rot90(u, int(rng.integers(4))) if sh == sw else np.flip(u, int(rng.integers(2)))
+    return blocked
+
+
+def procedural_map(size: int, seed: int) -> tuple[str, np.ndarray]:
+    """One generated map of about `size` x `size`; its kind cycles with the seed:
+    scattered shapes (5-25% blocked), rooms with doors, corridors, U-traps, mazes (corridors 7-9 wide)."""
+    rng = np.random.default_rng([seed, 1])
+    kind = seed % 5
+    if kind == 0:
+        r_min = rng.uniform(1.0, 3.0)
+        return "scattered", scattered(size, size, seed, rng.uniform(0.05, 0.25), r_min, r_min + rng.uniform(1.0, 6.0))
+    if kind == 1:
+        return "rooms", rooms_map(size, size, seed)
+    if kind == 2:
+        return "corridors", corridors_map(size, size, seed)
+    if kind == 3:
+        return "traps", traps_map(size, size, seed)
+    corridor, wall = int(rng.integers(7, 10)), int(rng.integers(1, 4))
+    cells = max(2, (size - wall) // (corridor + wall))
+    return "maze", maze_map(seed, cells, corridor, wall)
+
+
+def utrap_map(size: int = 60) -> np.ndarray:
+    """A held-out map: one deep U-shaped trap open away from the far side, walls 2 thick."""
+    blocked = np.zeros((size, size), dtype=bool)
+    a, b = size // 4, 3 * size // 4
+    blocked[a:a + 2, a:b] = True
+    blocked[a:b, a:a + 2] = True
+    blocked[a:b, b - 2:b] = True
+    return blocked
+
+
+HELDOUT_SEED = 1_000_000  # held-out maps use seeds from here on; training banks use seeds below it
+
 MAPS = {
     "train.png": train_map,
     "shapes.png": shapes_map,
     "corridor.png": corridor_map,
     "maze2.png": maze_map,
     "room16.png": room_map,
+    "heldout/clutter.png": lambda: scattered(80, 80, HELDOUT_SEED, target=0.18, r_min=1.5, r_max=4.0),
+    "heldout/rooms.png": lambda: rooms_map(80, 80, HELDOUT_SEED + 1),
+    "heldout/corridors.png": lambda: corridors_map(80, 80, HELDOUT_SEED + 2),
+    "heldout/maze3.png": lambda: maze_map(HELDOUT_SEED + 3, cells=8, corridor=8, wall=2),
+    "heldout/utrap.png": utrap_map,
 }
 
 
@@ -142,6 +241,7 @@ def main(out_dir: str) -> None:
     os.makedirs(out_dir, exist_ok=True)
     for name, fn in MAPS.items():
         blocked = fn()
+        os.makedirs(os.path.dirname(os.path.join(out_dir, name)), exist_ok=True)
         save_png(blocked, os.path.join(out_dir, name))
         print(f"{name}: {blocked.shape[0]}x{blocked.shape[1]}, {blocked.mean():.1%} blocked")
 

@@ -225,13 +225,39 @@ def build_map(
 
 
 def resolve_map_path(name: str, maps_dir: str | None = None) -> str:
-    """A bare file name is looked up in the project's `maps/` folder; a path is used as is."""
-    if os.sep in name or os.path.exists(name):
+    """A path that exists is used as is; otherwise the name is looked up in the project's `maps/` folder
+    (so `maze2.png` and `heldout/utrap.png` work from anywhere)."""
+    if os.path.exists(name):
         return name
     maps_dir = maps_dir or os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "maps")
-    return os.path.join(maps_dir, name)
+    candidate = os.path.join(maps_dir, name)
+    return candidate if os.path.exists(candidate) or os.sep not in name else name
 
 
 def load_map(path: str, **kwargs) -> MapData:
     """Read a map file and precompute everything for it (see `build_map` for the options)."""
     return build_map(read_blocked(path), name=path, **kwargs)
+
+
+def goal_pairs(m: MapData, n_goals: int, per_goal: int, seed: int, min_goal_dist: float = 10.0) -> np.ndarray:
+    """A start/goal table with at most `n_goals` distinct goal cells, `per_goal` starts each (int32[G * per_goal, 4]).
+
+    Goals are drawn from the goals of `m.pairs` and starts from its starts (so the clearance rule holds),
+    a start in its goal's component and at least `min_goal_dist` away. Geodesic guidance needs one
+    distance field per goal, which is why a training table keeps the goals few.
+    """
+    rng = np.random.default_rng(seed)
+    goals = np.unique(m.pairs[:, 2:], axis=0)
+    goals = goals[rng.permutation(len(goals))]
+    starts = np.unique(m.pairs[:, :2], axis=0)
+    s_label = m.labels[starts[:, 0], starts[:, 1]]
+    out = []
+    for g in goals:
+        ok = (s_label == m.labels[g[0], g[1]]) & (((starts - g) ** 2).sum(1) >= min_goal_dist**2)
+        if not ok.any():
+            continue
+        pick = starts[ok][rng.integers(0, int(ok.sum()), per_goal)]
+        out.append(np.concatenate([pick, np.broadcast_to(g, pick.shape)], axis=1))
+        if len(out) == n_goals:
+            break
+    return np.concatenate(out).astype(np.int32)

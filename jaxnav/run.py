@@ -8,6 +8,7 @@ The output folder holds `checkpoint.ckpt` (config, map, full state: loadable by 
 from __future__ import annotations
 
 import csv
+import glob
 import io
 import math
 import os
@@ -20,9 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import buffer, checkpoint, ddpg, env, physics, plot, rollout, trainer
+from jaxnav import buffer, checkpoint, ddpg, env, mapgen, physics, plot, rollout, trainer
 from jaxnav.config import TrainConfig
-from jaxnav.maps import MAX_PAIRS, MapData, build_map, load_map, resolve_map_path
+from jaxnav.maps import MAX_PAIRS, MapData, MapError, build_map, goal_pairs, load_map, resolve_map_path
 
 COLUMNS = ["seed", "chunk", "env_steps", "greedy_success", "success_rate", "ep_return", "ep_length", "episodes",
            "reward", "contact", "saturation", "critic_loss", "actor_loss", "q_mean"]
@@ -35,31 +36,60 @@ class RunError(RuntimeError):
 class Setup(NamedTuple):
     """Everything compiled or precomputed for a config."""
 
-    map: MapData
+    maps: list[MapData]  # the training bank (one map for most runs)
     params: env.EnvParams  # training env
     init: Callable  # keys [S] -> TrainState [S]
     run_chunk: Callable  # (TrainState [S], params) -> (TrainState, IterMetrics [S, chunk])
     evaluate: Callable  # (actor params [S], key) -> Episodes [S, eval_episodes]
 
 
-def env_params_for(m: MapData, cfg: TrainConfig) -> env.EnvParams:
-    """Training-environment constants of a config."""
-    return env.make_params(m, use_margin=0.0 if cfg.no_margin else 1.0, max_steps=cfg.max_steps)
+STARTS_PER_GOAL = 256  # rows per goal cell in a geodesic start/goal table
 
 
-def map_for(cfg: TrainConfig, blocked: np.ndarray | None = None) -> MapData:
-    """The training map of a config, read from `cfg.map` or built from `blocked`."""
+def bank_for(cfg: TrainConfig, stored: list[tuple[str, np.ndarray]] | None = None) -> list[MapData]:
+    """The training maps of a config: the --map files (globs expanded) then the --procedural ones; or the
+    maps `stored` in a checkpoint. Raises MapError naming the file that cannot be used."""
     kw = dict(min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist)
-    path = resolve_map_path(cfg.map)
-    return load_map(path, **kw) if blocked is None else build_map(blocked, name=path, **kw)
+    if stored is not None:
+        return [build_map(b, name=n, **kw) for n, b in stored]
+    maps = []
+    for name in cfg.map_names:
+        path = resolve_map_path(name)
+        found = sorted(glob.glob(path)) if glob.has_magic(path) else [path]
+        if not found:
+            raise MapError(f"map {name}: the pattern matches no file")
+        maps += [load_map(f, **kw) for f in found]
+    for i in range(cfg.procedural):
+        kind, blocked = mapgen.procedural_map(cfg.procedural_size, cfg.procedural_seed + i)
+        maps.append(build_map(blocked, name=f"procedural-{cfg.procedural_seed + i}-{kind}", **kw))
+    return maps
 
 
-def make_setup(cfg: TrainConfig, m: MapData) -> Setup:
+def tables_for(maps: list[MapData], cfg: TrainConfig, seed: int, n_goals: int) -> list[np.ndarray]:
+    """Start/goal tables of equal length (so each map is drawn equally often): each map's own table
+    under euclidean guidance, `n_goals` goal cells per map under geodesic guidance."""
+    if cfg.guidance == "geodesic":
+        tables = [goal_pairs(m, n_goals, STARTS_PER_GOAL, seed, cfg.min_goal_dist) for m in maps]
+    else:
+        tables = [m.pairs if seed == 0 else build_map(m.blocked, name=m.name, seed=seed, min_clearance=cfg.min_clearance,
+                                                      min_goal_dist=cfg.min_goal_dist).pairs for m in maps]
+    n = min(len(t) for t in tables)
+    return [t[:n] for t in tables]
+
+
+def env_params_for(maps: list[MapData], cfg: TrainConfig, seed: int = 0, n_goals: int | None = None) -> env.EnvParams:
+    """Training-environment params of a config: the bank, its tables (drawn with `seed`), the constants."""
+    tables = tables_for(maps, cfg, seed, n_goals or cfg.goals_per_map)
+    return env.make_bank_params(maps, tables, guidance=cfg.guidance, use_margin=0.0 if cfg.no_margin else 1.0,
+                                max_steps=cfg.max_steps)
+
+
+def make_setup(cfg: TrainConfig, maps: list[MapData]) -> Setup:
     """Both start/goal tables (evaluation draws fresh pairs from its own) and the jitted, seed-vmapped
     functions."""
-    m_eval = build_map(m.blocked, name=m.name, seed=1, min_clearance=cfg.min_clearance,
-                       min_goal_dist=cfg.min_goal_dist)
-    params, eval_params = env_params_for(m, cfg), env_params_for(m_eval, cfg)
+    params = env_params_for(maps, cfg)
+    eval_goals = max(4, min(cfg.goals_per_map, -(-cfg.eval_episodes // len(maps))))
+    eval_params = env_params_for(maps, cfg, seed=1, n_goals=eval_goals)
     nets = ddpg.make_networks(cfg)
     act = trainer.policy(nets)
     init = jax.jit(jax.vmap(lambda k: trainer.init_state(k, params, cfg)))
@@ -67,17 +97,22 @@ def make_setup(cfg: TrainConfig, m: MapData) -> Setup:
                              in_axes=(0, None)), donate_argnums=0)
     evaluate = jax.jit(jax.vmap(lambda ap, k: rollout.run_greedy(act, ap, eval_params, k, cfg.eval_episodes),
                                 in_axes=(0, None)))
-    return Setup(m, params, init, chunk, evaluate)
+    return Setup(maps, params, init, chunk, evaluate)
 
 
-def estimate_bytes(cfg: TrainConfig, map_shape: tuple[int, int]) -> dict[str, int]:
-    """Memory a run needs, from shapes alone: replay buffer, map arrays and per-environment state."""
+def estimate_bytes(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1) -> dict[str, int]:
+    """Memory a run needs, from shapes alone: replay buffer, map bank and per-environment state."""
     per_transition = sum(int(np.prod(x.shape)) * x.dtype.itemsize
                          for x in jax.tree_util.tree_leaves(buffer.transition_spec()))
     buf = cfg.buffer_size * per_transition * cfg.num_seeds
     h, w = map_shape
     pad = 2 * physics.PAD
-    maps = 2 * (4 * ((h + pad) * (w + pad) + h * w) + 16 * MAX_PAIRS)  # training and evaluation copies
+    per_map = 4 * ((h + pad) * (w + pad) + h * w)
+    if cfg.guidance == "geodesic":
+        per_map += 20 * cfg.goals_per_map * STARTS_PER_GOAL + 4 * cfg.goals_per_map * (h + 4) * (w + 4)
+    else:
+        per_map += 20 * MAX_PAIRS
+    maps = 2 * n_maps * per_map  # training and evaluation copies
     # per env and step: observation, state, action, transition and their auto-reset copies (~4 KB)
     envs = (cfg.num_envs + cfg.eval_episodes) * cfg.num_seeds * 4096
     # the device copy, the host copy made for the checkpoint and its serialised bytes
@@ -187,15 +222,19 @@ def progress_line(steps: int, total: int, rate: float, row: dict, width: int = 2
 
 
 def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = None, log=sys.stderr,
-          m: MapData | None = None) -> dict:
+          maps: list[MapData] | None = None) -> dict:
     """Run (or continue) training into `out_dir`; returns the summary. Raises RunError on a NaN stop.
 
-    The map is `m` when given, else the resumed checkpoint's, else read from `cfg.map`.
+    The maps are `maps` when given, else the resumed checkpoint's, else those the config names.
     """
     t_start = time.time()
-    if m is None:
-        m = map_for(cfg, resumed.blocked if resumed is not None else None)
-    setup = make_setup(cfg, m)
+    if maps is None:
+        maps = bank_for(cfg, resumed.bank if resumed is not None else None)
+    setup = make_setup(cfg, maps)
+    fields = setup.params.fields.shape[0] if cfg.guidance == "geodesic" else 0
+    print(f"map bank: {len(maps)} map(s) of {setup.params.map_hw[0]}x{setup.params.map_hw[1]}, {fields:,} distance "
+          f"fields, {env.nbytes(setup.params) / 2**20:.1f} MiB (training tables; evaluation has its own)",
+          file=log, flush=True)
     ts = setup.init(seed_keys(cfg))
     ckpt_path = os.path.join(out_dir, checkpoint.FILENAME)
     rows, timing, first = [], [], 0
@@ -229,7 +268,7 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
             dt = time.time() - tc
             timing.append({"chunk": c, "wall_s": dt, "elapsed_s": offset + time.time() - t_start,
                            "env_steps_per_s": cfg.chunk_iters * cfg.num_envs * cfg.num_seeds / dt})
-            save_outputs(out_dir, cfg, setup.map, ts, rows, timing, c + 1)
+            save_outputs(out_dir, cfg, setup.maps, ts, rows, timing, c + 1)
             steps = int(np.asarray(ts.env_steps).max())
             mean_row = {k: float(np.nanmean([r[k] for r in new])) for k in ("greedy_success", "success_rate", "ep_return")}
             print(progress_line(steps, total, timing[-1]["env_steps_per_s"], mean_row), file=log, flush=True)
@@ -244,11 +283,12 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
     return summary
 
 
-def save_outputs(out_dir: str, cfg: TrainConfig, m: MapData, ts: trainer.TrainState, rows: list[dict],
+def save_outputs(out_dir: str, cfg: TrainConfig, maps: list[MapData], ts: trainer.TrainState, rows: list[dict],
                  timing: list[dict], chunks: int) -> None:
     """Checkpoint first, then the files derived from it, each written atomically."""
     extra = {"chunks": chunks, "rows": rows, "timing": timing}
-    checkpoint.save(os.path.join(out_dir, checkpoint.FILENAME), cfg, m.blocked, m.name, jax.device_get(ts), extra)
+    checkpoint.save(os.path.join(out_dir, checkpoint.FILENAME), cfg, [(m.name, m.blocked) for m in maps],
+                    jax.device_get(ts), extra)
     checkpoint.atomic_write(os.path.join(out_dir, "metrics.csv"), csv_text(rows, COLUMNS).encode())
     checkpoint.atomic_write(os.path.join(out_dir, "timing.csv"),
                             csv_text(timing, ["chunk", "wall_s", "elapsed_s", "env_steps_per_s"]).encode())

@@ -9,7 +9,7 @@ import time
 
 from jaxnav import checkpoint, config
 from jaxnav.config import ConfigError, TrainConfig
-from jaxnav.maps import MapError, read_blocked, resolve_map_path
+from jaxnav.maps import MapError
 
 
 def parser() -> argparse.ArgumentParser:
@@ -24,7 +24,8 @@ def parser() -> argparse.ArgumentParser:
 
 
 def default_out(cfg: TrainConfig) -> str:
-    stem = os.path.splitext(os.path.basename(cfg.map))[0]
+    names = cfg.map_names
+    stem = os.path.splitext(os.path.basename(names[0]))[0] if len(names) == 1 and not cfg.procedural else "bank"
     return os.path.join("runs", f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
@@ -58,10 +59,10 @@ def resolve(ns: argparse.Namespace, argv: list[str]) -> tuple[TrainConfig, str, 
     return dataclasses.replace(cfg, out=out), out, None
 
 
-def check_memory(cfg: TrainConfig, map_shape: tuple[int, int]) -> None:
+def check_memory(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1) -> None:
     """Refuse up front a run that cannot fit in the memory available now."""
     from jaxnav.run import available_bytes, estimate_bytes
-    need, have = estimate_bytes(cfg, map_shape), available_bytes()
+    need, have = estimate_bytes(cfg, map_shape, n_maps), available_bytes()
     if need["total"] > have:
         gib = lambda b: f"{b / 2**30:.1f} GiB"
         raise ConfigError(
@@ -76,12 +77,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg, out, loaded = resolve(ns, argv)
         from jaxnav import run
-        blocked = loaded.blocked if loaded is not None else read_blocked(resolve_map_path(cfg.map))
-        check_memory(cfg, blocked.shape)
-        m = run.map_for(cfg, blocked)  # every map error before anything is written
+        maps = run.bank_for(cfg, loaded.bank if loaded is not None else None)  # map errors before any write
+        shape = tuple(max(m.blocked.shape[k] for m in maps) for k in (0, 1))
+        check_memory(cfg, shape, len(maps))
         if loaded is None:
             prepare_out(out, ns.overwrite)
-        summary = run.train(cfg, out, loaded, m=m)
+        summary = run.train(cfg, out, loaded, maps=maps)
     except (ConfigError, MapError, checkpoint.CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -15,5 +15,7 @@ def test_quick_benchmark(tmp_path, capsys):
     assert res["patch"]["max_abs_difference"] < 1e-5
     assert res["update"]["flops"] > 0 and 0 < res["update"]["fraction_of_peak"] < 1.5
     assert res["trainer"][0]["updates_per_s"] > 0
+    geo = res["geodesic"]
+    assert geo["ms_per_field"] > 0 and all(r > 0 for r in geo["env_steps_per_s"].values())
     assert res["memory"]["peak_rss_bytes"] > res["memory"]["buffer_bytes"] > 0
     assert "NumPy baseline" in capsys.readouterr().out

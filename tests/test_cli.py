@@ -234,7 +234,7 @@ def test_incompatible_checkpoint(tiny_run, tmp_path):
     other = dataclasses.replace(ld.config, hidden="48")
     path = str(tmp_path / "other.ckpt")
     tree_state = ld.state
-    checkpoint.save(path, other, ld.blocked, ld.map_name, tree_state, ld.extra)
+    checkpoint.save(path, other, ld.bank, tree_state, ld.extra)
     assert_clean_error(cli("eval.py", "--checkpoint", path), "do not fit")
     os.makedirs(tmp_path / "run")
     os.replace(path, tmp_path / "run" / "checkpoint.ckpt")
@@ -271,7 +271,7 @@ def test_nan_guard_keeps_last_good_checkpoint(tiny_run, tmp_path):
     shutil.copytree(out, run)
     ld = checkpoint.load(str(run))
     bad = dataclasses.replace(ld.config, critic_lr=1e30, actor_lr=1e30, max_grad_norm=1e30, total_steps=9600)
-    checkpoint.save(str(run / "checkpoint.ckpt"), bad, ld.blocked, ld.map_name, ld.state, ld.extra)
+    checkpoint.save(str(run / "checkpoint.ckpt"), bad, ld.bank, ld.state, ld.extra)
     before = (run / "checkpoint.ckpt").read_bytes()
     proc = cli("train.py", "--resume", str(run))
     assert proc.returncode == 3, proc.stderr[-2000:]

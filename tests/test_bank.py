@@ -1,0 +1,107 @@
+"""Map banks and geodesic guidance: sampling, stacking, guidance in a U-trap, and learning with it."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav import ddpg, env, geodesic, mapgen, physics, rollout, trainer
+from jaxnav.maps import build_map, goal_pairs
+
+BANK_SHAPES = [(16, 16), (20, 24), (18, 14)]
+
+
+@pytest.fixture(scope="module")
+def bank(room_map):
+    maps = [room_map] + [build_map(mapgen.scattered(h, w, seed=k, target=0.12, r_min=1.0, r_max=2.0),
+                                   name=f"m{k}", min_goal_dist=4.0) for k, (h, w) in enumerate(BANK_SHAPES[1:])]
+    tables = [goal_pairs(m, 6, 16, seed=0, min_goal_dist=4.0) for m in maps]
+    return maps, env.make_bank_params(maps, tables, guidance="geodesic")
+
+
+def test_bank_of_one_map_is_make_params(room_map):
+    one = env.make_bank_params([room_map], [room_map.pairs])
+    ref = env.make_params(room_map)
+    for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(ref)):
+        np.testing.assert_array_equal(a, b)
+    assert env.num_maps(one) == 1 and env.map_shape(one) == room_map.blocked.shape
+
+
+def test_bank_resets_and_steps_stay_in_their_map(bank):
+    maps, params = bank
+    n = 512
+    pitch = params.map_hw[0] + 2 * physics.PAD
+    obs, state = jax.jit(lambda k: env.vector_reset(k, params, n))(jax.random.PRNGKey(0))
+    idx = np.floor(np.asarray(state.pos[:, 0]) / pitch).astype(int)
+    assert env.num_maps(params) == 3 and set(idx) == {0, 1, 2}  # every map drawn, none out of range
+    step = jax.jit(lambda k, s, a: env.vector_step(k, s, a, params))
+    key = jax.random.PRNGKey(1)
+    for t in range(40):
+        key, k_a, k_s = jax.random.split(key, 3)
+        first = state
+        obs, state, r, term, trunc, info = step(k_s, state, env.random_actions(k_a, n))
+        for s in (first, state):
+            pos, goal = np.asarray(s.pos), np.asarray(s.goal)
+            k = np.floor(pos[:, 0] / pitch).astype(int)
+            assert np.all((k >= 0) & (k < 3)) and np.all(np.floor(goal[:, 0] / pitch).astype(int) == k)
+            for e in range(0, n, 37):  # a sample of envs: position and goal free and connected in their own map
+                m = maps[k[e]]
+                a = np.floor(pos[e] - [k[e] * pitch, 0]).astype(int)
+                b = np.floor(goal[e] - [k[e] * pitch, 0]).astype(int)
+                assert not m.blocked[tuple(a)] and m.labels[tuple(a)] == m.labels[tuple(b)]
+    # a bank env's patch is the single map's patch at the local position
+    e = int(np.nonzero(k == 1)[0][0])
+    single = env.make_params(maps[1])
+    local = state.pos[e] - jnp.array([pitch, 0.0])
+    np.testing.assert_array_equal(obs.patch[e], physics.patch_slice(single.occupancy, local, 11))
+
+
+def test_geodesic_sample_at_cell_centres_equals_the_field(bank):
+    maps, params = bank
+    m = maps[1]
+    slot = int(np.nonzero(np.asarray(params.slot_row0) > 0)[0][0])  # a field of map 1
+    field = np.asarray(params.fields[slot])[geodesic.FIELD_PAD:-geodesic.FIELD_PAD, geodesic.FIELD_PAD:-geodesic.FIELD_PAD]
+    cells = np.argwhere(field < geodesic.BIG / 2)
+    got = jax.vmap(lambda c: geodesic.sample(params.fields, slot, c + 0.5)[0])(jnp.asarray(cells, jnp.float32))
+    np.testing.assert_allclose(np.asarray(got), field[cells[:, 0], cells[:, 1]], rtol=1e-6)
+
+
+def test_gradient_never_reads_across_a_thin_wall():
+    # two corridors separated by a one-cell wall, joined only at the far left: the goal is at the top right,
+    # so beside the wall in the bottom corridor the distance is large and across the wall small
+    blocked = np.zeros((7, 20), bool)
+    blocked[3, 2:] = True
+    fields = geodesic.field_table(blocked, np.array([[1, 18]]))
+    d, g = geodesic.sample(fields, 0, jnp.array([4.5, 15.5]))
+    assert float(d) > 20
+    top = geodesic.sample(fields, 0, jnp.array([2.5, 15.5]))[0]
+    assert float(d) - float(top) > 20  # across the wall the field is far lower ...
+    assert abs(float(g[0])) < 0.5  # ... yet it does not pull through the wall (a finite difference across it would)
+    assert float(g[1]) > 0.9  # descent is to the left, along the corridor, towards the opening
+
+
+def test_geodesic_guidance_in_a_u_trap_points_away_from_the_goal():
+    blocked = mapgen.utrap_map(40)
+    m = build_map(blocked, name="utrap")
+    start, goal = np.array([20, 20]), np.array([6, 20])  # inside the U (open at the bottom), goal above its top
+    table = np.array([[*start, *goal]], np.int32)
+    geo = env.make_bank_params([m], [table], guidance="geodesic")
+    euc = env.make_bank_params([m], [table])
+    s = env.EnvState(pos=jnp.asarray(start + 0.5, jnp.float32), goal=jnp.asarray(goal + 0.5, jnp.float32),
+                     time=jnp.int32(0), slot=jnp.int32(0))
+    g_geo, g_euc = env.observe(s, geo).goal, env.observe(s, euc).goal
+    assert float(g_euc[0]) < 0 and float(g_geo[0]) > 0  # straight line: up; geodesic: down, out of the U
+    # the reward's distance is the shortest path, longer than the straight line
+    _, d_geo = env.goal_signal(s.pos, s.goal, s.slot, geo)
+    assert float(d_geo) > np.linalg.norm(start - goal) + 10
+
+
+def test_procedural_maps_are_varied_and_usable():
+    kinds = set()
+    for seed in range(10):
+        kind, blocked = mapgen.procedural_map(48, seed)
+        kinds.add(kind)
+        build_map(blocked, name=kind)  # raises when a map has no valid start/goal pair
+        assert blocked.shape[0] <= 48 and blocked.shape[1] <= 48
+    assert kinds == {"scattered", "rooms", "corridors", "traps", "maze"}
