@@ -41,7 +41,7 @@ def latest_run(root: str = "runs") -> str:
 def table(ev: evaluate.Evaluation) -> str:
     """A text table: one row per seed (mean +- std over episodes), then mean +- std over seeds."""
     head = f"{'seed':>6} " + " ".join(f"{m:>16}" for m in METRICS)
-    lines = [f"map {ev.map_name}", head]
+    lines = [f"map {ev.map_name} ({ev.guidance} guidance)", head]
     for s, res in enumerate(ev.per_seed):
         lines.append(f"{s:>6} " + " ".join(f"{res[m]['mean']:>8.3f} ±{res[m]['std']:<6.3f}" for m in METRICS))
     if len(ev.per_seed) > 1:
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         stem = os.path.splitext(os.path.basename(map_name))[0]
         out = ns.out or os.path.join(run_dir, "eval")
         os.makedirs(out, exist_ok=True)
-        result = {"map": map_name, "checkpoint": path, "episodes": n, "max_steps": ns.max_steps, "seed": ns.seed,
+        result = {"map": map_name, "checkpoint": path, "guidance": loaded.config.guidance, "episodes": n, "max_steps": ns.max_steps, "seed": ns.seed,
                   "scenarios": ns.scenarios, "per_seed": ev.per_seed}
         checkpoint.atomic_write(os.path.join(out, f"{stem}.json"), json.dumps(evaluate.jsonable(result), indent=1).encode())
         buf = io.BytesIO()

@@ -103,6 +103,7 @@ class Evaluation:
     """Results for one map and every seed of a checkpoint."""
 
     map_name: str
+    guidance: str
     per_seed: list[dict[str, dict[str, float]]]
     pictures: list  # one PIL image per seed
 
@@ -154,7 +155,7 @@ def evaluate(loaded: checkpoint.Loaded, map_path: str, episodes: int, max_steps:
         met = episode_metrics(blocked, paths, ep.length, ep.success, ep.contacts, ref, np.asarray(starts.goal))
         per_seed.append(summarise(met))
         pictures.append(path_picture(blocked, paths, ep, starts, n_pictures, f"{map_path} - seed {s}"))
-    return Evaluation(map_name=map_path, per_seed=per_seed, pictures=pictures)
+    return Evaluation(map_name=map_path, guidance=cfg.guidance, per_seed=per_seed, pictures=pictures)
 
 
 def checked_actor(loaded: checkpoint.Loaded, nets: ddpg.Networks, patch_size: int):

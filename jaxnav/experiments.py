@@ -24,15 +24,16 @@ from jaxnav import checkpoint, evaluate, plot, run
 from jaxnav.config import TrainConfig
 
 MAPS = ["train.png", "shapes.png", "corridor.png", "maze2.png"]
-HELDOUT = ["heldout/clutter.png", "heldout/rooms.png", "heldout/corridors.png", "heldout/maze3.png",
-           "heldout/utrap.png"]  # never used for training or tuning
+HELDOUT = ["heldout/clutter.png", "heldout/rooms.png", "heldout/corridors.png", "heldout/maze.png",
+           "heldout/traps.png"]  # never used for training, tuning or any decision (maps/validation/ were)
+BANK = "bank (32 procedural maps, geodesic, action-reg 0.01)"
 STUDIES = {
     "paper": {"with r_margin": {}, "without r_margin": {"no_margin": True}},
     "guidance": {"paper (train.png, euclidean)": {},
-                 "bank (32 procedural maps, geodesic)": {"procedural": 32, "guidance": "geodesic"}},
+                 BANK: {"procedural": 32, "guidance": "geodesic", "action_reg": 0.01}},
 }
 TAGS = {"with r_margin": "margin", "without r_margin": "no-margin", "paper (train.png, euclidean)": "paper",
-        "bank (32 procedural maps, geodesic)": "bank-geodesic"}
+        BANK: "bank-geodesic"}
 COLUMNS = [("success", "success", "{:.1%}"), ("length_ratio", "length / shortest", "{:.3f}"),
            ("contact", "wall contact", "{:.3f}"), ("min_clearance", "min clearance", "{:.2f}"),
            ("smoothness", "heading change (rad/step)", "{:.3f}"), ("steps", "steps to goal", "{:.1f}")]

@@ -3,6 +3,13 @@
 `distance_field(blocked, goal)` is the length of the shortest 8-connected path from every cell centre to
 the goal cell's centre, never cutting a corner (the collision rule), by wavefront relaxation in a
 `lax.while_loop`; it is jit- and vmap-able (vmap over goals builds a table of fields at once).
+
+`eikonal_field(blocked, goal)` solves the eikonal equation |grad D| = 1 on the free cells instead (the
+first-order upwind scheme on 4 neighbours, iterated to its fixed point): an approximation of the
+any-angle shortest-path distance. Guidance uses it: the 8-connected distance only knows eight headings,
+so its gradient pulls 22.5 degrees off the true direction and flips between neighbouring headings
+(a zig-zag along every corridor), while the eikonal distance's gradient points along straight lines.
+Information only flows between 4-neighbours, which is the collision rule's connectivity.
 """
 from __future__ import annotations
 
@@ -59,6 +66,33 @@ def distance_field(blocked: jax.Array, goal: jax.Array) -> jax.Array:
     return d
 
 
+def eikonal_field(blocked: jax.Array, goal: jax.Array) -> jax.Array:
+    """float32[H, W] approximate any-angle shortest-path distance to the centre of cell `goal` (int32[2]);
+    inf where blocked or unreachable."""
+    h, w = blocked.shape
+    free = ~blocked
+    start = jnp.full((h, w), jnp.inf, jnp.float32).at[goal[0], goal[1]].set(0.0)
+    start = jnp.where(blocked, jnp.inf, start)
+
+    def update(d: jax.Array) -> jax.Array:
+        p = jnp.pad(d, 1, constant_values=jnp.inf)
+        a = jnp.minimum(p[:-2, 1:-1], p[2:, 1:-1])  # best vertical neighbour
+        b = jnp.minimum(p[1:-1, :-2], p[1:-1, 2:])  # best horizontal neighbour
+        lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
+        gap = jnp.where(jnp.isfinite(hi), hi - lo, jnp.inf)  # one finite neighbour (or none): a straight step
+        two = (lo + hi + jnp.sqrt(jnp.maximum(2.0 - gap * gap, 0.0))) / 2  # both neighbours upwind
+        new = jnp.where(gap >= 1.0, lo + 1.0, two)
+        return jnp.where(free, jnp.minimum(d, new), jnp.inf)
+
+    def body(c):
+        d, _ = c
+        new = update(update(d))
+        return new, jnp.any(new < d - 1e-5)
+
+    d, _ = jax.lax.while_loop(lambda c: c[1], body, (start, jnp.bool_(True)))
+    return d
+
+
 FIELD_PAD = 2  # BIG cells around every stored field, so a 4x4 window around any map position is in bounds
 BIG = 1e6  # stored on blocked and unreachable cells
 TABLE_BATCH = 64  # goals relaxed at once when building a table
@@ -66,13 +100,13 @@ TABLE_BATCH = 64  # goals relaxed at once when building a table
 
 @jax.jit
 def _fields(blocked: jax.Array, goals: jax.Array) -> jax.Array:
-    d = jax.vmap(distance_field, (None, 0))(blocked, goals)
+    d = jax.vmap(eikonal_field, (None, 0))(blocked, goals)
     d = jnp.where(jnp.isfinite(d), d, BIG)
     return jnp.pad(d, ((0, 0), (FIELD_PAD, FIELD_PAD), (FIELD_PAD, FIELD_PAD)), constant_values=BIG)
 
 
 def field_table(blocked, goals) -> jax.Array:
-    """float32[K, H + 4, W + 4]: the distance field to each goal cell (int[K, 2]), `BIG` off the free space
+    """float32[K, H + 4, W + 4]: the eikonal distance field to each goal cell (int[K, 2]), `BIG` off the free space
     reachable from the goal, padded by `FIELD_PAD`. Built `TABLE_BATCH` goals at a time."""
     blocked = jnp.asarray(blocked, bool)
     goals = jnp.asarray(goals, jnp.int32).reshape(-1, 2)

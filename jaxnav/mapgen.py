@@ -215,7 +215,7 @@ def utrap_map(size: int = 60) -> np.ndarray:
     return blocked
 
 
-HELDOUT_SEED = 1_000_000  # held-out maps use seeds from here on; training banks use seeds below it
+HELDOUT_SEED = 1_000_000  # validation and held-out maps use seeds from here on; training banks use seeds below it
 
 MAPS = {
     "train.png": train_map,
@@ -223,11 +223,18 @@ MAPS = {
     "corridor.png": corridor_map,
     "maze2.png": maze_map,
     "room16.png": room_map,
-    "heldout/clutter.png": lambda: scattered(80, 80, HELDOUT_SEED, target=0.18, r_min=1.5, r_max=4.0),
-    "heldout/rooms.png": lambda: rooms_map(80, 80, HELDOUT_SEED + 1),
-    "heldout/corridors.png": lambda: corridors_map(80, 80, HELDOUT_SEED + 2),
-    "heldout/maze3.png": lambda: maze_map(HELDOUT_SEED + 3, cells=8, corridor=8, wall=2),
-    "heldout/utrap.png": utrap_map,
+    # validation maps: used to choose settings of the geodesic agent (never trained on)
+    "validation/clutter.png": lambda: scattered(80, 80, HELDOUT_SEED, target=0.18, r_min=1.5, r_max=4.0),
+    "validation/rooms.png": lambda: rooms_map(80, 80, HELDOUT_SEED + 1),
+    "validation/corridors.png": lambda: corridors_map(80, 80, HELDOUT_SEED + 2),
+    "validation/maze3.png": lambda: maze_map(HELDOUT_SEED + 3, cells=8, corridor=8, wall=2),
+    "validation/utrap.png": utrap_map,
+    # held-out maps: never used for training, tuning or any decision; only for the final results
+    "heldout/clutter.png": lambda: scattered(90, 90, HELDOUT_SEED + 10, target=0.15, r_min=2.0, r_max=5.0),
+    "heldout/rooms.png": lambda: rooms_map(90, 90, HELDOUT_SEED + 11),
+    "heldout/corridors.png": lambda: corridors_map(90, 90, HELDOUT_SEED + 12),
+    "heldout/maze.png": lambda: maze_map(HELDOUT_SEED + 13, cells=7, corridor=9, wall=3),
+    "heldout/traps.png": lambda: traps_map(90, 90, HELDOUT_SEED + 14),
 }
 
 

@@ -231,10 +231,6 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
     if maps is None:
         maps = bank_for(cfg, resumed.bank if resumed is not None else None)
     setup = make_setup(cfg, maps)
-    fields = setup.params.fields.shape[0] if cfg.guidance == "geodesic" else 0
-    print(f"map bank: {len(maps)} map(s) of {setup.params.map_hw[0]}x{setup.params.map_hw[1]}, {fields:,} distance "
-          f"fields, {env.nbytes(setup.params) / 2**20:.1f} MiB (training tables; evaluation has its own)",
-          file=log, flush=True)
     ts = setup.init(seed_keys(cfg))
     ckpt_path = os.path.join(out_dir, checkpoint.FILENAME)
     rows, timing, first = [], [], 0
@@ -242,6 +238,10 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
         ts = jax.device_put(checkpoint.restore_into(jax.device_get(ts), resumed.state, ckpt_path))
         rows, timing, first = resumed.extra["rows"], resumed.extra["timing"], resumed.extra["chunks"]
     offset = timing[-1]["elapsed_s"] if timing else 0.0  # wall time of the earlier processes of this run
+    fields = setup.params.fields.shape[0] if cfg.guidance == "geodesic" else 0
+    print(f"map bank: {len(maps)} map(s) of {setup.params.map_hw[0]}x{setup.params.map_hw[1]}, {fields:,} distance "
+          f"fields, {env.nbytes(setup.params) / 2**20:.1f} MiB (training tables; evaluation has its own)",
+          file=log, flush=True)
     mb = buffer.nbytes(jax.tree_util.tree_map(lambda x: x[0], ts.buffer)) / 2**20
     print(f"replay buffer: {cfg.buffer_size:,} transitions, {mb:.1f} MiB per seed x {cfg.num_seeds} seed(s)",
           file=log, flush=True)

@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav import ddpg, env, geodesic, mapgen, physics, rollout, trainer
+from jaxnav import ddpg, env, geodesic, mapgen, physics, rollout, run, trainer
+from jaxnav.config import TrainConfig
 from jaxnav.maps import build_map, goal_pairs
 
 BANK_SHAPES = [(16, 16), (20, 24), (18, 14)]
@@ -105,3 +106,37 @@ def test_procedural_maps_are_varied_and_usable():
         build_map(blocked, name=kind)  # raises when a map has no valid start/goal pair
         assert blocked.shape[0] <= 48 and blocked.shape[1] <= 48
     assert kinds == {"scattered", "rooms", "corridors", "traps", "maze"}
+
+
+UTRAP_LEARN = TrainConfig(num_envs=64, total_steps=64 * 800, batch_size=128, updates_per_iter=4, buffer_size=20_000,
+                          warmup_steps=2048, conv="8x3x2", hidden="64,64", goal_features=16, max_steps=100,
+                          min_goal_dist=4.0, min_clearance=2.0, goals_per_map=256)
+
+
+def trap_episodes(size: int, n: int) -> np.ndarray:
+    """Start cells inside the U of `mapgen.utrap_map(size)`, goal cells above its closed top."""
+    rng = np.random.default_rng(0)
+    a, b = size // 4, 3 * size // 4
+    starts = np.stack([rng.integers(a + 4, b, n), rng.integers(a + 3, b - 3, n)], 1)
+    goals = np.stack([rng.integers(2, a - 2, n), rng.integers(a + 2, b - 2, n)], 1)
+    return np.concatenate([starts, goals], 1).astype(np.int32)
+
+
+@pytest.mark.parametrize("guidance", ["geodesic", "euclidean"])
+def test_u_trap_learning(guidance):
+    """Trained ~12 s on a 24x24 map with one U-trap, then started inside the U with the goal behind its top:
+    geodesic guidance gets out (seeds 0-2: 100%), the paper's straight-line guidance stays trapped (0%)."""
+    m = build_map(mapgen.utrap_map(24), name="utrap", min_goal_dist=4.0, min_clearance=2.0)
+    cfg = dataclasses.replace(UTRAP_LEARN, guidance=guidance)
+    params = run.env_params_for([m], cfg)
+    ts, _ = jax.jit(trainer.make_train(cfg, params))(jax.random.PRNGKey(0))
+    trap = trap_episodes(24, 64)
+    ev = env.make_bank_params([m], [trap], guidance=guidance, max_steps=150)
+    starts = env.EnvState(pos=jnp.asarray(trap[:, :2] + 0.5, jnp.float32), goal=jnp.asarray(trap[:, 2:] + 0.5, jnp.float32),
+                          time=jnp.zeros(64, jnp.int32), slot=ev.pair_slot)
+    act = trainer.policy(ddpg.make_networks(cfg))
+    rate = float(np.mean(rollout.run_greedy(act, ts.learner.actor, ev, jax.random.PRNGKey(0), 64, starts=starts).success))
+    if guidance == "geodesic":
+        assert rate >= 0.8, f"geodesic guidance: {rate:.0%} of trap episodes reached the goal"
+    else:
+        assert rate <= 0.3, f"euclidean guidance unexpectedly escaped the trap in {rate:.0%} of episodes"

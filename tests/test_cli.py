@@ -115,25 +115,43 @@ def test_eval_scenario_files(tiny_run, tmp_path):
     assert_clean_error(cli("eval.py", "--checkpoint", out, "--scenarios", str(bad)), "20x20", "16x16")
 
 
-@pytest.mark.parametrize("kind", ["L16", "P", "RGBA", "1", "BMP", "MAP"])
-def test_unusual_but_valid_maps_work(tiny_run, tmp_path, kind):
-    out, _ = tiny_run
+def write_unusual_maps(folder) -> list[str]:
+    """The same small room in every unusual but valid format: 16-bit, palette, RGBA, 1-bit, BMP, Moving AI."""
+    os.makedirs(folder, exist_ok=True)
     lum = room()
-    path = str(tmp_path / ("m.bmp" if kind == "BMP" else "m.map" if kind == "MAP" else "m.png"))
-    if kind == "L16":
-        Image.fromarray(lum.astype(np.uint16) * 257).save(path)
-    elif kind == "RGBA":
-        rgba = np.zeros(lum.shape + (4,), np.uint8)
-        rgba[..., 3] = 255 - lum  # transparent = free
-        Image.fromarray(rgba).save(path)
-    elif kind == "MAP":
-        rows = ["".join("@" if v == 0 else "." for v in r) for r in lum]
-        open(path, "w").write(f"type octile\nheight {lum.shape[0]}\nwidth {lum.shape[1]}\nmap\n" + "\n".join(rows) + "\n")
-    else:
-        Image.fromarray(lum).convert(kind if kind != "BMP" else "RGB").save(path)
-    proc = cli("eval.py", "--checkpoint", out, "--map", path, "--episodes", "8", "--max-steps", "10",
+    paths = {kind: os.path.join(folder, f"m-{kind}.png") for kind in ("L16", "P", "RGBA", "1")}
+    Image.fromarray(lum.astype(np.uint16) * 257).save(paths["L16"])
+    Image.fromarray(lum).convert("P").save(paths["P"])
+    rgba = np.zeros(lum.shape + (4,), np.uint8)
+    rgba[..., 3] = 255 - lum  # transparent = free
+    Image.fromarray(rgba).save(paths["RGBA"])
+    Image.fromarray(lum).convert("1").save(paths["1"])
+    paths["BMP"] = os.path.join(folder, "m.bmp")
+    Image.fromarray(lum).convert("RGB").save(paths["BMP"])
+    paths["MAP"] = os.path.join(folder, "m.map")
+    rows = ["".join("@" if v == 0 else "." for v in r) for r in lum]
+    open(paths["MAP"], "w").write(f"type octile\nheight {lum.shape[0]}\nwidth {lum.shape[1]}\nmap\n" + "\n".join(rows) + "\n")
+    return list(paths.values())
+
+
+def test_bank_of_unusual_maps_with_geodesic_guidance(tmp_path):
+    """Every unusual format in one bank (a glob and repeated --map), plus a generated map, trained with
+    geodesic guidance; eval.py needs --map for a bank and evaluates with the checkpoint's guidance."""
+    folder = tmp_path / "maps"
+    write_unusual_maps(str(folder))
+    out = str(tmp_path / "bank")
+    flags = [f for f in TINY[2:]] + ["--map", str(folder / "*.png"), "--map", str(folder / "m.bmp"), "--map",
+                                     str(folder / "m.map"), "--procedural", "1", "--procedural-size", "24",
+                                     "--guidance", "geodesic", "--goals-per-map", "4", "--total-steps", "1600"]
+    proc = cli("train.py", *flags, "--out", out)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "map bank: 7 map(s) of 24x24, 28 distance fields" in proc.stderr
+    assert_clean_error(cli("eval.py", "--checkpoint", out), "bank of 7 maps", "--map")
+    proc = cli("eval.py", "--checkpoint", out, "--map", str(folder / "m.map"), "--episodes", "8", "--max-steps", "20",
                "--paths", "2", "--out", str(tmp_path / "ev"))
     assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.load(open(tmp_path / "ev" / "m.json"))
+    assert res["guidance"] == "geodesic" and res["episodes"] == 8
 
 
 def write_bad_map(tmp_path, case):
@@ -186,6 +204,8 @@ def test_bad_maps(tmp_path, case):
 @pytest.mark.parametrize("flags,needle", [
     (["--num-envs", "0"], "--num-envs"), (["--num-envs", "-4"], "--num-envs"), (["--total-steps", "0"], "--total-steps"),
     (["--batch-size", "2.5"], "--batch-size"), (["--gamma", "1.5"], "--gamma"), (["--conv", "3x3"], "--conv"),
+    (["--guidance", "straight"], "--guidance"), (["--map", "no-such-*.png"], "matches no file"),
+    (["--procedural", "-1"], "--procedural"),
 ])
 def test_bad_flags(tmp_path, flags, needle):
     proc = cli("train.py", *flags, "--out", str(tmp_path / "o"))

@@ -55,3 +55,44 @@ def test_vmap_over_goals():
     goals = jnp.array([[0, 0], [5, 6]], jnp.int32)
     d = jax.vmap(geodesic.distance_field, (None, 0))(blocked, goals)
     assert float(d[0, 5, 6]) == np.float32(5 * 2**0.5 + 1) and float(d[1, 0, 0]) == float(d[0, 5, 6])
+
+
+eikonal = jax.jit(geodesic.eikonal_field)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10**6))
+def test_eikonal_against_the_exact_search(seed):
+    """Same reachable set as the exact search (4-connected free space), and a distance within the bounds
+    an any-angle path allows: at least the 8-connected length / 1.0824, at most that length plus a little."""
+    rng = np.random.default_rng(seed)
+    blocked = rng.random((9, 11)) < 0.3
+    free = np.argwhere(~blocked)
+    if len(free) == 0:
+        return
+    goal = free[rng.integers(len(free))]
+    got = np.asarray(eikonal(jnp.asarray(blocked), jnp.asarray(goal, jnp.int32)))
+    want = shortest.distance_field(blocked, tuple(goal))
+    np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
+    ok = np.isfinite(want)
+    assert np.all(got[ok] >= want[ok] / 1.0824 - 1e-4)
+    assert np.all(got[ok] <= want[ok] * 1.1 + 0.5)
+
+
+def test_eikonal_open_grid_close_to_straight_line_distance():
+    d = np.asarray(eikonal(jnp.zeros((41, 41), bool), jnp.array([20, 20], jnp.int32)))
+    ii, jj = np.meshgrid(np.arange(41), np.arange(41), indexing="ij")
+    e = np.hypot(ii - 20, jj - 20)
+    # the first-order scheme overestimates along diagonals (measured: by 1.02 cells at 28 cells out)
+    assert np.all(d >= e - 1e-4) and np.all(d <= 1.03 * e + 0.5)
+
+
+def test_guidance_direction_in_the_open_is_close_to_the_true_heading():
+    fields = geodesic.field_table(np.zeros((60, 60), bool), np.array([[30, 30]]))
+    pts = np.random.default_rng(0).uniform(2, 58, (1000, 2)).astype(np.float32)
+    _, g = jax.vmap(lambda p: geodesic.sample(fields, 0, p))(jnp.asarray(pts))
+    true = np.array([30.5, 30.5]) - pts
+    far = np.linalg.norm(true, axis=1) > 3
+    cos = np.sum(-np.asarray(g) * true, 1) / np.linalg.norm(g, axis=1) / np.linalg.norm(true, axis=1)
+    err = np.degrees(np.arccos(np.clip(cos[far], -1, 1)))
+    assert np.percentile(err, 95) < 8 and err.max() < 12  # the 8-connected field's gradient: 19 and 21 degrees
