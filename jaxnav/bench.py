@@ -123,8 +123,9 @@ def matmul_peak(n: int) -> float:
     return 2 * n**3 / timed(fn, a, a, repeats=5) / 1e9
 
 
-def update_flops(cfg: TrainConfig, params: env.EnvParams) -> tuple[float, float]:
-    """XLA's FLOP count of one gradient step, and its achieved GFLOP/s under jit."""
+def update_flops(cfg: TrainConfig, params: env.EnvParams, repeats: bool = True) -> tuple[float, float]:
+    """XLA's FLOP count of one gradient step, and its achieved GFLOP/s: inside a scan of 20 updates as in
+    training (or, with `repeats=False`, one jitted update: a rougher figure that compiles faster)."""
     nets = ddpg.make_networks(cfg)
     ls = ddpg.init_learner(jax.random.PRNGKey(0), cfg, params.patch_size)
     b = cfg.batch_size
@@ -140,7 +141,7 @@ def update_flops(cfg: TrainConfig, params: env.EnvParams) -> tuple[float, float]
     def many(ls, key):  # 20 updates in a scan, as in training
         return jax.lax.scan(lambda l, k: (ddpg.update(l, batch, k, nets)[0], None), ls, jax.random.split(key, 20))[0]
 
-    dt = timed(jax.jit(many), ls, jax.random.PRNGKey(1)) / 20
+    dt = timed(jax.jit(many), ls, jax.random.PRNGKey(1)) / 20 if repeats else timed(compiled, ls, jax.random.PRNGKey(1))
     return flops, flops / dt / 1e9
 
 
@@ -177,7 +178,7 @@ def training_memory(total_steps: int) -> dict:
 def run(quick: bool) -> dict:
     m = load_map(resolve_map_path("train.png"))
     params = env.make_params(m)
-    sizes = [1, 64, 512] if quick else [1, 64, 512, 4096, 16384]
+    sizes = [64] if quick else [1, 64, 512, 4096, 16384]
     res = {"machine": machine(), "quick": quick}
     res["env"] = env_throughput(params, sizes, 20 if quick else 200)
     res["numpy_steps_per_s"] = numpy_throughput(m, 500 if quick else 5000)
@@ -188,7 +189,7 @@ def run(quick: bool) -> dict:
                                     20 if quick else 200)
     res["matmul_peak_gflops"] = matmul_peak(512 if quick else 2048)
     cfg = TrainConfig()
-    flops, gflops = update_flops(dataclasses.replace(cfg, batch_size=64) if quick else cfg, params)
+    flops, gflops = update_flops(dataclasses.replace(cfg, batch_size=64) if quick else cfg, params, repeats=not quick)
     res["update"] = {"flops": flops, "gflops": gflops, "fraction_of_peak": gflops / res["matmul_peak_gflops"]}
     res["update_by_batch"] = []
     for b in ([] if quick else [1024, 4096]):  # how the efficiency grows with the matmul sizes
@@ -201,6 +202,12 @@ def run(quick: bool) -> dict:
     return res
 
 
+def geodesic_line(g: dict) -> str:
+    return (f"geodesic fields on {g['map']} ({g['shape'][0]}x{g['shape'][1]}): {g['goals']} goals in {g['table_s']:.2f} s "
+            f"= {g['ms_per_field']:.2f} ms per field; env steps/s at {g['num_envs']} envs: euclidean "
+            f"{g['env_steps_per_s']['euclidean']:,.0f}, geodesic {g['env_steps_per_s']['geodesic']:,.0f}")
+
+
 def table(res: dict) -> str:
     mc = res["machine"]
     lines = [f"machine: {mc['cpu']}, {mc['cores']} cores, JAX {mc['jax']} ({mc['backend']})",
@@ -210,10 +217,7 @@ def table(res: dict) -> str:
               f"best JAX / NumPy = {res['speedup_vs_numpy']:,.0f}x",
               f"patches/s: map_coordinates {res['patch']['map_coordinates']:,.0f}, slice {res['patch']['slice']:,.0f} "
               f"(max |difference| {res['patch']['max_abs_difference']:.1e})",
-              f"geodesic fields on {res['geodesic']['map']} ({res['geodesic']['shape'][0]}x{res['geodesic']['shape'][1]}): "
-              f"{res['geodesic']['goals']} goals in {res['geodesic']['table_s']:.2f} s = {res['geodesic']['ms_per_field']:.2f} ms "
-              f"per field; env steps/s at {res['geodesic']['num_envs']} envs: euclidean "
-              f"{res['geodesic']['env_steps_per_s']['euclidean']:,.0f}, geodesic {res['geodesic']['env_steps_per_s']['geodesic']:,.0f}",
+              geodesic_line(res["geodesic"]),
               f"fp32 matmul peak {res['matmul_peak_gflops']:.0f} GFLOP/s; one update {res['update']['flops'] / 1e6:.1f} MFLOP "
               f"at {res['update']['gflops']:.1f} GFLOP/s = {res['update']['fraction_of_peak']:.1%} of peak",
               *[f"  at batch {u['batch_size']}: {u['flops'] / 1e6:.0f} MFLOP at {u['gflops']:.1f} GFLOP/s = "
@@ -232,7 +236,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="small sizes, under a minute")
     p.add_argument("--json", default="bench.json", help="where to write the results")
     p.add_argument("--plot", default=None, help="scaling plot PNG (default: docs/scaling.png in full mode)")
+    p.add_argument("--only-geodesic", action="store_true", help="only the geodesic-guidance costs (maze2, 256 goals)")
     ns = p.parse_args(argv)
+    if ns.only_geodesic:
+        res = {"machine": machine(), "geodesic": geodesic_cost("maze2.png", 256, 512, 200)}
+        with open(ns.json, "w") as f:
+            json.dump(res, f, indent=1)
+        print(f"machine: {res['machine']['cpu']}, {res['machine']['cores']} cores\n" + geodesic_line(res["geodesic"]))
+        return 0
     res = run(ns.quick)
     with open(ns.json, "w") as f:
         json.dump(res, f, indent=1)

@@ -71,8 +71,8 @@ def tables_for(maps: list[MapData], cfg: TrainConfig, seed: int, n_goals: int) -
     if cfg.guidance == "geodesic":
         tables = [goal_pairs(m, n_goals, STARTS_PER_GOAL, seed, cfg.min_goal_dist) for m in maps]
     else:
-        tables = [m.pairs if seed == 0 else build_map(m.blocked, name=m.name, seed=seed, min_clearance=cfg.min_clearance,
-                                                      min_goal_dist=cfg.min_goal_dist).pairs for m in maps]
+        kw = dict(min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist)
+        tables = [m.pairs if seed == 0 else build_map(m.blocked, name=m.name, seed=seed, **kw).pairs for m in maps]
     n = min(len(t) for t in tables)
     return [t[:n] for t in tables]
 

@@ -62,8 +62,10 @@ def test_geodesic_sample_at_cell_centres_equals_the_field(bank):
     maps, params = bank
     m = maps[1]
     slot = int(np.nonzero(np.asarray(params.slot_row0) > 0)[0][0])  # a field of map 1
-    field = np.asarray(params.fields[slot])[geodesic.FIELD_PAD:-geodesic.FIELD_PAD, geodesic.FIELD_PAD:-geodesic.FIELD_PAD]
+    pad = geodesic.FIELD_PAD
+    field = np.asarray(params.fields[slot])[pad:-pad, pad:-pad]
     cells = np.argwhere(field < geodesic.BIG / 2)
+    assert len(cells) > 50 and not m.blocked[cells[:, 0], cells[:, 1]].any()  # reachable cells are free in map 1
     got = jax.vmap(lambda c: geodesic.sample(params.fields, slot, c + 0.5)[0])(jnp.asarray(cells, jnp.float32))
     np.testing.assert_allclose(np.asarray(got), field[cells[:, 0], cells[:, 1]], rtol=1e-6)
 
@@ -108,7 +110,7 @@ def test_procedural_maps_are_varied_and_usable():
     assert kinds == {"scattered", "rooms", "corridors", "traps", "maze"}
 
 
-UTRAP_LEARN = TrainConfig(num_envs=64, total_steps=64 * 800, batch_size=128, updates_per_iter=4, buffer_size=20_000,
+UTRAP_LEARN = TrainConfig(num_envs=64, total_steps=64 * 500, batch_size=128, updates_per_iter=4, buffer_size=20_000,
                           warmup_steps=2048, conv="8x3x2", hidden="64,64", goal_features=16, max_steps=100,
                           min_goal_dist=4.0, min_clearance=2.0, goals_per_map=256)
 
@@ -124,18 +126,20 @@ def trap_episodes(size: int, n: int) -> np.ndarray:
 
 @pytest.mark.parametrize("guidance", ["geodesic", "euclidean"])
 def test_u_trap_learning(guidance):
-    """Trained ~12 s on a 24x24 map with one U-trap, then started inside the U with the goal behind its top:
-    geodesic guidance gets out (seeds 0-2: 100%), the paper's straight-line guidance stays trapped (0%)."""
+    """Trained 32,000 steps (seconds) on a 24x24 map with one U-trap, then started inside the U with the goal
+    behind its top: geodesic guidance gets out (measured, seeds 0 and 1: 100%), the paper's straight-line
+    guidance stays trapped (seed 0: 0%)."""
     m = build_map(mapgen.utrap_map(24), name="utrap", min_goal_dist=4.0, min_clearance=2.0)
     cfg = dataclasses.replace(UTRAP_LEARN, guidance=guidance)
     params = run.env_params_for([m], cfg)
     ts, _ = jax.jit(trainer.make_train(cfg, params))(jax.random.PRNGKey(0))
     trap = trap_episodes(24, 64)
     ev = env.make_bank_params([m], [trap], guidance=guidance, max_steps=150)
-    starts = env.EnvState(pos=jnp.asarray(trap[:, :2] + 0.5, jnp.float32), goal=jnp.asarray(trap[:, 2:] + 0.5, jnp.float32),
-                          time=jnp.zeros(64, jnp.int32), slot=ev.pair_slot)
+    centres = jnp.asarray(trap + 0.5, jnp.float32)
+    starts = env.EnvState(pos=centres[:, :2], goal=centres[:, 2:], time=jnp.zeros(64, jnp.int32), slot=ev.pair_slot)
     act = trainer.policy(ddpg.make_networks(cfg))
-    rate = float(np.mean(rollout.run_greedy(act, ts.learner.actor, ev, jax.random.PRNGKey(0), 64, starts=starts).success))
+    episodes = rollout.run_greedy(act, ts.learner.actor, ev, jax.random.PRNGKey(0), 64, starts=starts)
+    rate = float(np.mean(episodes.success))
     if guidance == "geodesic":
         assert rate >= 0.8, f"geodesic guidance: {rate:.0%} of trap episodes reached the goal"
     else:

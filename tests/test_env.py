@@ -212,7 +212,8 @@ def test_numpy_oracle_agrees(train_map):
     pos = (free[rng.integers(len(free), size=n)] + rng.uniform(0, 1, (n, 2))).astype(np.float32)
     goal = (free[rng.integers(len(free), size=n)] + rng.uniform(0, 1, (n, 2))).astype(np.float32)
     act = rng.uniform(-1.2, 1.2, (n, 2)).astype(np.float32)
-    state = env.EnvState(pos=jnp.asarray(pos), goal=jnp.asarray(goal), time=jnp.zeros(n, jnp.int32))
+    zeros = jnp.zeros(n, jnp.int32)
+    state = env.EnvState(pos=jnp.asarray(pos), goal=jnp.asarray(goal), time=zeros, slot=zeros)
     nxt, r, term, info = jax.jit(jax.vmap(env.step_env, (0, 0, None)))(state, jnp.asarray(act), params)
     obs = jax.vmap(env.observe, (0, None))(state, params)
     for k in range(n):

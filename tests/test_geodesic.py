@@ -10,17 +10,26 @@ from jaxnav import geodesic, shortest
 field = jax.jit(geodesic.distance_field)
 
 
-@settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 10**6))
-def test_matches_numpy_reference(seed):
+def random_case(seed: int, fn):
+    """A random 9x11 map (30% blocked), a free goal cell, `fn`'s field and the exact NumPy reference;
+    None when the map has no free cell."""
     rng = np.random.default_rng(seed)
     blocked = rng.random((9, 11)) < 0.3
     free = np.argwhere(~blocked)
     if len(free) == 0:
-        return
+        return None
     goal = free[rng.integers(len(free))]
-    got = np.asarray(field(jnp.asarray(blocked), jnp.asarray(goal, jnp.int32)))
-    want = shortest.distance_field(blocked, tuple(goal))
+    got = np.asarray(fn(jnp.asarray(blocked), jnp.asarray(goal, jnp.int32)))
+    return got, shortest.distance_field(blocked, tuple(goal))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10**6))
+def test_matches_numpy_reference(seed):
+    case = random_case(seed, field)
+    if case is None:
+        return
+    got, want = case
     np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
     np.testing.assert_allclose(got[np.isfinite(want)], want[np.isfinite(want)], rtol=1e-5)
 
@@ -65,14 +74,10 @@ eikonal = jax.jit(geodesic.eikonal_field)
 def test_eikonal_against_the_exact_search(seed):
     """Same reachable set as the exact search (4-connected free space), and a distance within the bounds
     an any-angle path allows: at least the 8-connected length / 1.0824, at most that length plus a little."""
-    rng = np.random.default_rng(seed)
-    blocked = rng.random((9, 11)) < 0.3
-    free = np.argwhere(~blocked)
-    if len(free) == 0:
+    case = random_case(seed, eikonal)
+    if case is None:
         return
-    goal = free[rng.integers(len(free))]
-    got = np.asarray(eikonal(jnp.asarray(blocked), jnp.asarray(goal, jnp.int32)))
-    want = shortest.distance_field(blocked, tuple(goal))
+    got, want = case
     np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
     ok = np.isfinite(want)
     assert np.all(got[ok] >= want[ok] / 1.0824 - 1e-4)
