@@ -127,7 +127,7 @@ def add_arguments(parser: argparse.ArgumentParser, cls=TrainConfig) -> None:
     for f in dataclasses.fields(cls):
         flag = "--" + f.name.replace("_", "-")
         if f.name == "map":
-            parser.add_argument(flag, action="append", default=None, metavar="MAP", help=f.metadata["help"])
+            parser.add_argument(flag, action="append", default=argparse.SUPPRESS, metavar="MAP", help=f.metadata["help"])
         elif f.type in (bool, "bool"):
             parser.add_argument(flag, action="store_true", help=f.metadata["help"])
         else:
@@ -138,7 +138,7 @@ def add_arguments(parser: argparse.ArgumentParser, cls=TrainConfig) -> None:
 
 def from_args(ns: argparse.Namespace, cls=TrainConfig) -> Any:
     """The config named by parsed flags."""
-    values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(cls)}
-    if isinstance(values.get("map"), list) or values.get("map") is None:
-        values["map"] = ",".join(values.get("map") or [])
+    values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(cls) if f.name != "map"}
+    if any(f.name == "map" for f in dataclasses.fields(cls)):
+        values["map"] = ",".join(getattr(ns, "map", []))  # --map may be repeated
     return cls(**values)
