@@ -138,7 +138,8 @@ def add_arguments(parser: argparse.ArgumentParser, cls=TrainConfig) -> None:
 
 def from_args(ns: argparse.Namespace, cls=TrainConfig) -> Any:
     """The config named by parsed flags."""
-    values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(cls) if f.name != "map"}
-    if any(f.name == "map" for f in dataclasses.fields(cls)):
-        values["map"] = ",".join(getattr(ns, "map", []))  # --map may be repeated
+    names = [f.name for f in dataclasses.fields(cls)]
+    values = {n: getattr(ns, n) for n in names if n != "map"}
+    if "map" in names:
+        values["map"] = ",".join(getattr(ns, "map", []))  # --map is repeatable and absent when not given
     return cls(**values)

@@ -90,12 +90,11 @@ def _scalars(consts: dict) -> dict:
             for f in SCALARS}
 
 
-def _stack_rows(grids: list[np.ndarray], pad_mode: str, trim: int) -> np.ndarray:
-    """Grids stacked at a pitch of H + 2 PAD rows, `trim` rows cut from both ends (edge rows repeated
-    between maps, so a field sampled past a map's edge reads its edge, as for a single map)."""
-    kw = {"constant_values": 1.0} if pad_mode == "constant" else {}
-    tall = np.concatenate([np.pad(g, ((physics.PAD, physics.PAD), (0, 0)), mode=pad_mode, **kw) for g in grids])
-    return tall[trim:tall.shape[0] - trim]
+def _stack_fields(grids: list[np.ndarray]) -> np.ndarray:
+    """Unpadded fields stacked at the occupancy's pitch of H + 2 PAD rows; the rows between maps repeat
+    each map's edge rows, so a field sampled past a map's edge reads its edge, as for a single map."""
+    tall = np.concatenate([np.pad(g, ((physics.PAD, physics.PAD), (0, 0)), mode="edge") for g in grids])
+    return tall[physics.PAD:tall.shape[0] - physics.PAD]
 
 
 def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: int = PATCH_SIZE,
@@ -112,9 +111,8 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
     fit = lambda a, v: np.pad(a, ((0, h - a.shape[0]), (0, w - a.shape[1])), constant_values=v)
     blocked = [fit(m.blocked, True) for m in maps]
     pitch = h + 2 * physics.PAD
-    occ = _stack_rows([np.pad(b.astype(np.float32), ((0, 0), (physics.PAD, physics.PAD)), constant_values=1.0)
-                       for b in blocked], "constant", 0)
-    wall = _stack_rows([fit(m.wall_dist.astype(np.float32), 0.0) for m in maps], "edge", physics.PAD)
+    occ = np.concatenate([physics.pad_occupancy(b) for b in blocked])
+    wall = _stack_fields([fit(m.wall_dist.astype(np.float32), 0.0) for m in maps])
     pairs, slots, fields, row0 = [], [], [], []
     for k, (b, t) in enumerate(zip(blocked, tables)):
         t = np.asarray(t, np.int32)

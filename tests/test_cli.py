@@ -57,9 +57,16 @@ def test_train_writes_a_complete_run(tiny_run):
     assert Image.open(os.path.join(out, "curves.png")).size[0] > 100
 
 
+def test_same_seed_gives_identical_metrics(tiny_run, tmp_path):
+    out, _ = tiny_run
+    proc = cli("train.py", *TINY, "--out", str(tmp_path / "b"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert open(os.path.join(out, "metrics.csv"), "rb").read() == open(tmp_path / "b" / "metrics.csv", "rb").read()
+
+
 def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
     """A run killed after two chunks and resumed writes the same metrics.csv bytes as the uninterrupted
-    run of the same seed in another process (so this also checks that the same seed gives the same run)."""
+    run of the same seed."""
     out, _ = tiny_run
     run = str(tmp_path / "killed")
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
@@ -132,8 +139,10 @@ def write_unusual_maps(folder) -> list[str]:
 def test_bank_of_unusual_maps_with_geodesic_guidance(tmp_path):
     """Every unusual format in one bank (a glob and repeated --map), plus a generated map, trained with
     geodesic guidance; eval.py needs --map for a bank and evaluates with the checkpoint's guidance."""
+    from jaxnav.maps import read_blocked, resolve_map_path
     folder = tmp_path / "maps"
-    write_unusual_maps(str(folder))
+    for path in write_unusual_maps(str(folder)):  # each format reads back as the same room (eval.py's reader)
+        np.testing.assert_array_equal(read_blocked(resolve_map_path(path)), room() == 0)
     out = str(tmp_path / "bank")
     flags = [f for f in TINY[2:]] + ["--map", str(folder / "*.png"), "--map", str(folder / "m.bmp"), "--map",
                                      str(folder / "m.map"), "--procedural", "1", "--procedural-size", "24",
