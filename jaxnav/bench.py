@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import buffer, ddpg, env, geodesic, physics, plot, trainer
+from jaxnav import buffer, compiler, ddpg, env, geodesic, physics, plot, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import load_map, resolve_map_path
 from jaxnav.numpy_env import NumpyNavEnv
@@ -64,7 +64,7 @@ def env_throughput(params: env.EnvParams, sizes: list[int], steps: int) -> list[
 
         state = env.vector_reset(jax.random.PRNGKey(0), params, n)[1]
         t = time.perf_counter()
-        fn = jax.jit(roll).lower(jax.random.PRNGKey(1), state).compile()
+        fn = compiler.jit(roll).lower(jax.random.PRNGKey(1), state).compile()
         compile_s = time.perf_counter() - t
         dt = timed(fn, jax.random.PRNGKey(1), state)
         out.append({"num_envs": n, "steps_per_s": n * steps / dt, "compile_s": compile_s})
@@ -89,7 +89,7 @@ def patch_throughput(params: env.EnvParams, n: int) -> dict:
     pos = jax.random.uniform(jax.random.PRNGKey(0), (n, 2)) * jnp.array([h, w], jnp.float32)
     res = {}
     for name, f in (("map_coordinates", physics.patch_map_coordinates), ("slice", physics.patch_slice)):
-        fn = jax.jit(jax.vmap(lambda p, f=f: f(params.occupancy, p, params.patch_size)))
+        fn = compiler.jit(jax.vmap(lambda p, f=f: f(params.occupancy, p, params.patch_size)))
         res[name] = n / timed(fn, pos, repeats=10)
     a = jax.vmap(lambda p: physics.patch_map_coordinates(params.occupancy, p, params.patch_size))(pos)
     b = jax.vmap(lambda p: physics.patch_slice(params.occupancy, p, params.patch_size))(pos)
@@ -116,14 +116,14 @@ def geodesic_cost(name: str, n_goals: int, n_envs: int, steps: int) -> dict:
             "env_steps_per_s": rates}
 
 
-def matmul_peak(n: int) -> float:
-    """fp32 dense-matmul GFLOP/s of this machine (an n x n by n x n product)."""
+def matmul_peak(n: int, jit=compiler.jit) -> float:
+    """fp32 dense-matmul GFLOP/s of this machine (an n x n by n x n product), compiled by `jit`."""
     a = jnp.ones((n, n), jnp.float32)
-    fn = jax.jit(lambda x, y: x @ y)
+    fn = jit(lambda x, y: x @ y)
     return 2 * n**3 / timed(fn, a, a, repeats=5) / 1e9
 
 
-def update_flops(cfg: TrainConfig, params: env.EnvParams, repeats: bool = True) -> tuple[float, float]:
+def update_flops(cfg: TrainConfig, params: env.EnvParams, repeats: bool = True, jit=compiler.jit) -> tuple[float, float]:
     """XLA's FLOP count of one gradient step, and its achieved GFLOP/s: inside a scan of 20 updates as in
     training (or, with `repeats=False`, one jitted update: a rougher figure that compiles faster)."""
     nets = ddpg.make_networks(cfg)
@@ -132,7 +132,7 @@ def update_flops(cfg: TrainConfig, params: env.EnvParams, repeats: bool = True) 
     batch = ddpg.Batch(patch=jnp.zeros((b, 11, 11)), goal=jnp.zeros((b, 2)), action=jnp.zeros((b, 2)),
                        reward=jnp.zeros(b), terminated=jnp.zeros(b), next_patch=jnp.zeros((b, 11, 11)),
                        next_goal=jnp.zeros((b, 2)))
-    step = jax.jit(lambda ls, k: ddpg.update(ls, batch, k, nets))
+    step = jit(lambda ls, k: ddpg.update(ls, batch, k, nets))
     compiled = step.lower(ls, jax.random.PRNGKey(0)).compile()
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
@@ -141,7 +141,7 @@ def update_flops(cfg: TrainConfig, params: env.EnvParams, repeats: bool = True) 
     def many(ls, key):  # 20 updates in a scan, as in training
         return jax.lax.scan(lambda l, k: (ddpg.update(l, batch, k, nets)[0], None), ls, jax.random.split(key, 20))[0]
 
-    dt = timed(jax.jit(many), ls, jax.random.PRNGKey(1)) / 20 if repeats else timed(compiled, ls, jax.random.PRNGKey(1))
+    dt = timed(jit(many), ls, jax.random.PRNGKey(1)) / 20 if repeats else timed(compiled, ls, jax.random.PRNGKey(1))
     return flops, flops / dt / 1e9
 
 
@@ -187,10 +187,15 @@ def run(quick: bool) -> dict:
     res["patch"] = patch_throughput(params, 512 if quick else 4096)
     res["geodesic"] = geodesic_cost("room16.png" if quick else "maze2.png", 16 if quick else 256, 64 if quick else 512,
                                     20 if quick else 200)
-    res["matmul_peak_gflops"] = matmul_peak(512 if quick else 2048)
+    n = 512 if quick else 2048  # the peak: the faster of XLA's defaults and the project's options
+    res["compiler_options"] = compiler.options()
+    res["matmul_gflops"] = {"xla_defaults": matmul_peak(n, jax.jit), "project": matmul_peak(n)}
+    res["matmul_peak_gflops"] = max(res["matmul_gflops"].values())
     cfg = TrainConfig()
-    flops, gflops = update_flops(dataclasses.replace(cfg, batch_size=64) if quick else cfg, params, repeats=not quick)
-    res["update"] = {"flops": flops, "gflops": gflops, "fraction_of_peak": gflops / res["matmul_peak_gflops"]}
+    ucfg = dataclasses.replace(cfg, batch_size=64) if quick else cfg
+    for name, jit in (("update", compiler.jit), ("update_xla_defaults", jax.jit)):
+        flops, gflops = update_flops(ucfg, params, repeats=not quick, jit=jit)
+        res[name] = {"flops": flops, "gflops": gflops, "fraction_of_peak": gflops / res["matmul_peak_gflops"]}
     res["update_by_batch"] = []
     for b in ([] if quick else [1024, 4096]):  # how the efficiency grows with the matmul sizes
         f, g = update_flops(dataclasses.replace(cfg, batch_size=b), params)
@@ -218,8 +223,12 @@ def table(res: dict) -> str:
               f"patches/s: map_coordinates {res['patch']['map_coordinates']:,.0f}, slice {res['patch']['slice']:,.0f} "
               f"(max |difference| {res['patch']['max_abs_difference']:.1e})",
               geodesic_line(res["geodesic"]),
-              f"fp32 matmul peak {res['matmul_peak_gflops']:.0f} GFLOP/s; one update {res['update']['flops'] / 1e6:.1f} MFLOP "
-              f"at {res['update']['gflops']:.1f} GFLOP/s = {res['update']['fraction_of_peak']:.1%} of peak",
+              f"fp32 matmul peak {res['matmul_peak_gflops']:.0f} GFLOP/s (XLA defaults "
+              f"{res['matmul_gflops']['xla_defaults']:.0f}, project options {res['matmul_gflops']['project']:.0f}: "
+              f"{res['compiler_options'] or 'none'})",
+              f"one update {res['update']['flops'] / 1e6:.1f} MFLOP at {res['update']['gflops']:.1f} GFLOP/s = "
+              f"{res['update']['fraction_of_peak']:.1%} of peak (with XLA defaults "
+              f"{res['update_xla_defaults']['gflops']:.1f} GFLOP/s = {res['update_xla_defaults']['fraction_of_peak']:.1%})",
               *[f"  at batch {u['batch_size']}: {u['flops'] / 1e6:.0f} MFLOP at {u['gflops']:.1f} GFLOP/s = "
                 f"{u['fraction_of_peak']:.1%} of peak" for u in res.get("update_by_batch", [])],
               "", "trainer (fused loop)", f"{'num_envs':>10} {'env steps/s':>14} {'updates/s':>10} {'compile s':>10}"]

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import checkpoint, ddpg, env, plot, rollout, shortest, trainer
+from jaxnav import checkpoint, compiler, ddpg, env, plot, rollout, shortest, trainer
 from jaxnav.maps import MapData, build_map, read_blocked, resolve_map_path
 
 CLEARANCE_CAP = 8
@@ -143,7 +143,7 @@ def evaluate(loaded: checkpoint.Loaded, map_path: str, episodes: int, max_steps:
     starts = episode_starts(m, pairs, episodes, jax.random.PRNGKey(seed), params)
     params, starts = guided(m, starts, params, cfg.guidance)
     act = trainer.policy(nets)
-    run = jax.jit(lambda p, s: rollout.record_paths(act, p, params, jax.random.PRNGKey(0), 0, max_steps, starts=s))
+    run = compiler.jit(lambda p, s: rollout.record_paths(act, p, params, jax.random.PRNGKey(0), 0, max_steps, starts=s))
     s_cells = np.floor(np.asarray(starts.pos)).astype(int)
     g_cells = np.floor(np.asarray(starts.goal)).astype(int)
     ref = np.array([shortest.shortest_length(blocked, tuple(a), tuple(b)) for a, b in zip(s_cells, g_cells)])

@@ -15,8 +15,11 @@ import jax.numpy as jnp
 
 def extract_patches(x: jax.Array, k: int, stride: int) -> jax.Array:
     """[B, H, W, C] -> [B, H', W', k*k*C]: every k x k window (VALID padding), by static slicing."""
-    _, h, w, _ = x.shape
+    b, h, w, c = x.shape
     ho, wo = (h - k) // stride + 1, (w - k) // stride + 1
+    if k == stride:  # non-overlapping windows: one reshape and transpose, no slices
+        x = x[:, : ho * k, : wo * k].reshape(b, ho, k, wo, k, c).transpose(0, 1, 3, 2, 4, 5)
+        return x.reshape(b, ho, wo, k * k * c)
     cols = [x[:, i: i + stride * (ho - 1) + 1: stride, j: j + stride * (wo - 1) + 1: stride, :]
             for i in range(k) for j in range(k)]
     return jnp.concatenate(cols, axis=-1)

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import buffer, checkpoint, ddpg, env, mapgen, physics, plot, rollout, trainer
+from jaxnav import buffer, checkpoint, compiler, ddpg, env, mapgen, physics, plot, rollout, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import MAX_PAIRS, MapData, MapError, build_map, goal_pairs, load_map, resolve_map_path
 
@@ -92,10 +92,10 @@ def make_setup(cfg: TrainConfig, maps: list[MapData]) -> Setup:
     eval_params = env_params_for(maps, cfg, seed=1, n_goals=eval_goals)
     nets = ddpg.make_networks(cfg)
     act = trainer.policy(nets)
-    init = jax.jit(jax.vmap(lambda k: trainer.init_state(k, params, cfg)))
-    chunk = jax.jit(jax.vmap(lambda ts, p: trainer.run_iterations(ts, p, nets, cfg, cfg.chunk_iters),
+    init = compiler.jit(jax.vmap(lambda k: trainer.init_state(k, params, cfg)))
+    chunk = compiler.jit(jax.vmap(lambda ts, p: trainer.run_iterations(ts, p, nets, cfg, cfg.chunk_iters),
                              in_axes=(0, None)), donate_argnums=0)
-    evaluate = jax.jit(jax.vmap(lambda ap, k: rollout.run_greedy(act, ap, eval_params, k, cfg.eval_episodes),
+    evaluate = compiler.jit(jax.vmap(lambda ap, k: rollout.run_greedy(act, ap, eval_params, k, cfg.eval_episodes),
                                 in_axes=(0, None)))
     return Setup(maps, params, init, chunk, evaluate)
 

@@ -3,7 +3,7 @@
     trainer = make_trainer(cfg)
     state = trainer.init(key, env_params)               # TrainState
     state, metrics = trainer.run_chunk(state, env_params)  # cfg.chunk_iters iterations, one compiled call
-    train = make_train(cfg, env_params); state, metrics = jax.jit(train)(key)   # the whole run
+    train = make_train(cfg, env_params); state, metrics = compiler.jit(train)(key)   # the whole run
 
 Every function takes the seed's state first, so `jax.vmap` over seeds is `vmap(f, in_axes=(0, None))`.
 """
@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxnav import buffer, ddpg, env, physics
+from jaxnav import buffer, compiler, ddpg, env, physics
 from jaxnav.config import TrainConfig
 
 
@@ -130,8 +130,8 @@ def run_iterations(ts: TrainState, env_params: env.EnvParams, nets: ddpg.Network
 def make_trainer(cfg: TrainConfig) -> Trainer:
     """Jitted init and chunk functions for one config (compiled once, reused for every chunk)."""
     nets = ddpg.make_networks(cfg)
-    init = jax.jit(functools.partial(init_state, cfg=cfg))
-    chunk = jax.jit(functools.partial(run_iterations, nets=nets, cfg=cfg, length=cfg.chunk_iters), donate_argnums=0)
+    init = compiler.jit(functools.partial(init_state, cfg=cfg))
+    chunk = compiler.jit(functools.partial(run_iterations, nets=nets, cfg=cfg, length=cfg.chunk_iters), donate_argnums=0)
     return Trainer(init=init, run_chunk=chunk, nets=nets)
 
 

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav import ddpg, env, geodesic, mapgen, physics, rollout, run, trainer
+from jaxnav import compiler, ddpg, env, geodesic, mapgen, physics, rollout, run, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import build_map, goal_pairs
 
@@ -132,7 +132,7 @@ def test_u_trap_learning(guidance):
     m = build_map(mapgen.utrap_map(24), name="utrap", min_goal_dist=4.0, min_clearance=2.0)
     cfg = dataclasses.replace(UTRAP_LEARN, guidance=guidance)
     params = run.env_params_for([m], cfg)
-    ts, _ = jax.jit(trainer.make_train(cfg, params))(jax.random.PRNGKey(0))
+    ts, _ = compiler.jit(trainer.make_train(cfg, params))(jax.random.PRNGKey(0))
     trap = trap_episodes(24, 64)
     ev = env.make_bank_params([m], [trap], guidance=guidance, max_steps=150)
     centres = jnp.asarray(trap + 0.5, jnp.float32)

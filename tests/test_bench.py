@@ -13,7 +13,9 @@ def test_quick_benchmark(tmp_path, capsys):
                                                       res["patch"]["map_coordinates"], res["matmul_peak_gflops"]]
     assert all(math.isfinite(r) and r > 0 for r in rates)
     assert res["patch"]["max_abs_difference"] < 1e-5
-    assert res["update"]["flops"] > 0 and 0 < res["update"]["fraction_of_peak"] < 1.5
+    for name in ("update", "update_xla_defaults"):  # the project's compiler options and XLA's defaults
+        assert res[name]["flops"] > 0 and 0 < res[name]["fraction_of_peak"] < 1.5
+    assert res["matmul_peak_gflops"] == max(res["matmul_gflops"].values())
     assert res["trainer"][0]["updates_per_s"] > 0
     geo = res["geodesic"]
     assert geo["ms_per_field"] > 0 and all(r > 0 for r in geo["env_steps_per_s"].values())

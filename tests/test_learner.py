@@ -86,7 +86,7 @@ def test_buffer_samples_only_filled_slots():
 def test_patch_conv_equals_lax_conv():
     from jaxnav.networks import PatchConv
     x = jax.random.normal(jax.random.PRNGKey(0), (3, 11, 11, 2))
-    for k, s in ((3, 1), (3, 2), (4, 2)):
+    for k, s in ((3, 1), (3, 2), (4, 2), (2, 2), (4, 1)):  # (2, 2): non-overlapping, by reshape
         mod = PatchConv(5, k, s)
         p = mod.init(jax.random.PRNGKey(1), x)
         w = p["params"]["Dense_0"]["kernel"].reshape(k, k, 2, 5)  # (di, dj, channel) order of extract_patches

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav import ddpg, env, rollout, trainer
+from jaxnav import compiler, ddpg, env, rollout, trainer
 from jaxnav.config import TrainConfig
 
 TINY = TrainConfig(map="room16.png", num_envs=16, total_steps=16 * 20, batch_size=32, updates_per_iter=1,
@@ -17,7 +17,7 @@ TINY = TrainConfig(map="room16.png", num_envs=16, total_steps=16 * 20, batch_siz
 @pytest.fixture(scope="module")
 def tiny(room_map):
     params = env.make_params(room_map)
-    train = jax.jit(trainer.make_train(TINY, params))
+    train = compiler.jit(trainer.make_train(TINY, params))
     tr = trainer.make_trainer(TINY)
     return params, train, tr
 
@@ -51,7 +51,7 @@ def test_same_seed_same_run_and_chunks_equal_whole(tiny):
 
 def test_vmap_over_seeds(tiny):
     params, train, _ = tiny
-    ts, m = jax.jit(jax.vmap(trainer.make_train(TINY, params)))(jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)]))
+    ts, m = compiler.jit(jax.vmap(trainer.make_train(TINY, params)))(jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)]))
     assert m.critic_loss.shape == (2, 20)
     assert not np.array_equal(m.critic_loss[0], m.critic_loss[1])
     # seed 0 of the vmapped program is the single-seed run
@@ -75,7 +75,7 @@ LEARN = dataclasses.replace(TINY, total_steps=64 * 800, num_envs=64, batch_size=
 def test_learns_the_tiny_room(room_map):
     """A real learning test: >= 80% greedy success on fresh pairs after ~10 s of CPU training (seeds 0-2 all reach 100%)."""
     params = env.make_params(room_map, max_steps=100)
-    ts, m = jax.jit(trainer.make_train(LEARN, params))(jax.random.PRNGKey(0))
+    ts, m = compiler.jit(trainer.make_train(LEARN, params))(jax.random.PRNGKey(0))
     nets = ddpg.make_networks(LEARN)
     ep = jax.jit(lambda p: rollout.run_greedy(trainer.policy(nets), p, params, jax.random.PRNGKey(99), 500))(ts.learner.actor)
     rate = float(np.mean(ep.success))
