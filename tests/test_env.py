@@ -225,3 +225,24 @@ def test_numpy_oracle_agrees(train_map):
         np.testing.assert_allclose(nxt.pos[k], inf["final_pos"], atol=1e-4, err_msg=f"case {k}")
         assert bool(term[k]) == te and bool(info["contact"][k]) == inf["contact"]
         assert float(r[k]) == pytest.approx(rr, abs=1e-3)
+
+
+def test_greedy_rollout_tail_equals_stepping_everyone(room_map):
+    """run_greedy finishes its last few episodes on their own; each episode's outcome is the same as
+    when all n keep stepping until the last has ended."""
+    from jaxnav import rollout
+    params = env.make_params(room_map, max_steps=60)
+    act = lambda p, obs: jnp.clip(p * obs.goal, -1.0, 1.0)  # head straight for the goal: can get stuck
+
+    def everyone(p, key, n):
+        c = jax.lax.while_loop(lambda c: ~jnp.all(c.done), lambda c: rollout._advance(c, act, p, params)[0],
+                               rollout._start(key, params, n, None))
+        return c.ep
+
+    key, p = jax.random.PRNGKey(5), jnp.float32(5.0)
+    fast = jax.jit(lambda p: rollout.run_greedy(act, p, params, key, 96))(p)
+    ref = jax.jit(lambda p: everyone(p, key, 96))(p)
+    assert 1 <= int(jnp.sum(ref.length == 60)) <= 96 // 8  # a timeout, left to the tail with a few others
+    for name in ("success", "length", "contacts"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name))
+    np.testing.assert_allclose(fast.ret, ref.ret, rtol=1e-5)
