@@ -163,16 +163,20 @@ def trainer_throughput(cfg: TrainConfig, params: env.EnvParams, iters: int) -> d
             "updates_per_s": iters * cfg.updates_per_iter / dt, "compile_s": compile_s}
 
 
-def training_memory(total_steps: int) -> dict:
-    """Peak resident set of a default `train.py` run in a child process, and the replay buffer's share."""
+QUICK_NETWORK = ["--conv", "4x3x2", "--hidden", "32", "--goal-features", "8"]  # --quick: compiles fast
+
+
+def training_memory(total_steps: int, extra: list[str] = ()) -> dict:
+    """Peak resident set of a default `train.py` run (plus `extra` flags) in a child process, and the
+    replay buffer's share."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, os.path.join(root, "train.py"), "--total-steps", str(total_steps), "--out",
-               os.path.join(out, "run"), "--eval-episodes", "100"]
+               os.path.join(out, "run"), "--eval-episodes", "100", *extra]
         subprocess.run(cmd, check=True, capture_output=True, cwd=root)
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
     buf = buffer.nbytes(buffer.init(TrainConfig().buffer_size))
-    return {"peak_rss_bytes": peak, "buffer_bytes": buf, "buffer_share": buf / peak}
+    return {"peak_rss_bytes": peak, "buffer_bytes": buf, "buffer_share": buf / peak, "flags": list(extra)}
 
 
 def run(quick: bool) -> dict:
@@ -201,9 +205,10 @@ def run(quick: bool) -> dict:
         f, g = update_flops(dataclasses.replace(cfg, batch_size=b), params)
         res["update_by_batch"].append({"batch_size": b, "flops": f, "gflops": g,
                                        "fraction_of_peak": g / res["matmul_peak_gflops"]})
-    res["trainer"] = [trainer_throughput(dataclasses.replace(cfg, num_envs=n, buffer_size=50_000), params,
+    tcfg = dataclasses.replace(cfg, conv="4x3x2", hidden="32", goal_features=8) if quick else cfg
+    res["trainer"] = [trainer_throughput(dataclasses.replace(tcfg, num_envs=n, buffer_size=50_000), params,
                                          5 if quick else 50) for n in ([64] if quick else [64, 512, 4096])]
-    res["memory"] = training_memory(5120 if quick else 256_000)
+    res["memory"] = training_memory(5120 if quick else 256_000, QUICK_NETWORK if quick else [])
     return res
 
 
@@ -235,7 +240,8 @@ def table(res: dict) -> str:
     lines += [f"{r['num_envs']:>10} {r['env_steps_per_s']:>14,.0f} {r['updates_per_s']:>10,.0f} {r['compile_s']:>10.1f}"
               for r in res["trainer"]]
     mem = res["memory"]
-    lines += [f"peak RSS of a default train.py run: {mem['peak_rss_bytes'] / 2**20:,.0f} MiB, replay buffer "
+    run = "a default train.py run" + (f" with {' '.join(mem['flags'])}" if mem.get("flags") else "")
+    lines += [f"peak RSS of {run}: {mem['peak_rss_bytes'] / 2**20:,.0f} MiB, replay buffer "
               f"{mem['buffer_bytes'] / 2**20:.0f} MiB ({mem['buffer_share']:.0%})"]
     return "\n".join(lines)
 

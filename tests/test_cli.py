@@ -1,9 +1,11 @@
 """train.py and eval.py as a user runs them: subprocesses, bad input, checkpoints, resume, determinism."""
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -17,8 +19,23 @@ TINY = ["--map", "room16.png", "--num-envs", "16", "--total-steps", "4800", "--b
         "--min-goal-dist", "4", "--max-steps", "50"]
 
 
+# The subprocesses share a persistent compilation cache, fresh for each test session: runs of the same
+# config (the repeated, killed, resumed and interrupted runs below) compile their program once.
+CACHE = os.path.join(tempfile.gettempdir(), f"jaxnav-test-xla-cache-{os.getpid()}")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compilation_cache():
+    yield
+    shutil.rmtree(CACHE, ignore_errors=True)
+
+
+def cli_env():
+    return {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": CACHE}
+
+
 def cli(script, *args, timeout=240):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env = cli_env()
     return subprocess.run([sys.executable, os.path.join(ROOT, script), *args], capture_output=True, text=True,
                           cwd=ROOT, timeout=timeout, env=env)
 
@@ -69,7 +86,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
     run of the same seed."""
     out, _ = tiny_run
     run = str(tmp_path / "killed")
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env = cli_env()
     p = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *TINY, "--out", run],
                          cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     metrics = os.path.join(run, "metrics.csv")
@@ -267,7 +284,7 @@ def test_incompatible_checkpoint(tiny_run, tmp_path):
 
 def test_sigint_saves_and_says_how_to_resume(tmp_path):
     run = str(tmp_path / "int")
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    env = cli_env()
     p = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *TINY, "--total-steps", "480000", "--out", run],
                          cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     metrics = os.path.join(run, "metrics.csv")
