@@ -1,7 +1,7 @@
 """Benchmarks: environment and trainer throughput, patch samplers, FLOP efficiency, memory.
 
     python -m jaxnav.bench            # the full benchmark (several minutes on a 2-core CPU)
-    python -m jaxnav.bench --quick    # every part at small sizes, under a minute
+    python -m jaxnav.bench --quick    # every part at small sizes and a small network, about a minute
 
 Prints a table and writes JSON (and, in full mode, docs/scaling.png). Every figure comes from this run.
 """
@@ -163,7 +163,7 @@ def trainer_throughput(cfg: TrainConfig, params: env.EnvParams, iters: int) -> d
             "updates_per_s": iters * cfg.updates_per_iter / dt, "compile_s": compile_s}
 
 
-QUICK_NETWORK = ["--conv", "4x3x2", "--hidden", "32", "--goal-features", "8"]  # --quick: compiles fast
+QUICK_NETWORK = ["--conv", "4x3x2", "--hidden", "32", "--goal-features", "8"]  # --quick's small network
 
 
 def training_memory(total_steps: int, extra: list[str] = ()) -> dict:
@@ -196,7 +196,8 @@ def run(quick: bool) -> dict:
     res["matmul_gflops"] = {"xla_defaults": matmul_peak(n, jax.jit), "project": matmul_peak(n)}
     res["matmul_peak_gflops"] = max(res["matmul_gflops"].values())
     cfg = TrainConfig()
-    ucfg = dataclasses.replace(cfg, batch_size=64) if quick else cfg
+    small = dataclasses.replace(cfg, conv="4x3x2", hidden="32", goal_features=8)  # --quick: compiles fast
+    ucfg = dataclasses.replace(small, batch_size=64) if quick else cfg
     for name, jit in (("update", compiler.jit), ("update_xla_defaults", jax.jit)):
         flops, gflops = update_flops(ucfg, params, repeats=not quick, jit=jit)
         res[name] = {"flops": flops, "gflops": gflops, "fraction_of_peak": gflops / res["matmul_peak_gflops"]}
@@ -205,7 +206,7 @@ def run(quick: bool) -> dict:
         f, g = update_flops(dataclasses.replace(cfg, batch_size=b), params)
         res["update_by_batch"].append({"batch_size": b, "flops": f, "gflops": g,
                                        "fraction_of_peak": g / res["matmul_peak_gflops"]})
-    tcfg = dataclasses.replace(cfg, conv="4x3x2", hidden="32", goal_features=8) if quick else cfg
+    tcfg = small if quick else cfg
     res["trainer"] = [trainer_throughput(dataclasses.replace(tcfg, num_envs=n, buffer_size=50_000), params,
                                          5 if quick else 50) for n in ([64] if quick else [64, 512, 4096])]
     res["memory"] = training_memory(5120 if quick else 256_000, QUICK_NETWORK if quick else [])
@@ -248,7 +249,7 @@ def table(res: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxnav.bench", description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="small sizes, under a minute")
+    p.add_argument("--quick", action="store_true", help="small sizes and a small network, about a minute")
     p.add_argument("--json", default="bench.json", help="where to write the results")
     p.add_argument("--plot", default=None, help="scaling plot PNG (default: docs/scaling.png in full mode)")
     p.add_argument("--only-geodesic", action="store_true", help="only the geodesic-guidance costs (maze2, 256 goals)")
