@@ -14,7 +14,8 @@ import jax.numpy as jnp
 
 
 def extract_patches(x: jax.Array, k: int, stride: int) -> jax.Array:
-    """[B, H, W, C] -> [B, H', W', k*k*C]: every k x k window (VALID padding), by static slicing."""
+    """[B, H, W, C] -> [B, H', W', k*k*C]: every k x k window (VALID padding), by static slicing (by
+    one reshape when the windows do not overlap)."""
     b, h, w, c = x.shape
     ho, wo = (h - k) // stride + 1, (w - k) // stride + 1
     if k == stride:  # non-overlapping windows: one reshape and transpose, no slices

@@ -54,8 +54,8 @@ def run_greedy(act: Callable, params, env_params: env.EnvParams, key: jax.Array,
     """n episodes from fresh start/goal pairs (or `starts`), until all have ended; no paths kept.
 
     Once at most n // 8 episodes are still running, those few are gathered and finish on their own, so
-    one slow episode does not keep all n stepping to `max_steps` (what made evaluation cost as much as
-    training). Each episode's steps are the same either way.
+    one slow episode does not keep all n stepping to `max_steps` (the periodic evaluation was then about
+    40% of a default training run). Each episode's steps are the same either way.
     """
     c = _start(key, env_params, n, starts)
     n = c.done.shape[0]
@@ -64,7 +64,7 @@ def run_greedy(act: Callable, params, env_params: env.EnvParams, key: jax.Array,
     c = jax.lax.while_loop(lambda c: jnp.sum(~c.done) > m, step, c)
     idx = jnp.nonzero(~c.done, size=m, fill_value=n)[0]  # the live episodes; n marks an empty slot
     take = lambda x: x[jnp.minimum(idx, n - 1)]
-    tail = _Carry(state=jax.tree_util.tree_map(take, c.state), done=c.done[jnp.minimum(idx, n - 1)] | (idx == n),
+    tail = _Carry(state=jax.tree_util.tree_map(take, c.state), done=take(c.done) | (idx == n),
                   ep=jax.tree_util.tree_map(take, c.ep), t=c.t)
     tail = jax.lax.while_loop(lambda c: ~jnp.all(c.done), step, tail)
     return jax.tree_util.tree_map(lambda full, part: full.at[idx].set(part, mode="drop"), c.ep, tail.ep)
