@@ -163,7 +163,12 @@ def trainer_throughput(cfg: TrainConfig, params: env.EnvParams, iters: int) -> d
             "updates_per_s": iters * cfg.updates_per_iter / dt, "compile_s": compile_s}
 
 
-QUICK_NETWORK = ["--conv", "4x3x2", "--hidden", "32", "--goal-features", "8"]  # --quick's small network
+QUICK_NETWORK = {"conv": "4x3x2", "hidden": "32", "goal_features": 8}  # --quick's small network (compiles fast)
+
+
+def as_flags(fields: dict) -> list[str]:
+    """Config fields as train.py flags: {"goal_features": 8} -> ["--goal-features", "8"]."""
+    return [a for k, v in fields.items() for a in ("--" + k.replace("_", "-"), str(v))]
 
 
 def training_memory(total_steps: int, extra: list[str] = ()) -> dict:
@@ -191,12 +196,12 @@ def run(quick: bool) -> dict:
     res["patch"] = patch_throughput(params, 512 if quick else 4096)
     res["geodesic"] = geodesic_cost("room16.png" if quick else "maze2.png", 16 if quick else 256, 64 if quick else 512,
                                     20 if quick else 200)
-    n = 512 if quick else 2048  # the peak: the faster of XLA's defaults and the project's options
+    side = 512 if quick else 2048  # the peak: the faster of XLA's defaults and the project's options
     res["compiler_options"] = compiler.options()
-    res["matmul_gflops"] = {"xla_defaults": matmul_peak(n, jax.jit), "project": matmul_peak(n)}
+    res["matmul_gflops"] = {"xla_defaults": matmul_peak(side, jax.jit), "project": matmul_peak(side)}
     res["matmul_peak_gflops"] = max(res["matmul_gflops"].values())
     cfg = TrainConfig()
-    small = dataclasses.replace(cfg, conv="4x3x2", hidden="32", goal_features=8)  # --quick: compiles fast
+    small = dataclasses.replace(cfg, **QUICK_NETWORK)
     ucfg = dataclasses.replace(small, batch_size=64) if quick else cfg
     for name, jit in (("update", compiler.jit), ("update_xla_defaults", jax.jit)):
         flops, gflops = update_flops(ucfg, params, repeats=not quick, jit=jit)
@@ -209,7 +214,7 @@ def run(quick: bool) -> dict:
     tcfg = small if quick else cfg
     res["trainer"] = [trainer_throughput(dataclasses.replace(tcfg, num_envs=n, buffer_size=50_000), params,
                                          5 if quick else 50) for n in ([64] if quick else [64, 512, 4096])]
-    res["memory"] = training_memory(5120 if quick else 256_000, QUICK_NETWORK if quick else [])
+    res["memory"] = training_memory(5120 if quick else 256_000, as_flags(QUICK_NETWORK) if quick else [])
     return res
 
 
