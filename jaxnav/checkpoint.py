@@ -88,6 +88,7 @@ def load(path: str) -> Loaded:
         tree = serialization.msgpack_restore(payload)
         fields = {f.name for f in dataclasses.fields(TrainConfig)}
         cfg_dict = json.loads(tree["config"])
+        cfg_dict.setdefault("policy", "online")  # checkpoints from before --policy evaluated the online actor
         cfg = TrainConfig(**{k: v for k, v in cfg_dict.items() if k in fields})
         stored = tree.get("bank") or {"0": tree["map"]}
         bank = [(str(stored[k]["name"]), np.asarray(stored[k]["blocked"]).astype(bool))

@@ -45,9 +45,11 @@ class TrainConfig:
     lr_decay: float = _f(0.1, "learning rates decay linearly to this fraction of their start by the last update")
     action_reg: float = _f(0.0, "weight of the actor's pre-tanh penalty (keeps the tanh out of saturation)")
     max_grad_norm: float = _f(10.0, "global gradient-norm clip for both networks")
-    conv: str = _f("8x3x1,16x3x2", "convolutions as features x kernel x stride, comma-separated")
+    conv: str = _f("8x4x1,16x2x2", "convolutions as features x kernel x stride, comma-separated")
     hidden: str = _f("128,128", "dense layer widths after the convolutions")
     goal_features: int = _f(32, "width of the goal (and action) branch")
+    policy: str = _f("target", "the policy evaluated, saved for eval.py and reported: target (the Polyak-averaged "
+                               "actor of the TD targets, which changes more smoothly) or online (the actor that explores)")
     td3: bool = _f(False, "TD3: twin critics, target-policy smoothing and delayed actor updates")
     target_noise: float = _f(0.2, "TD3 target-policy smoothing noise std (used with --td3)")
     noise_clip: float = _f(0.5, "TD3 target-policy smoothing noise clip (used with --td3)")
@@ -94,6 +96,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--procedural-size must be in [16, 1024], got {cfg.procedural_size}")
     if cfg.guidance not in ("euclidean", "geodesic"):
         raise ConfigError(f"--guidance must be euclidean or geodesic, got {cfg.guidance!r}")
+    if cfg.policy not in ("target", "online"):
+        raise ConfigError(f"--policy must be target or online, got {cfg.policy!r}")
     if cfg.warmup_steps < 0:
         raise ConfigError(f"--warmup-steps must be >= 0, got {cfg.warmup_steps}")
     for name in ["actor_lr", "critic_lr", "tau", "reward_scale"]:

@@ -110,6 +110,14 @@ def init_learner(key: jax.Array, cfg: TrainConfig, patch_size: int) -> LearnerSt
                         updates=jnp.int32(0), hyper=make_hyper(cfg))
 
 
+POLICY_FIELDS = {"target": "actor_target", "online": "actor"}  # --policy -> LearnerState field
+
+
+def policy_params(ls: LearnerState, policy: str) -> dict:
+    """The actor parameters a run evaluates and reports (`TrainConfig.policy`)."""
+    return getattr(ls, POLICY_FIELDS[policy])
+
+
 def polyak(target, online, tau: jax.Array):
     """theta' <- tau * theta + (1 - tau) * theta'."""
     return jax.tree_util.tree_map(lambda t, o: tau * o + (1.0 - tau) * t, target, online)

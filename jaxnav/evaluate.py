@@ -159,9 +159,10 @@ def evaluate(loaded: checkpoint.Loaded, map_path: str, episodes: int, max_steps:
 
 
 def checked_actor(loaded: checkpoint.Loaded, nets: ddpg.Networks, patch_size: int):
-    """The checkpoint's actor parameters [seeds, ...], checked against the network its config describes."""
+    """The checkpoint's policy parameters [seeds, ...] (its config's --policy: the target or the online
+    actor), checked against the network its config describes."""
     try:
-        actor = loaded.state["learner"]["actor"]
+        actor = loaded.state["learner"][ddpg.POLICY_FIELDS[loaded.config.policy]]
     except (KeyError, TypeError):
         raise checkpoint.CheckpointError("checkpoint: no actor parameters inside") from None
     z = jnp.zeros((1, patch_size, patch_size))
@@ -171,7 +172,8 @@ def checked_actor(loaded: checkpoint.Loaded, nets: ddpg.Networks, patch_size: in
     if not ok:
         raise checkpoint.CheckpointError(
             f"checkpoint: its actor parameters do not fit the network of its config "
-            f"(conv {loaded.config.conv}, hidden {loaded.config.hidden}, patch {patch_size}x{patch_size})")
+            f"(conv {loaded.config.conv}, hidden {loaded.config.hidden}, patch {patch_size}x{patch_size}); "
+            f"checkpoints from before the first dense layer was split in two (kernel_x, kernel_g) need retraining")
     return actor
 
 

@@ -14,13 +14,12 @@ import jax.numpy as jnp
 
 
 def extract_patches(x: jax.Array, k: int, stride: int) -> jax.Array:
-    """[B, H, W, C] -> [B, H', W', k*k*C]: every k x k window (VALID padding), by static slicing (by
-    one reshape when the windows do not overlap)."""
+    """[B, H, W, C] -> [B, H', W', k*k*C]: every k x k window (VALID padding), by static slicing.
+
+    (For non-overlapping windows a reshape and transpose is the other way; inside the update it measured
+    slower than these slices: 8.25 against 8.14 ms.)"""
     b, h, w, c = x.shape
     ho, wo = (h - k) // stride + 1, (w - k) // stride + 1
-    if k == stride:  # non-overlapping windows: one reshape and transpose, no slices
-        x = x[:, : ho * k, : wo * k].reshape(b, ho, k, wo, k, c).transpose(0, 1, 3, 2, 4, 5)
-        return x.reshape(b, ho, wo, k * k * c)
     cols = [x[:, i: i + stride * (ho - 1) + 1: stride, j: j + stride * (wo - 1) + 1: stride, :]
             for i in range(k) for j in range(k)]
     return jnp.concatenate(cols, axis=-1)
@@ -41,6 +40,27 @@ class PatchConv(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         return nn.Dense(self.features)(extract_patches(x, self.kernel, self.stride))
+
+
+class JoinDense(nn.Module):
+    """A dense layer on the concatenation [x, g], computed as x @ W_x + g @ W_g + b.
+
+    The same function, and the same initialisation, as `nn.Dense` on the concatenation (W_x and W_g are
+    the two parts of one LeCun-normal draw for n_x + n_g inputs), without the concatenation: where only
+    g's gradient is wanted (the critic inside the actor's loss, whose action enters through g) XLA then
+    skips the product for x's, 16 of the update's 350 MFLOP. (One kernel sliced in two measured slower
+    inside the update: 8.0 against 7.7 ms.)
+    """
+
+    features: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array, g: jax.Array) -> jax.Array:
+        n, m = x.shape[-1], g.shape[-1]
+        part = lambda rows: lambda key, _: nn.initializers.lecun_normal()(key, (n + m, self.features))[rows]
+        w_x = self.param("kernel_x", part(slice(0, n)), (n, self.features))
+        w_g = self.param("kernel_g", part(slice(n, n + m)), (m, self.features))
+        return x @ w_x + g @ w_g + self.param("bias", nn.initializers.zeros_init(), (self.features,))
 
 
 def expand_goal(goal: jax.Array) -> jax.Array:
@@ -69,10 +89,10 @@ class Trunk(nn.Module):
         for features, kernel, stride in self.conv:
             x = nn.relu(PatchConv(features, kernel, stride)(x))
         x = x.reshape(x.shape[0], -1)
-        g = nn.relu(nn.Dense(self.goal_features)(extra))
-        x = jnp.concatenate([x, g], axis=-1)
-        for h in self.hidden:
-            x = nn.relu(nn.Dense(h)(x))
+        g = nn.relu(nn.Dense(self.goal_features, name="Dense_0")(extra))
+        x = nn.relu(JoinDense(self.hidden[0], name="Dense_1")(x, g))
+        for i, h in enumerate(self.hidden[1:]):
+            x = nn.relu(nn.Dense(h, name=f"Dense_{i + 2}")(x))
         return x
 
 

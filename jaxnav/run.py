@@ -247,7 +247,8 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
           file=log, flush=True)
     t0 = time.time()
     run_chunk = setup.run_chunk.lower(ts, setup.params).compile()
-    evaluate = setup.evaluate.lower(ts.learner.actor, jax.random.PRNGKey(0)).compile()
+    policy = lambda ts: ddpg.policy_params(ts.learner, cfg.policy)
+    evaluate = setup.evaluate.lower(policy(ts), jax.random.PRNGKey(0)).compile()
     compile_s = time.time() - t0
     print(f"compiled the training program in {compile_s:.1f} s", file=log, flush=True)
     n_chunks = math.ceil(cfg.iterations / cfg.chunk_iters)
@@ -261,7 +262,7 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
             bad = nonfinite(m, ts, cfg, start_steps)
             if bad:
                 raise RunError(f"{bad}; stopped, the last good checkpoint is kept in {ckpt_path}")
-            ep = evaluate(ts.learner.actor, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000 + c))
+            ep = evaluate(policy(ts), jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000 + c))
             greedy = np.asarray(ep.success).mean(axis=1)
             new = summarise(m, greedy, c, np.asarray(ts.env_steps))
             rows += new

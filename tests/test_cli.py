@@ -225,6 +225,7 @@ def test_bad_maps(tmp_path, case):
 @pytest.mark.parametrize("flags,needle", [
     (["--num-envs", "0"], "--num-envs"), (["--num-envs", "-4"], "--num-envs"), (["--total-steps", "0"], "--total-steps"),
     (["--batch-size", "2.5"], "--batch-size"), (["--gamma", "1.5"], "--gamma"), (["--conv", "3x3"], "--conv"),
+    (["--policy", "best"], "--policy"),
     (["--guidance", "straight"], "--guidance"), (["--map", "no-such-*.png"], "matches no file"),
     (["--procedural", "-1"], "--procedural"),
 ])
@@ -264,6 +265,30 @@ def test_bad_checkpoints(tiny_run, tmp_path):
     (tmp_path / "junk.ckpt").write_bytes(b"hello")
     assert_clean_error(cli("eval.py", "--checkpoint", str(tmp_path / "junk.ckpt")), "not a jaxnav checkpoint")
     assert_clean_error(cli("train.py", "--resume", str(tmp_path / "trunc.ckpt")), "truncated")
+
+
+def test_policy_choice_and_checkpoints_from_before_it(tiny_run, tmp_path, monkeypatch):
+    """eval.py evaluates the actor --policy names (default: the target actor); a checkpoint written
+    without the field evaluates the online actor, as runs from before it did."""
+    import dataclasses
+    import jax
+    from jaxnav import checkpoint, ddpg, evaluate
+    out, _ = tiny_run
+    ld = checkpoint.load(out)
+    nets = ddpg.make_networks(ld.config)
+    learner = ld.state["learner"]
+    leaves = lambda t: jax.tree_util.tree_leaves(t)
+    assert ld.config.policy == "target"
+    assert not all(np.array_equal(a, b) for a, b in zip(leaves(learner["actor"]), leaves(learner["actor_target"])))
+    for policy, field in (("target", "actor_target"), ("online", "actor")):
+        got = evaluate.checked_actor(dataclasses.replace(ld, config=dataclasses.replace(ld.config, policy=policy)), nets, 11)
+        assert all(np.array_equal(a, b) for a, b in zip(leaves(got), leaves(learner[field])))
+    real_asdict = dataclasses.asdict
+    monkeypatch.setattr(checkpoint.dataclasses, "asdict",
+                        lambda c: {k: v for k, v in real_asdict(c).items() if k != "policy"})
+    checkpoint.save(str(tmp_path / "old.ckpt"), ld.config, ld.bank, ld.state, ld.extra)
+    monkeypatch.undo()
+    assert checkpoint.load(str(tmp_path / "old.ckpt")).config.policy == "online"
 
 
 def test_incompatible_checkpoint(tiny_run, tmp_path):
