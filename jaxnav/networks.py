@@ -89,6 +89,7 @@ class Trunk(nn.Module):
         for features, kernel, stride in self.conv:
             x = nn.relu(PatchConv(features, kernel, stride)(x))
         x = x.reshape(x.shape[0], -1)
+        # explicit names, in the order of the layers: Dense_0 the goal branch, Dense_1 the joining layer
         g = nn.relu(nn.Dense(self.goal_features, name="Dense_0")(extra))
         x = nn.relu(JoinDense(self.hidden[0], name="Dense_1")(x, g))
         for i, h in enumerate(self.hidden[1:]):
