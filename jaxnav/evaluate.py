@@ -173,7 +173,8 @@ def checked_actor(loaded: checkpoint.Loaded, nets: ddpg.Networks, patch_size: in
         raise checkpoint.CheckpointError(
             f"checkpoint: its actor parameters do not fit the network of its config "
             f"(conv {loaded.config.conv}, hidden {loaded.config.hidden}, patch {patch_size}x{patch_size}); "
-            f"checkpoints from before the first dense layer was split in two (kernel_x, kernel_g) need retraining")
+            f"checkpoints from before the first dense layer was split in two (kernel_x, kernel_g) do not fit either and "
+            f"need retraining")
     return actor
 
 

@@ -45,8 +45,8 @@ class PatchConv(nn.Module):
 class JoinDense(nn.Module):
     """A dense layer on the concatenation [x, g], computed as x @ W_x + g @ W_g + b.
 
-    The same function, and the same initialisation, as `nn.Dense` on the concatenation (W_x and W_g are
-    the two parts of one LeCun-normal draw for n_x + n_g inputs), without the concatenation: where only
+    The same function, and the same initial distribution, as `nn.Dense` on the concatenation (W_x and
+    W_g are each their rows of a LeCun-normal draw for all n_x + n_g inputs), without the concatenation: where only
     g's gradient is wanted (the critic inside the actor's loss, whose action enters through g) XLA then
     skips the product for x's, 16 of the update's 350 MFLOP. (One kernel sliced in two measured slower
     inside the update: 8.0 against 7.7 ms.)
