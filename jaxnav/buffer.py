@@ -1,7 +1,8 @@
 """A fixed-size replay ring buffer that lives on the device, inside the compiled training loop.
 
-Transitions store positions, not patches: a patch is a pure function of the map and the position, so the
-learner rebuilds it when it samples (about 60 bytes a transition instead of about 1 KB).
+Transitions store positions, not patches: a patch is a pure function of the map and the position (and of
+the moving obstacles' centres, stored too when there are any), so the learner rebuilds it when it samples
+(48 bytes a transition without obstacles instead of about 1 KB).
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ class Transition:
     terminated: jax.Array  # float32[], 1.0 when the goal was reached (no bootstrap)
     next_pos: jax.Array  # float32[2], position after the step, before any auto-reset
     next_goal: jax.Array  # float32[2], goal vector after the step, before any auto-reset
+    obstacles: jax.Array  # float32[3, K, 2], obstacle centres one step before, at and after the step
 
 
 @struct.dataclass
@@ -32,16 +34,17 @@ class Buffer:
     size: jax.Array  # int32[], filled slots (<= capacity)
 
 
-def transition_spec() -> Transition:
+def transition_spec(n_obstacles: int = 0) -> Transition:
     """One zero transition, the template of the storage."""
     z2 = jnp.zeros(2, jnp.float32)
     z = jnp.zeros((), jnp.float32)
-    return Transition(pos=z2, goal=z2, action=z2, reward=z, terminated=z, next_pos=z2, next_goal=z2)
+    return Transition(pos=z2, goal=z2, action=z2, reward=z, terminated=z, next_pos=z2, next_goal=z2,
+                      obstacles=jnp.zeros((3, n_obstacles, 2), jnp.float32))
 
 
-def init(capacity: int) -> Buffer:
+def init(capacity: int, n_obstacles: int = 0) -> Buffer:
     """An empty buffer of `capacity` transitions."""
-    data = jax.tree_util.tree_map(lambda x: jnp.zeros((capacity,) + x.shape, x.dtype), transition_spec())
+    data = jax.tree_util.tree_map(lambda x: jnp.zeros((capacity,) + x.shape, x.dtype), transition_spec(n_obstacles))
     return Buffer(data=data, insert=jnp.int32(0), size=jnp.int32(0))
 
 

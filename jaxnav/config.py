@@ -31,6 +31,11 @@ class TrainConfig:
     max_steps: int = _f(400, "episode time limit (truncation)")
     min_clearance: float = _f(3.0, "minimum wall clearance of start and goal cells")
     min_goal_dist: float = _f(10.0, "minimum start-goal distance, in cells")
+    obstacles: int = _f(0, "moving obstacles per environment: discs bouncing off the walls (0: the static map)")
+    obstacle_radius: float = _f(1.0, "radius of the moving obstacles, in cells")
+    obstacle_speed: float = _f(0.5, "maximum obstacle speed in cells per step (each draws its own per episode)")
+    collision_penalty: float = _f(10.0, "a collision ends the episode and pays -(this + C1 * d_goal * 100), the "
+                                        "goal distance's cost for 100 more steps: never cheaper than finishing")
     # learner
     batch_size: int = _f(256, "transitions per gradient step")
     updates_per_iter: int = _f(4, "gradient steps per environment step (of all envs)")
@@ -87,6 +92,14 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     """Check every field; raise ConfigError naming the flag."""
     positive = ["num_envs", "total_steps", "num_seeds", "max_steps", "batch_size", "updates_per_iter",
                 "buffer_size", "chunk_iters", "eval_episodes", "goal_features", "policy_delay", "goals_per_map"]
+    if not 0 <= cfg.obstacles <= 256:
+        raise ConfigError(f"--obstacles must be in [0, 256], got {cfg.obstacles}")
+    if not 0 < cfg.obstacle_radius <= 8:
+        raise ConfigError(f"--obstacle-radius must be in (0, 8], got {cfg.obstacle_radius}")
+    if not 0 <= cfg.obstacle_speed <= 4:
+        raise ConfigError(f"--obstacle-speed must be in [0, 4], got {cfg.obstacle_speed}")
+    if not cfg.collision_penalty >= 0:
+        raise ConfigError(f"--collision-penalty must be >= 0, got {cfg.collision_penalty}")
     for name in positive:
         if getattr(cfg, name) <= 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(cfg, name)}")

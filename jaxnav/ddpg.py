@@ -98,10 +98,15 @@ def make_hyper(cfg: TrainConfig) -> Hyper:
                  reward_scale=f(cfg.reward_scale), action_reg=f(cfg.action_reg))
 
 
+def patch_template(cfg: TrainConfig, patch_size: int) -> jax.Array:
+    """A zero patch batch of one with the config's channels (two with moving obstacles)."""
+    return jnp.zeros((1, patch_size, patch_size) + ((2,) if cfg.obstacles else ()))
+
+
 def init_learner(key: jax.Array, cfg: TrainConfig, patch_size: int) -> LearnerState:
     """Fresh parameters (targets equal to them) and optimiser states."""
     nets = make_networks(cfg)
-    patch, two = jnp.zeros((1, patch_size, patch_size)), jnp.zeros((1, 2))
+    patch, two = patch_template(cfg, patch_size), jnp.zeros((1, 2))
     k_a, k_c = jax.random.split(key)
     a_params = nets.actor.init(k_a, patch, two)
     c_params = jax.vmap(lambda k: nets.critic.init(k, patch, two, two))(jax.random.split(k_c, nets.n_critics))

@@ -14,7 +14,14 @@ of one map is exactly `make_params`.
 
 Guidance: "euclidean" (the paper's) observes the straight-line goal vector and pays -c1 * |goal - pos|;
 "geodesic" observes the steepest descent of the shortest-path distance field to the episode's goal and
-pays -c1 * that distance. Its fields are precomputed, one per goal cell of the start/goal table.
+pays -c1 * that distance. Its fields are precomputed, one per goal cell of the start/goal table, on the
+static map only: the planner behind the guidance does not know the moving obstacles.
+
+Moving obstacles (`n_obstacles` K > 0; `jaxnav/obstacles.py`): K discs per environment bounce around
+the static map. The patch then has two channels, [P, P, 2]: walls and obstacles now, and the same one
+step earlier, so their motion is observable; r_margin uses the distance to the nearest wall or obstacle
+edge, and touching a disc ends the episode as a failure. With K = 0 the environment is the static one,
+operation for operation (the patch stays [P, P]).
 """
 from __future__ import annotations
 
@@ -24,7 +31,7 @@ from flax import struct
 
 import numpy as np
 
-from jaxnav import geodesic, physics
+from jaxnav import geodesic, obstacles, physics
 from jaxnav.maps import PATCH_SIZE, MapData
 
 GUIDANCE = ("euclidean", "geodesic")
@@ -50,9 +57,18 @@ class EnvParams:
     use_margin: jax.Array = 1.0  # 1.0 = with r_margin, 0.0 = the paper's ablation without it
     r_goal: jax.Array = 10.0  # paid on the step the goal is reached
     max_steps: jax.Array = 400  # episodes are truncated after this many steps
+    obstacle_radius: jax.Array = 1.0  # moving obstacles' radius (the centre grid is built for it)
+    obstacle_speed: jax.Array = 0.5  # their speeds are drawn per episode, uniform in [0, this]
+    obstacle_clear: jax.Array = 4.0  # at reset their centres are this far from the start and the goal
+    collision_penalty: jax.Array = 10.0  # a collision pays -(this + c1 * d_goal * collision_steps) ...
+    collision_steps: jax.Array = 100.0  # ... so that ending an episode on a disc never beats finishing it
+    obstacle_grid: jax.Array = None  # float32, like occupancy: 1 where no disc centre may be ([1, 1] if K = 0)
+    obstacle_cells: jax.Array = None  # int32[M, N, 2], stacked cells of each map's centre grid
+    obstacle_count: jax.Array = None  # int32[M], how many of each map's N rows are its own
     patch_size: int = struct.field(pytree_node=False, default=PATCH_SIZE)
     guidance: str = struct.field(pytree_node=False, default="euclidean")
     map_hw: tuple = struct.field(pytree_node=False, default=(0, 0))  # (H, W) of every map of the bank
+    n_obstacles: int = struct.field(pytree_node=False, default=0)  # K moving obstacles per environment
 
 
 @struct.dataclass
@@ -63,23 +79,25 @@ class EnvState:
     goal: jax.Array  # float32[2]
     time: jax.Array  # int32[], steps taken in this episode
     slot: jax.Array  # int32[], the goal's distance field (geodesic guidance; 0 otherwise)
+    obstacles: obstacles.Obstacles  # leaves [K, 2]
 
 
 @struct.dataclass
 class Observation:
     """What the agent sees: the occupancy patch around it and the normalised goal displacement."""
 
-    patch: jax.Array  # float32[patch_size, patch_size], 1 = blocked
+    patch: jax.Array  # float32[P, P] (K = 0) or [P, P, 2] (now, one step earlier), 1 = blocked
     goal: jax.Array  # float32[2], physics.goal_vector
 
 
 SCALARS = ("max_speed", "goal_radius", "goal_scale", "c1", "c2", "c3", "margin_cutoff", "use_margin", "r_goal",
-           "max_steps")
+           "max_steps", "obstacle_radius", "obstacle_speed", "obstacle_clear", "collision_penalty", "collision_steps")
 
 
-def make_params(m: MapData, patch_size: int = PATCH_SIZE, guidance: str = "euclidean", **consts) -> EnvParams:
+def make_params(m: MapData, patch_size: int = PATCH_SIZE, guidance: str = "euclidean", n_obstacles: int = 0,
+                **consts) -> EnvParams:
     """EnvParams for a precomputed map; keywords set any constant (e.g. use_margin=0.0)."""
-    return make_bank_params([m], [m.pairs], patch_size, guidance, **consts)
+    return make_bank_params([m], [m.pairs], patch_size, guidance, n_obstacles, **consts)
 
 
 def _scalars(consts: dict) -> dict:
@@ -97,15 +115,35 @@ def _stack_fields(grids: list[np.ndarray]) -> np.ndarray:
     return tall[physics.PAD:tall.shape[0] - physics.PAD]
 
 
+def _centre_tables(maps: list[MapData], h: int, w: int, radius: float) -> tuple[np.ndarray, ...]:
+    """The stacked, padded centre grid of a bank and each map's list of centre cells (stacked rows)."""
+    pitch = h + 2 * physics.PAD
+    grids, cells = [], []
+    for k, m in enumerate(maps):
+        ok = obstacles.centre_grid(m.wall_dist, radius)
+        if not ok.any():
+            raise ValueError(f"map {m.name}: no room for a moving obstacle of radius {radius:g} (it needs cells "
+                             f"at least {radius + np.sqrt(0.5):.2f} from every wall)")
+        grids.append(physics.pad_occupancy(np.pad(~ok, ((0, h - ok.shape[0]), (0, w - ok.shape[1])),
+                                                  constant_values=True)))
+        cells.append(np.argwhere(ok).astype(np.int32) + np.array([k * pitch, 0], np.int32))
+    n = max(len(c) for c in cells)
+    table = np.stack([np.concatenate([c, np.repeat(c[:1], n - len(c), axis=0)]) for c in cells])
+    return np.concatenate(grids), table, np.array([len(c) for c in cells], np.int32)
+
+
 def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: int = PATCH_SIZE,
-                     guidance: str = "euclidean", **consts) -> EnvParams:
+                     guidance: str = "euclidean", n_obstacles: int = 0, **consts) -> EnvParams:
     """EnvParams for a bank of maps, each with its start/goal table (local cells, int[P_m, 4]).
 
     Maps are padded with blocked cells to a common shape. Under geodesic guidance one distance field is
-    built per distinct goal cell of each table.
+    built per distinct goal cell of each table. With `n_obstacles` > 0 each map also gets the grid its
+    obstacles' centres move on (ValueError naming a map that has no room for one).
     """
     if guidance not in GUIDANCE:
         raise ValueError(f"guidance must be one of {GUIDANCE}, got {guidance!r}")
+    if n_obstacles < 0:
+        raise ValueError(f"n_obstacles must be >= 0, got {n_obstacles}")
     h = max(m.blocked.shape[0] for m in maps)
     w = max(m.blocked.shape[1] for m in maps)
     fit = lambda a, v: np.pad(a, ((0, h - a.shape[0]), (0, w - a.shape[1])), constant_values=v)
@@ -129,10 +167,16 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
         fields_arr, row0_arr = np.concatenate(fields), np.concatenate(row0)
     else:
         fields_arr, row0_arr = np.zeros((1, 1, 1), np.float32), np.zeros(1, np.float32)
+    scalars = _scalars(consts)
+    if n_obstacles:
+        grid, cells, count = _centre_tables(maps, h, w, float(scalars["obstacle_radius"]))
+    else:
+        grid, cells, count = np.zeros((1, 1), np.float32), np.zeros((1, 1, 2), np.int32), np.zeros(1, np.int32)
     return EnvParams(occupancy=jnp.asarray(occ), wall_dist=jnp.asarray(wall), pairs=jnp.asarray(np.concatenate(pairs)),
                      pair_slot=jnp.asarray(np.concatenate(slots)), fields=jnp.asarray(fields_arr),
-                     slot_row0=jnp.asarray(row0_arr), patch_size=patch_size, guidance=guidance, map_hw=(h, w),
-                     **_scalars(consts))
+                     slot_row0=jnp.asarray(row0_arr), obstacle_grid=jnp.asarray(grid), obstacle_cells=jnp.asarray(cells),
+                     obstacle_count=jnp.asarray(count), patch_size=patch_size, guidance=guidance, map_hw=(h, w),
+                     n_obstacles=n_obstacles, **scalars)
 
 
 def num_maps(params: EnvParams) -> int:
@@ -159,10 +203,34 @@ def goal_signal(pos: jax.Array, goal: jax.Array, slot: jax.Array, params: EnvPar
     return physics.goal_vector(pos, goal, params.goal_scale), jnp.linalg.norm(goal - pos)
 
 
+def patch(params: EnvParams, pos: jax.Array, now: jax.Array, prev: jax.Array) -> jax.Array:
+    """The patch at `pos` with the obstacle centres `now` and `prev` ([K, 2]): [P, P] without obstacles,
+    else [P, P, 2] (walls and obstacles now, walls and obstacles one step earlier)."""
+    walls = physics.patch_slice(params.occupancy, pos, params.patch_size)
+    if not params.n_obstacles:
+        return walls
+    disc = lambda c: obstacles.footprint(pos, c, params.obstacle_radius, params.patch_size)
+    return jnp.stack([jnp.maximum(walls, disc(now)), jnp.maximum(walls, disc(prev))], axis=-1)
+
+
 def observe(state: EnvState, params: EnvParams) -> Observation:
     """The observation of a state."""
-    patch = physics.patch_slice(params.occupancy, state.pos, params.patch_size)
-    return Observation(patch=patch, goal=goal_signal(state.pos, state.goal, state.slot, params)[0])
+    return Observation(patch=patch(params, state.pos, state.obstacles.pos, state.obstacles.prev),
+                       goal=goal_signal(state.pos, state.goal, state.slot, params)[0])
+
+
+def map_index(params: EnvParams, pos: jax.Array) -> jax.Array:
+    """Which map of the bank a (stacked) position lies in."""
+    return (jnp.floor(pos[0]) // (params.map_hw[0] + 2 * physics.PAD)).astype(jnp.int32)
+
+
+def spawn_obstacles(key: jax.Array, pos: jax.Array, goal: jax.Array, params: EnvParams) -> obstacles.Obstacles:
+    """The episode's obstacles for an agent starting at `pos` with goal `goal` (none when K = 0)."""
+    if not params.n_obstacles:
+        return obstacles.none()
+    m = map_index(params, pos)
+    return obstacles.spawn(key, params.obstacle_cells[m], params.obstacle_count[m], pos, goal, params.n_obstacles,
+                           params.obstacle_speed, params.obstacle_clear)
 
 
 def reset_state(key: jax.Array, params: EnvParams) -> EnvState:
@@ -172,7 +240,17 @@ def reset_state(key: jax.Array, params: EnvParams) -> EnvState:
     row = params.pairs[idx]
     jitter = jax.random.uniform(k_jit, (4,), jnp.float32, 0.05, 0.95)
     pts = row.astype(jnp.float32) + jitter
-    return EnvState(pos=pts[:2], goal=pts[2:], time=jnp.int32(0), slot=params.pair_slot[idx])
+    obs = spawn_obstacles(jax.random.fold_in(key, 1), pts[:2], pts[2:], params)
+    return EnvState(pos=pts[:2], goal=pts[2:], time=jnp.int32(0), slot=params.pair_slot[idx], obstacles=obs)
+
+
+def states_at(key: jax.Array, pos: jax.Array, goal: jax.Array, params: EnvParams,
+              slot: jax.Array | None = None) -> EnvState:
+    """Episode starts [n] at given positions and goals ([n, 2]), their obstacles drawn with `key`."""
+    n = pos.shape[0]
+    zeros = jnp.zeros(n, jnp.int32)
+    obs = jax.vmap(spawn_obstacles, (0, 0, 0, None))(jax.random.split(key, n), pos, goal, params)
+    return EnvState(pos=pos, goal=goal, time=zeros, slot=zeros if slot is None else slot, obstacles=obs)
 
 
 def reset(key: jax.Array, params: EnvParams) -> tuple[Observation, EnvState]:
@@ -182,18 +260,33 @@ def reset(key: jax.Array, params: EnvParams) -> tuple[Observation, EnvState]:
 
 
 def step_env(state: EnvState, action: jax.Array, params: EnvParams) -> tuple[EnvState, jax.Array, jax.Array, dict]:
-    """One step without auto-reset: returns (next state, reward, terminated, info)."""
+    """One step without auto-reset: returns (next state, reward, terminated, info).
+
+    `terminated` is set when the goal is reached or an obstacle is hit (`info["collision"]`); a hit
+    takes precedence over reaching the goal in the same step.
+    """
     a = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
-    new_pos, bend, contact = physics.move(params.occupancy, state.pos, params.max_speed * a)
+    new_pos, bend, contact, times, points = physics.timed_move(params.occupancy, state.pos, params.max_speed * a)
     path_dist = jnp.minimum(physics.segment_distance(state.pos, bend, state.goal),
                             physics.segment_distance(bend, new_pos, state.goal))
     reached = path_dist <= params.goal_radius
     d_goal = goal_signal(new_pos, state.goal, state.slot, params)[1]
     d_wall = physics.sample_field(params.wall_dist, new_pos)
+    moved = state.obstacles
+    if params.n_obstacles:
+        moved, o_times, o_points = obstacles.advance(params.obstacle_grid, state.obstacles)
+        collision = obstacles.collides(times, points, o_times, o_points, params.obstacle_radius)
+        d_wall = jnp.minimum(d_wall, obstacles.edge_distance(new_pos, moved.pos, params.obstacle_radius))
+        reached = reached & ~collision
     r = physics.reward(d_goal, d_wall, reached, params.c1, params.c2, params.c3, params.margin_cutoff,
                        params.r_goal, params.use_margin)
-    nxt = EnvState(pos=new_pos, goal=state.goal, time=state.time + 1, slot=state.slot)
+    nxt = EnvState(pos=new_pos, goal=state.goal, time=state.time + 1, slot=state.slot, obstacles=moved)
     info = {"contact": contact, "d_wall": d_wall, "d_goal": d_goal}
+    if params.n_obstacles:
+        r = r - jnp.where(collision, params.collision_penalty + params.c1 * d_goal * params.collision_steps, 0.0)
+        info["collision"] = collision
+        return nxt, r.astype(jnp.float32), reached | collision, info
+    info["collision"] = jnp.zeros((), bool)
     return nxt, r.astype(jnp.float32), reached, info
 
 
@@ -201,14 +294,16 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     """gymnax-style step with auto-reset: (obs, state, reward, terminated, truncated, info).
 
     When the episode ends, `obs` and `state` belong to the next episode; the observation and position
-    reached by this step stay in `info["final_obs"]` and `info["final_pos"]` for bootstrapping.
+    reached by this step stay in `info["final_obs"]` and `info["final_pos"]` (and the obstacles in
+    `info["final_obstacles"]`) for bootstrapping.
     """
     stepped, r, terminated, info = step_env(state, action, params)
     truncated = (stepped.time >= params.max_steps) & ~terminated
     done = terminated | truncated
     fresh = reset_state(key, params)
     nxt = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), fresh, stepped)
-    info = {**info, "final_obs": observe(stepped, params), "final_pos": stepped.pos, "length": stepped.time}
+    info = {**info, "final_obs": observe(stepped, params), "final_pos": stepped.pos,
+            "final_obstacles": stepped.obstacles, "length": stepped.time}
     return observe(nxt, params), nxt, r, terminated, truncated, info
 
 

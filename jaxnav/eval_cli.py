@@ -1,4 +1,4 @@
-"""eval.py's logic: find the checkpoint, evaluate on a map, print a table, write JSON and a picture."""
+"""eval.py's logic: find the checkpoint, evaluate a controller on a map, print a table, write JSON and pictures."""
 from __future__ import annotations
 
 import argparse
@@ -10,24 +10,40 @@ import sys
 
 import numpy as np
 
-from jaxnav import checkpoint, evaluate, plot, scenarios
+from jaxnav import checkpoint, controllers, evaluate, plot, scenarios
+from jaxnav.config import TrainConfig
 from jaxnav.maps import MapError, read_blocked, resolve_map_path
 
-METRICS = ["success", "timeout", "contact", "length_ratio", "min_clearance", "smoothness", "steps"]
+METRICS = ["success", "collision", "timeout", "contact", "length_ratio", "min_clearance", "smoothness", "steps"]
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="eval.py", description="Evaluate a trained jaxnav agent on a map.",
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(prog="eval.py", description="Evaluate a trained jaxnav agent, or a baseline "
+                                "controller, on a map.")
     p.add_argument("--map", default=None, help="map: a name in maps/ or a path (default: the training map, "
                                                 "when there was one)")
     p.add_argument("--checkpoint", default=None, help="checkpoint file or run folder (default: latest under runs/)")
-    p.add_argument("--episodes", type=int, default=1000, help="greedy episodes from random valid start/goal pairs")
-    p.add_argument("--max-steps", type=int, default=500, help="episode time limit")
-    p.add_argument("--seed", type=int, default=0, help="seed of the start/goal draw")
+    p.add_argument("--controller", default="policy", choices=controllers.NAMES,
+                   help="policy: the checkpoint's; follow: full speed along the observed goal vector; replan: "
+                        "shortest path on the current occupancy, replanned every step (default: %(default)s)")
+    p.add_argument("--guidance", default=None, choices=("euclidean", "geodesic"),
+                   help="goal guidance (default: the checkpoint's, euclidean without one)")
+    p.add_argument("--obstacles", type=int, default=None, help="moving obstacles per episode (default: the "
+                                                               "checkpoint's, 0 without one)")
+    p.add_argument("--obstacle-radius", type=float, default=None, help="(default: the checkpoint's, 1 without one)")
+    p.add_argument("--obstacle-speed", type=float, default=None, help="maximum obstacle speed, cells per step "
+                                                                      "(default: the checkpoint's, 0.5 without one)")
+    p.add_argument("--replan-window", type=int, default=0, help="replan on the (2R+1)^2 cells around the agent, "
+                   "leaving them at the static distance; 0 = the whole map (default: %(default)s)")
+    p.add_argument("--episodes", type=int, default=1000, help="greedy episodes from random valid start/goal pairs "
+                                                              "(default: %(default)s)")
+    p.add_argument("--max-steps", type=int, default=500, help="episode time limit (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the start/goal and obstacle draws (default: %(default)s)")
     p.add_argument("--scenarios", default=None, help="a Moving AI .scen file or a CSV of cell pairs (overrides --episodes)")
-    p.add_argument("--paths", type=int, default=12, help="paths drawn in the picture")
-    p.add_argument("--out", default=None, help="output folder (default: <run folder>/eval)")
+    p.add_argument("--paths", type=int, default=12, help="paths drawn in the picture (default: %(default)s)")
+    p.add_argument("--gif", default=None, metavar="FILE", help="also write an animated GIF of the first episodes")
+    p.add_argument("--gif-episodes", type=int, default=3, help="episodes in the GIF (default: %(default)s)")
+    p.add_argument("--out", default=None, help="output folder (default: <run folder>/eval, or runs/eval)")
     return p
 
 
@@ -40,10 +56,12 @@ def latest_run(root: str = "runs") -> str:
 
 def table(ev: evaluate.Evaluation) -> str:
     """A text table: one row per seed (mean +- std over episodes), then mean +- std over seeds."""
-    head = f"{'seed':>6} " + " ".join(f"{m:>16}" for m in METRICS)
-    lines = [f"map {ev.map_name} ({ev.guidance} guidance)", head]
+    head = f"{'seed' if ev.controller == 'policy' else '':>6} " + " ".join(f"{m:>16}" for m in METRICS)
+    lines = [f"map {ev.map_name} ({ev.guidance} guidance), controller {ev.controller}: one decision for all "
+             f"episodes takes {ev.decision_ms:.3g} ms", head]
     for s, res in enumerate(ev.per_seed):
-        lines.append(f"{s:>6} " + " ".join(f"{res[m]['mean']:>8.3f} ±{res[m]['std']:<6.3f}" for m in METRICS))
+        name = str(s) if ev.controller == "policy" else ev.controller
+        lines.append(f"{name:>6} " + " ".join(f"{res[m]['mean']:>8.3f} ±{res[m]['std']:<6.3f}" for m in METRICS))
     if len(ev.per_seed) > 1:
         means = {m: np.array([r[m]["mean"] for r in ev.per_seed]) for m in METRICS}
         lines.append(f"{'all':>6} " + " ".join(f"{np.nanmean(v):>8.3f} ±{np.nanstd(v):<6.3f}" for v in means.values()))
@@ -51,39 +69,82 @@ def table(ev: evaluate.Evaluation) -> str:
 
 
 def check(ns: argparse.Namespace) -> None:
-    for flag in ("episodes", "max_steps", "paths"):
+    for flag in ("episodes", "max_steps", "paths", "gif_episodes"):
         v = getattr(ns, flag)
         if v <= 0 and not (flag == "paths" and v == 0):
             raise ValueError(f"--{flag.replace('_', '-')} must be a positive integer, got {v}")
+    if ns.obstacles is not None and not 0 <= ns.obstacles <= 256:
+        raise ValueError(f"--obstacles must be in [0, 256], got {ns.obstacles}")
+    if ns.obstacle_radius is not None and not 0 < ns.obstacle_radius <= 8:
+        raise ValueError(f"--obstacle-radius must be in (0, 8], got {ns.obstacle_radius}")
+    if ns.obstacle_speed is not None and not 0 <= ns.obstacle_speed <= 4:
+        raise ValueError(f"--obstacle-speed must be in [0, 4], got {ns.obstacle_speed}")
+    if ns.replan_window < 0:
+        raise ValueError(f"--replan-window must be >= 0, got {ns.replan_window}")
+    if ns.gif is not None and not ns.gif.lower().endswith(".gif"):
+        raise ValueError(f"--gif {ns.gif}: the file name must end in .gif")
+    if ns.gif is not None and not os.path.isdir(os.path.dirname(os.path.abspath(ns.gif))):
+        raise ValueError(f"--gif {ns.gif}: its folder does not exist")
+
+
+def find_checkpoint(ns: argparse.Namespace) -> tuple[str | None, checkpoint.Loaded | None]:
+    """The checkpoint named or the latest run's; a baseline runs without one when there is none."""
+    if ns.checkpoint is None and ns.controller != "policy" and not glob.glob(os.path.join("runs", "*", checkpoint.FILENAME)):
+        return None, None
+    path = ns.checkpoint or latest_run()
+    return path, checkpoint.load(path)
+
+
+def gif(ev: evaluate.Evaluation, blocked: np.ndarray, episodes: int, radius: float) -> bytes:
+    """The first episodes of the first seed as an animated GIF."""
+    ep, paths, centres = ev.recorded[0]
+    e = min(episodes, paths.shape[1])
+    outcome = ["success" if ep.success[k] else "collision" if ep.collided[k] else "timeout" for k in range(e)]
+    scale = max(2, min(5, 300 // max(blocked.shape)))
+    frames = plot.animation_frames(blocked, paths[:, :e], centres[:, :e], np.asarray(ep.length[:e]),
+                                   np.asarray(ev.starts.goal)[:e], outcome, radius, scale=scale,
+                                   titles=[ev.controller] * e)
+    return plot.gif_bytes(frames)
 
 
 def main(argv: list[str] | None = None) -> int:
     ns = parser().parse_args(argv)
     try:
         check(ns)
-        path = ns.checkpoint or latest_run()
-        loaded = checkpoint.load(path)
-        run_dir = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
-        if ns.map is None and len(loaded.bank) > 1:
+        path, loaded = find_checkpoint(ns)
+        if loaded is not None and ns.map is None and len(loaded.bank) > 1:
             raise ValueError(f"--map: the checkpoint was trained on a bank of {len(loaded.bank)} maps; name the map")
+        if loaded is None and ns.map is None:
+            raise ValueError("--map: name the map (there is no checkpoint to take it from)")
         map_name = ns.map or loaded.map_name
         blocked = read_blocked(resolve_map_path(map_name)) if ns.map else loaded.blocked
         pairs = scenarios.load(ns.scenarios, blocked) if ns.scenarios else None
         n = len(pairs) if pairs is not None else ns.episodes
+        cfg = loaded.config if loaded is not None else TrainConfig()
+        scene = evaluate.Scene.of(cfg, guidance=ns.guidance, obstacles=ns.obstacles,
+                                  obstacle_radius=ns.obstacle_radius, obstacle_speed=ns.obstacle_speed)
         ev = evaluate.evaluate(loaded, map_name, n, ns.max_steps, ns.seed, pairs=pairs, blocked=blocked,
-                               n_pictures=ns.paths)
-        stem = os.path.splitext(os.path.basename(map_name))[0]
-        out = ns.out or os.path.join(run_dir, "eval")
+                               n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window)
+        stem = os.path.splitext(os.path.basename(map_name))[0] + ("" if ns.controller == "policy" else f"-{ns.controller}")
+        run_dir = None if path is None else path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
+        out = ns.out or os.path.join(run_dir or "runs", "eval")
         os.makedirs(out, exist_ok=True)
-        result = {"map": map_name, "checkpoint": path, "guidance": loaded.config.guidance, "episodes": n, "max_steps": ns.max_steps, "seed": ns.seed,
-                  "scenarios": ns.scenarios, "per_seed": ev.per_seed}
-        checkpoint.atomic_write(os.path.join(out, f"{stem}.json"), json.dumps(evaluate.jsonable(result), indent=1).encode())
+        result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "guidance": scene.guidance,
+                  "obstacles": scene.obstacles, "obstacle_radius": scene.obstacle_radius,
+                  "obstacle_speed": scene.obstacle_speed, "replan_window": ns.replan_window, "episodes": n,
+                  "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
+                  "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
         buf = io.BytesIO()
         plot.side_by_side(ev.pictures).save(buf, format="PNG")
+        animation = gif(ev, blocked, ns.gif_episodes, scene.obstacle_radius) if ns.gif else None
+        checkpoint.atomic_write(os.path.join(out, f"{stem}.json"), json.dumps(evaluate.jsonable(result), indent=1).encode())
         checkpoint.atomic_write(os.path.join(out, f"{stem}.png"), buf.getvalue())
+        if animation is not None:
+            checkpoint.atomic_write(ns.gif, animation)
     except (MapError, scenarios.ScenarioError, checkpoint.CheckpointError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(table(ev))
-    print(f"wrote {os.path.join(out, stem + '.json')} and {os.path.join(out, stem + '.png')}")
+    print(f"wrote {os.path.join(out, stem + '.json')} and {os.path.join(out, stem + '.png')}"
+          + (f" and {ns.gif}" if ns.gif else ""))
     return 0

@@ -1,7 +1,12 @@
 """Quantitative evaluation of a trained agent on a map: greedy episodes, per-episode metrics, pictures.
 
+The controller is the checkpoint's policy (every seed), or a baseline that learns nothing
+(`jaxnav.controllers`: `follow`, `replan`); all of them run on the same episodes: the same starts, goals
+and obstacle draws for a map, seed and setting.
+
 Metrics (per episode, then mean and standard deviation over episodes):
-- success: the goal was reached within max_steps; timeout: it was not (episodes end no other way);
+- success: the goal was reached within max_steps; collision: the episode ended on a moving obstacle;
+  timeout: neither;
 - contact: fraction of steps that ended in wall contact;
 - length_ratio (successes): (path length + the last gap to the goal, at most the goal radius) / the
   shortest 8-connected path between the start and goal cells' centres (an any-angle path can beat it
@@ -19,8 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import checkpoint, compiler, ddpg, env, plot, rollout, shortest, trainer
-from jaxnav.maps import MapData, build_map, read_blocked, resolve_map_path
+from jaxnav import checkpoint, compiler, controllers, ddpg, env, plot, rollout, shortest, trainer
+from jaxnav.config import TrainConfig
+from jaxnav.maps import MapData, MapError, build_map, read_blocked, resolve_map_path
 
 CLEARANCE_CAP = 8
 
@@ -56,8 +62,8 @@ def heading_change(path: np.ndarray) -> float:
 
 
 def episode_metrics(blocked: np.ndarray, paths: np.ndarray, length: np.ndarray, success: np.ndarray,
-                    contacts: np.ndarray, shortest_len: np.ndarray, goals: np.ndarray | None = None
-                    ) -> dict[str, np.ndarray]:
+                    contacts: np.ndarray, shortest_len: np.ndarray, goals: np.ndarray | None = None,
+                    collided: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per-episode metrics from recorded paths [T+1, n, 2] (NaN where a metric does not apply)."""
     n = paths.shape[1]
     plen, clear, turn = np.empty(n), np.empty(n), np.empty(n)
@@ -68,8 +74,9 @@ def episode_metrics(blocked: np.ndarray, paths: np.ndarray, length: np.ndarray, 
         clear[k] = clearance(blocked, p).min()
         turn[k] = heading_change(p)
     ok = success.astype(bool)
+    hit = np.zeros(n, bool) if collided is None else collided.astype(bool)
     return {
-        "success": ok.astype(float), "timeout": (~ok).astype(float),
+        "success": ok.astype(float), "collision": hit.astype(float), "timeout": (~ok & ~hit).astype(float),
         "contact": contacts / np.maximum(length, 1),
         "length_ratio": np.where(ok, plen / np.maximum(shortest_len, 1e-9), np.nan),
         "min_clearance": clear, "smoothness": turn,
@@ -98,23 +105,44 @@ def jsonable(x):
     return x
 
 
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """What the episodes hold besides the map: guidance and moving obstacles (from a run's config, or
+    changed for the evaluation)."""
+
+    guidance: str = "euclidean"
+    obstacles: int = 0
+    obstacle_radius: float = 1.0
+    obstacle_speed: float = 0.5
+
+    @classmethod
+    def of(cls, cfg: TrainConfig, **changes) -> "Scene":
+        """A config's scene, with `changes` (None values keep the config's)."""
+        base = cls(cfg.guidance, cfg.obstacles, cfg.obstacle_radius, cfg.obstacle_speed)
+        return dataclasses.replace(base, **{k: v for k, v in changes.items() if v is not None})
+
+
 @dataclasses.dataclass
 class Evaluation:
-    """Results for one map and every seed of a checkpoint."""
+    """Results for one map and one controller (one row per seed of a checkpoint's policy)."""
 
     map_name: str
     guidance: str
+    controller: str
     per_seed: list[dict[str, dict[str, float]]]
-    pictures: list  # one PIL image per seed
+    pictures: list  # one PIL image per row
+    decision_ms: float  # compute of one decision for all episodes at once (observation included)
+    recorded: list  # per row: (Episodes, paths [T+1, n, 2], obstacle centres [T+1, n, K, 2]) for animations
+    starts: env.EnvState
 
 
 def episode_starts(m: MapData, pairs: np.ndarray | None, n: int, key: jax.Array, params: env.EnvParams):
-    """Start states: scenario cells (centres) or n fresh draws from the map's start/goal table."""
+    """Start states: scenario cells (centres) or n fresh draws from the map's start/goal table; their
+    obstacles drawn from the same key."""
     if pairs is None:
         return env.vector_reset(key, params, n)[1]
     pts = jnp.asarray(pairs, jnp.float32) + 0.5
-    zeros = jnp.zeros(len(pairs), jnp.int32)
-    return env.EnvState(pos=pts[:, :2], goal=pts[:, 2:], time=zeros, slot=zeros)
+    return env.states_at(key, pts[:, :2], pts[:, 2:], params)
 
 
 def guided(m: MapData, starts: env.EnvState, params: env.EnvParams, guidance: str):
@@ -124,38 +152,75 @@ def guided(m: MapData, starts: env.EnvState, params: env.EnvParams, guidance: st
         return params, starts
     cells = np.floor(np.concatenate([np.asarray(starts.pos), np.asarray(starts.goal)], axis=1)).astype(np.int32)
     consts = {k: getattr(params, k) for k in env.SCALARS}
-    geo = env.make_bank_params([m], [cells], params.patch_size, guidance, **consts)
+    geo = env.make_bank_params([m], [cells], params.patch_size, guidance, params.n_obstacles, **consts)
     return geo, starts.replace(slot=geo.pair_slot)
 
 
-def evaluate(loaded: checkpoint.Loaded, map_path: str, episodes: int, max_steps: int, seed: int,
-             pairs: np.ndarray | None = None, blocked: np.ndarray | None = None, n_pictures: int = 12) -> Evaluation:
-    """Greedy episodes of every seed in a checkpoint on a map, under the checkpoint's guidance; metrics and
-    a path picture per seed."""
-    cfg = loaded.config
-    blocked = read_blocked(resolve_map_path(map_path)) if blocked is None else blocked
+def episodes_for(cfg: TrainConfig, scene: Scene, map_path: str, blocked: np.ndarray, episodes: int, max_steps: int,
+                 seed: int, pairs: np.ndarray | None = None) -> tuple[MapData, env.EnvParams, env.EnvState]:
+    """The map, environment params and start states of an evaluation: a function of the map, the seed,
+    the scene and the run's start/goal rules only, so every controller gets the same episodes."""
     m = build_map(blocked, name=map_path, min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist,
                   seed=10_000 + seed) if pairs is None else build_map(blocked, name=map_path, min_clearance=0.0,
                                                                       min_goal_dist=0.0, max_pairs=1)
-    params = env.make_params(m, use_margin=0.0 if cfg.no_margin else 1.0, max_steps=max_steps)
+    try:
+        params = env.make_params(m, n_obstacles=scene.obstacles, use_margin=0.0 if cfg.no_margin else 1.0,
+                                 max_steps=max_steps, obstacle_radius=scene.obstacle_radius,
+                                 obstacle_speed=scene.obstacle_speed, collision_penalty=cfg.collision_penalty)
+    except ValueError as e:
+        raise MapError(str(e)) from None
+    starts = episode_starts(m, pairs, episodes, jax.random.PRNGKey(seed), params)
+    params, starts = guided(m, starts, params, scene.guidance)
+    return m, params, starts
+
+
+def make_controllers(name: str, loaded: checkpoint.Loaded | None, cfg: TrainConfig, params: env.EnvParams,
+                     blocked: np.ndarray, starts: env.EnvState, window: int = 0) -> list[controllers.Controller]:
+    """The controllers evaluated: one per seed of the checkpoint's policy, or one baseline."""
+    if name == "follow":
+        return [controllers.follow()]
+    if name == "replan":
+        return [controllers.replan(params, blocked, np.asarray(starts.goal), window)]
+    if loaded is None:
+        raise checkpoint.CheckpointError("the policy controller needs a checkpoint: train first or pass --checkpoint")
+    if loaded.config.obstacles and not params.n_obstacles or params.n_obstacles and not loaded.config.obstacles:
+        raise ValueError(f"--obstacles: the checkpoint's policy was trained {'with' if loaded.config.obstacles else 'without'}"
+                         f" moving obstacles and sees {'two patch channels' if loaded.config.obstacles else 'one'}; "
+                         f"evaluate it {'with' if loaded.config.obstacles else 'without'} them")
     nets = ddpg.make_networks(cfg)
     actor = checked_actor(loaded, nets, params.patch_size)
-    starts = episode_starts(m, pairs, episodes, jax.random.PRNGKey(seed), params)
-    params, starts = guided(m, starts, params, cfg.guidance)
     act = trainer.policy(nets)
-    run = compiler.jit(lambda p, s: rollout.record_paths(act, p, params, jax.random.PRNGKey(0), 0, max_steps, starts=s))
+    n_seeds = jax.tree_util.tree_leaves(actor)[0].shape[0]
+    return [controllers.policy(act, jax.tree_util.tree_map(lambda x: jnp.asarray(x[s]), actor)) for s in range(n_seeds)]
+
+
+def evaluate(loaded: checkpoint.Loaded | None, map_path: str, episodes: int, max_steps: int, seed: int,
+             pairs: np.ndarray | None = None, blocked: np.ndarray | None = None, n_pictures: int = 12,
+             controller: str = "policy", scene: Scene | None = None, window: int = 0) -> Evaluation:
+    """Greedy episodes of a controller on a map (the checkpoint's policy: each of its seeds), under the
+    checkpoint's scene unless `scene` is given; metrics and a path picture per seed."""
+    cfg = loaded.config if loaded is not None else TrainConfig()
+    scene = scene or Scene.of(cfg)
+    blocked = read_blocked(resolve_map_path(map_path)) if blocked is None else blocked
+    m, params, starts = episodes_for(cfg, scene, map_path, blocked, episodes, max_steps, seed, pairs)
+    ctrls = make_controllers(controller, loaded, cfg, params, blocked, starts, window)
     s_cells = np.floor(np.asarray(starts.pos)).astype(int)
     g_cells = np.floor(np.asarray(starts.goal)).astype(int)
     ref = np.array([shortest.shortest_length(blocked, tuple(a), tuple(b)) for a, b in zip(s_cells, g_cells)])
-    n_seeds = jax.tree_util.tree_leaves(actor)[0].shape[0]
-    per_seed, pictures = [], []
-    for s in range(n_seeds):
-        p = jax.tree_util.tree_map(lambda x: jnp.asarray(x[s]), actor)
-        ep, paths, _ = jax.device_get(run(p, starts))
-        met = episode_metrics(blocked, paths, ep.length, ep.success, ep.contacts, ref, np.asarray(starts.goal))
+    act = ctrls[0].act
+    run = compiler.jit(lambda p, s: rollout.record_paths(act, p, params, jax.random.PRNGKey(0), 0, max_steps, starts=s))
+    per_seed, pictures, recorded = [], [], []
+    for s, ctrl in enumerate(ctrls):
+        ep, paths, _, centres = jax.device_get(run(ctrl.params, starts))
+        met = episode_metrics(blocked, paths, ep.length, ep.success, ep.contacts, ref, np.asarray(starts.goal),
+                              ep.collided)
         per_seed.append(summarise(met))
-        pictures.append(path_picture(blocked, paths, ep, starts, n_pictures, f"{map_path} - seed {s}"))
-    return Evaluation(map_name=map_path, guidance=cfg.guidance, per_seed=per_seed, pictures=pictures)
+        label = f"seed {s}" if controller == "policy" else controller
+        pictures.append(path_picture(blocked, paths, ep, starts, n_pictures, f"{map_path} - {label}"))
+        recorded.append((ep, paths, centres))
+    decision_ms = 1e3 * controllers.timing(ctrls[0], params, starts)
+    return Evaluation(map_name=map_path, guidance=scene.guidance, controller=controller, per_seed=per_seed,
+                      pictures=pictures, decision_ms=decision_ms, recorded=recorded, starts=starts)
 
 
 def checked_actor(loaded: checkpoint.Loaded, nets: ddpg.Networks, patch_size: int):
@@ -165,7 +230,7 @@ def checked_actor(loaded: checkpoint.Loaded, nets: ddpg.Networks, patch_size: in
         actor = loaded.state["learner"][ddpg.POLICY_FIELDS[loaded.config.policy]]
     except (KeyError, TypeError):
         raise checkpoint.CheckpointError("checkpoint: no actor parameters inside") from None
-    z = jnp.zeros((1, patch_size, patch_size))
+    z = ddpg.patch_template(loaded.config, patch_size)
     template = jax.eval_shape(lambda: nets.actor.init(jax.random.PRNGKey(0), z, jnp.zeros((1, 2))))
     ok = jax.tree_util.tree_structure(template) == jax.tree_util.tree_structure(actor) and all(
         np.shape(a)[1:] == b.shape for a, b in zip(jax.tree_util.tree_leaves(actor), jax.tree_util.tree_leaves(template)))

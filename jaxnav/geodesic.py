@@ -41,15 +41,31 @@ def move_masks(blocked: jax.Array) -> jax.Array:
     return jnp.stack(masks)
 
 
-def distance_field(blocked: jax.Array, goal: jax.Array) -> jax.Array:
-    """float32[H, W] shortest-path distance to the cell `goal` (int32[2]); inf where blocked or unreachable."""
+def distance_field(blocked: jax.Array, goal: jax.Array, until: jax.Array | None = None) -> jax.Array:
+    """float32[H, W] shortest-path distance to the cell `goal` (int32[2]); inf where blocked or unreachable.
+
+    With `until` (a cell, int32[2]) the wavefront stops as soon as that cell's distance is final (see
+    `relax`)."""
+    h, w = blocked.shape
+    start = jnp.full((h, w), jnp.inf, jnp.float32).at[goal[0], goal[1]].set(0.0)
+    return relax(blocked, start, until)
+
+
+def relax(blocked: jax.Array, start: jax.Array, until: jax.Array | None = None) -> jax.Array:
+    """The 8-connected wavefront (never cutting a corner) from `start` (float32[H, W]: 0 at a goal, a
+    cost-to-go at other exits, inf elsewhere) to its fixed point: each cell's cheapest path to an exit.
+
+    With `until` (a cell) it stops as soon as that cell's value is final: after k relaxations every cell
+    holds its cheapest path of at most k moves, and each move costs at least 1, so a value <= k (above
+    the exits' smallest value) cannot be beaten. The cells on a cheapest path from `until` are final then
+    too; others may still be too high (never too low)."""
     h, w = blocked.shape
     masks = move_masks(blocked)
     cost = jnp.array([c for _, _, c in MOVES], jnp.float32)
-    start = jnp.full((h, w), jnp.inf, jnp.float32).at[goal[0], goal[1]].set(0.0)
     start = jnp.where(blocked, jnp.inf, start)
+    floor = jnp.min(start)
 
-    def relax(d: jax.Array) -> jax.Array:
+    def sweep(d: jax.Array) -> jax.Array:
         p = jnp.pad(d, 1, constant_values=jnp.inf)
         best = d
         for k, (di, dj, _) in enumerate(MOVES):
@@ -58,11 +74,14 @@ def distance_field(blocked: jax.Array, goal: jax.Array) -> jax.Array:
         return best
 
     def body(c):
-        d, _ = c
-        new = relax(relax(d))  # two sweeps per convergence check
-        return new, jnp.any(new < d)
+        d, _, k = c
+        new = sweep(sweep(d))  # two sweeps per convergence check
+        going = jnp.any(new < d)
+        if until is not None:
+            going &= ~(new[until[0], until[1]] <= floor + k + 2)
+        return new, going, k + 2
 
-    d, _ = jax.lax.while_loop(lambda c: c[1], body, (start, jnp.bool_(True)))
+    d, _, _ = jax.lax.while_loop(lambda c: c[1], body, (start, jnp.bool_(True), jnp.float32(0)))
     return d
 
 

@@ -85,7 +85,7 @@ class Trunk(nn.Module):
     @nn.compact
     def __call__(self, patch: jax.Array, goal: jax.Array, action: jax.Array | None = None) -> jax.Array:
         extra = expand_goal(goal) if action is None else jnp.concatenate([expand_goal(goal), action], -1)
-        x = patch[..., None]
+        x = patch[..., None] if patch.ndim == 3 else patch  # [B, P, P] or [B, P, P, channels]
         for features, kernel, stride in self.conv:
             x = nn.relu(PatchConv(features, kernel, stride)(x))
         x = x.reshape(x.shape[0], -1)
@@ -98,7 +98,7 @@ class Trunk(nn.Module):
 
 
 class Actor(nn.Module):
-    """patch [B, P, P], goal [B, 2] -> action [B, 2] in (-1, 1) (tanh); `pre_tanh=True` returns the
+    """patch [B, P, P] (or [B, P, P, C]), goal [B, 2] -> action [B, 2] in (-1, 1) (tanh); `pre_tanh=True` returns the
     activations before the tanh as well."""
 
     conv: Sequence[tuple[int, int, int]]

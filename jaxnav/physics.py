@@ -61,7 +61,7 @@ def sample_field(field: jax.Array, pos: jax.Array) -> jax.Array:
     return map_coordinates(field, [pos[0:1] - 0.5, pos[1:2] - 0.5], order=1, mode="nearest")[0]
 
 
-def _sweep(occ: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+def sweep(occ: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Follow the segment p -> p + v cell by cell until it would enter a blocked cell.
 
     Returns the stopping time t in [0, 1], the cell reached and which axes were blocked (bool[2]).
@@ -99,10 +99,28 @@ def _sweep(occ: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.A
     return t, cell, hit
 
 
-def _settle(p: jax.Array, cell: jax.Array) -> jax.Array:
+def settle(p: jax.Array, cell: jax.Array) -> jax.Array:
     """Place a point inside its cell, `EDGE_EPS` clear of the far edges (undoes float rounding)."""
     lo = cell.astype(jnp.float32)
     return jnp.clip(p, lo, lo + 1.0 - EDGE_EPS)
+
+
+def timed_move(occ: jax.Array, p: jax.Array, v: jax.Array):
+    """`move`, also returning when the bend and the end are reached: (new position, bend, contact,
+    times float32[4], points float32[4, 2]).
+
+    The agent moves at constant velocity: along `v` until the bend at time t1, then sliding along the
+    wall until it stops (or the step ends) at time t2; it stands still from t2 to 1. `times` = (0, t1, t2,
+    1) and `points` = (p, bend, new, new) describe that motion piecewise linearly in time (see
+    `path_at`), which is what an exact collision test against another moving body needs.
+    """
+    t1, cell1, hit1 = sweep(occ, p, v)
+    p1 = settle(p + t1 * v, cell1)
+    rest = (1.0 - t1) * v * (~hit1)
+    t2, cell2, hit2 = sweep(occ, p1, rest)
+    p2 = settle(p1 + t2 * rest, cell2)
+    times = jnp.stack([0.0, t1, t1 + (1.0 - t1) * t2, 1.0])
+    return p2, p1, jnp.any(hit1) | jnp.any(hit2), times, jnp.stack([p, p1, p2, p2])
 
 
 def move(occ: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -111,12 +129,15 @@ def move(occ: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Arr
     The straight move stops where it would enter a blocked cell; the rest of the move continues along
     the axis that was not blocked (a slide along the wall), and stops at the next blocked cell.
     """
-    t1, cell1, hit1 = _sweep(occ, p, v)
-    p1 = _settle(p + t1 * v, cell1)
-    rest = (1.0 - t1) * v * (~hit1)
-    t2, cell2, hit2 = _sweep(occ, p1, rest)
-    p2 = _settle(p1 + t2 * rest, cell2)
-    return p2, p1, jnp.any(hit1) | jnp.any(hit2)
+    return timed_move(occ, p, v)[:3]
+
+
+def path_at(times: jax.Array, points: jax.Array, t: jax.Array) -> jax.Array:
+    """Position at time(s) `t` [...] of a motion that is linear between knots: `times` [4] (non-decreasing,
+    from 0 to 1) and `points` [4, 2]. A piece of zero duration is a jump at its time."""
+    dur = times[1:] - times[:-1]
+    frac = jnp.clip((t[..., None] - times[:-1]) / jnp.maximum(dur, 1e-9), 0.0, 1.0)  # [..., 3]
+    return points[0] + frac @ (points[1:] - points[:-1])
 
 
 def segment_distance(a: jax.Array, b: jax.Array, q: jax.Array) -> jax.Array:

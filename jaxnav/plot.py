@@ -1,6 +1,7 @@
 """Pictures drawn with Pillow alone: training curves and path plots."""
 from __future__ import annotations
 
+import io
 import math
 from typing import Sequence
 
@@ -135,3 +136,54 @@ def side_by_side(images: Sequence[Image.Image], gap: int = 8) -> Image.Image:
         out.paste(i, (x, 0))
         x += i.width + gap
     return out
+
+
+OBSTACLE = (120, 60, 180)
+
+
+def animation_frames(blocked: np.ndarray, paths: np.ndarray, centres: np.ndarray, lengths: np.ndarray,
+                     goals: np.ndarray, outcome: Sequence[str], radius: float, scale: int = 4,
+                     titles: Sequence[str] | None = None) -> list[Image.Image]:
+    """Frames of a few episodes side by side: paths [T+1, e, 2], obstacle centres [T+1, e, K, 2]. Each
+    panel shows the map, the path so far (blue; red once the episode has failed), the agent, the goal and
+    the obstacle discs at that step; a finished episode stays on its last frame with its outcome."""
+    h, w = blocked.shape
+    top = 14
+    base = Image.fromarray(np.where(blocked, 0, 255).astype(np.uint8)).resize((w * scale, h * scale), Image.NEAREST)
+    n_frames = int(np.max(lengths)) + 1
+    frames = []
+    for t in range(n_frames):
+        panels = []
+        for e in range(paths.shape[1]):
+            k = min(t, int(lengths[e]))
+            img = Image.new("RGB", (w * scale, h * scale + top), (255, 255, 255))
+            img.paste(base.convert("RGB"), (0, top))
+            d = ImageDraw.Draw(img)
+            xy = lambda p: (float(p[1]) * scale, float(p[0]) * scale + top)
+            done = k == int(lengths[e]) and t >= int(lengths[e])
+            label = (titles[e] + ": " if titles else "") + (outcome[e] if done else f"step {k}")
+            d.text((2, 1), label, fill=(0, 0, 0))
+            for c in centres[k, e]:
+                x, y = xy(c)
+                rr = radius * scale
+                d.ellipse([x - rr, y - rr, x + rr, y + rr], fill=OBSTACLE)
+            gx, gy = xy(goals[e])
+            d.rectangle([gx - 3, gy - 3, gx + 3, gy + 3], fill=GOAL, outline=(0, 0, 0))
+            color = FAILURE if done and outcome[e] != "success" else SUCCESS
+            pts = [xy(p) for p in paths[: k + 1, e]]
+            if len(pts) > 1:
+                d.line(pts, fill=color, width=2)
+            x, y = pts[-1]
+            d.ellipse([x - 3, y - 3, x + 3, y + 3], fill=START, outline=(0, 0, 0))
+            panels.append(img)
+        frames.append(side_by_side(panels, gap=4))
+    return frames
+
+
+def gif_bytes(frames: Sequence[Image.Image], ms_per_frame: int = 80) -> bytes:
+    """An animated GIF (looping, the last frame held for a second)."""
+    out = io.BytesIO()
+    pal = [f.convert("P", palette=Image.ADAPTIVE, colors=32) for f in frames]
+    durations = [ms_per_frame] * (len(pal) - 1) + [1000]
+    pal[0].save(out, format="GIF", save_all=True, append_images=pal[1:], duration=durations, loop=0, optimize=True)
+    return out.getvalue()

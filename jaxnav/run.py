@@ -27,6 +27,12 @@ from jaxnav.maps import MAX_PAIRS, MapData, MapError, build_map, goal_pairs, loa
 
 COLUMNS = ["seed", "chunk", "env_steps", "greedy_success", "success_rate", "ep_return", "ep_length", "episodes",
            "reward", "contact", "saturation", "critic_loss", "actor_loss", "q_mean"]
+OBSTACLE_COLUMNS = ["greedy_collision", "collision_rate"]  # appended when the run has moving obstacles
+
+
+def columns(cfg: TrainConfig) -> list[str]:
+    """metrics.csv's columns for a config (the static environment's are unchanged)."""
+    return COLUMNS + (OBSTACLE_COLUMNS if cfg.obstacles else [])
 
 
 class RunError(RuntimeError):
@@ -77,11 +83,21 @@ def tables_for(maps: list[MapData], cfg: TrainConfig, seed: int, n_goals: int) -
     return [t[:n] for t in tables]
 
 
+def env_consts(cfg: TrainConfig) -> dict:
+    """The environment constants a config sets (keywords of `env.make_bank_params`)."""
+    return dict(use_margin=0.0 if cfg.no_margin else 1.0, max_steps=cfg.max_steps, n_obstacles=cfg.obstacles,
+                obstacle_radius=cfg.obstacle_radius, obstacle_speed=cfg.obstacle_speed,
+                collision_penalty=cfg.collision_penalty)
+
+
 def env_params_for(maps: list[MapData], cfg: TrainConfig, seed: int = 0, n_goals: int | None = None) -> env.EnvParams:
-    """Training-environment params of a config: the bank, its tables (drawn with `seed`), the constants."""
+    """Training-environment params of a config: the bank, its tables (drawn with `seed`), the constants.
+    Raises MapError naming a map without room for the config's moving obstacles."""
     tables = tables_for(maps, cfg, seed, n_goals or cfg.goals_per_map)
-    return env.make_bank_params(maps, tables, guidance=cfg.guidance, use_margin=0.0 if cfg.no_margin else 1.0,
-                                max_steps=cfg.max_steps)
+    try:
+        return env.make_bank_params(maps, tables, guidance=cfg.guidance, **env_consts(cfg))
+    except ValueError as e:
+        raise MapError(str(e)) from None
 
 
 def make_setup(cfg: TrainConfig, maps: list[MapData]) -> Setup:
@@ -103,7 +119,7 @@ def make_setup(cfg: TrainConfig, maps: list[MapData]) -> Setup:
 def estimate_bytes(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1) -> dict[str, int]:
     """Memory a run needs, from shapes alone: replay buffer, map bank and per-environment state."""
     per_transition = sum(int(np.prod(x.shape)) * x.dtype.itemsize
-                         for x in jax.tree_util.tree_leaves(buffer.transition_spec()))
+                         for x in jax.tree_util.tree_leaves(buffer.transition_spec(cfg.obstacles)))
     buf = cfg.buffer_size * per_transition * cfg.num_seeds
     h, w = map_shape
     pad = 2 * physics.PAD
@@ -113,8 +129,9 @@ def estimate_bytes(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1
     else:
         per_map += 20 * MAX_PAIRS
     maps = 2 * n_maps * per_map  # training and evaluation copies
-    # per env and step: observation, state, action, transition and their auto-reset copies (~4 KB)
-    envs = (cfg.num_envs + cfg.eval_episodes) * cfg.num_seeds * 4096
+    # per env and step: observation, state, action, transition and their auto-reset copies (~4 KB, twice
+    # that with the obstacles' patch channel, plus their centres)
+    envs = (cfg.num_envs + cfg.eval_episodes) * cfg.num_seeds * (4096 * (2 if cfg.obstacles else 1) + 256 * cfg.obstacles)
     # the device copy, the host copy made for the checkpoint and its serialised bytes
     return {"buffer": buf, "maps": maps, "envs": envs, "total": 3 * buf + maps + envs + 256 * 2**20}
 
@@ -131,7 +148,8 @@ def available_bytes() -> int:
     return 1 << 62
 
 
-def summarise(m: trainer.IterMetrics, greedy: np.ndarray, chunk: int, env_steps: np.ndarray) -> list[dict]:
+def summarise(m: trainer.IterMetrics, greedy: np.ndarray, chunk: int, env_steps: np.ndarray,
+              greedy_collision: np.ndarray | None = None) -> list[dict]:
     """One metrics row per seed for a chunk of iterations (metrics leaves are [S, iters])."""
     m = jax.tree_util.tree_map(np.asarray, m)
     rows = []
@@ -143,7 +161,9 @@ def summarise(m: trainer.IterMetrics, greedy: np.ndarray, chunk: int, env_steps:
             "success_rate": div(m.successes), "ep_return": div(m.return_sum), "ep_length": div(m.length_sum),
             "episodes": int(ep), "reward": float(m.reward[s].mean()), "contact": float(m.contact[s].mean()),
             "saturation": float(m.saturation[s].mean()), "critic_loss": float(m.critic_loss[s].mean()),
-            "actor_loss": float(m.actor_loss[s].mean()), "q_mean": float(m.q_mean[s].mean())})
+            "actor_loss": float(m.actor_loss[s].mean()), "q_mean": float(m.q_mean[s].mean()),
+            "collision_rate": div(m.collisions),
+            "greedy_collision": float(greedy_collision[s]) if greedy_collision is not None else float("nan")})
     return rows
 
 
@@ -264,7 +284,7 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
                 raise RunError(f"{bad}; stopped, the last good checkpoint is kept in {ckpt_path}")
             ep = evaluate(policy(ts), jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000 + c))
             greedy = np.asarray(ep.success).mean(axis=1)
-            new = summarise(m, greedy, c, np.asarray(ts.env_steps))
+            new = summarise(m, greedy, c, np.asarray(ts.env_steps), np.asarray(ep.collided).mean(axis=1))
             rows += new
             dt = time.time() - tc
             timing.append({"chunk": c, "wall_s": dt, "elapsed_s": offset + time.time() - t_start,
@@ -290,7 +310,7 @@ def save_outputs(out_dir: str, cfg: TrainConfig, maps: list[MapData], ts: traine
     extra = {"chunks": chunks, "rows": rows, "timing": timing}
     checkpoint.save(os.path.join(out_dir, checkpoint.FILENAME), cfg, [(m.name, m.blocked) for m in maps],
                     jax.device_get(ts), extra)
-    checkpoint.atomic_write(os.path.join(out_dir, "metrics.csv"), csv_text(rows, COLUMNS).encode())
+    checkpoint.atomic_write(os.path.join(out_dir, "metrics.csv"), csv_text(rows, columns(cfg)).encode())
     checkpoint.atomic_write(os.path.join(out_dir, "timing.csv"),
                             csv_text(timing, ["chunk", "wall_s", "elapsed_s", "env_steps_per_s"]).encode())
     draw_curves(rows, os.path.join(out_dir, "curves.png"))

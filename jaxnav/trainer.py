@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxnav import buffer, compiler, ddpg, env, physics
+from jaxnav import buffer, compiler, ddpg, env
 from jaxnav.config import TrainConfig
 
 
@@ -47,6 +47,7 @@ class IterMetrics:
     critic_loss: jax.Array
     actor_loss: jax.Array
     q_mean: jax.Array
+    collisions: jax.Array  # ... episodes that ended on a moving obstacle
 
 
 class Trainer(NamedTuple):
@@ -62,17 +63,18 @@ def init_state(key: jax.Array, env_params: env.EnvParams, cfg: TrainConfig) -> T
     k_learn, k_env, k_run = jax.random.split(key, 3)
     obs, state = env.vector_reset(k_env, env_params, cfg.num_envs)
     return TrainState(learner=ddpg.init_learner(k_learn, cfg, env_params.patch_size),
-                      buffer=buffer.init(cfg.buffer_size), env_state=state, obs=obs,
+                      buffer=buffer.init(cfg.buffer_size, cfg.obstacles), env_state=state, obs=obs,
                       ep_return=jnp.zeros(cfg.num_envs, jnp.float32), env_steps=jnp.int32(0), key=k_run)
 
 
 def rebuild_batch(t: buffer.Transition, env_params: env.EnvParams) -> ddpg.Batch:
-    """Observations of sampled transitions: patches are recomputed from the stored positions."""
-    patch = jax.vmap(physics.patch_slice, (None, 0, None))
-    size = env_params.patch_size
-    return ddpg.Batch(patch=patch(env_params.occupancy, t.pos, size), goal=t.goal, action=t.action,
+    """Observations of sampled transitions: patches are recomputed from the stored positions (and obstacle
+    centres: t.obstacles[:, 0 / 1 / 2] are one step before, at and after the step)."""
+    patch = jax.vmap(env.patch, (None, 0, 0, 0))
+    o = t.obstacles
+    return ddpg.Batch(patch=patch(env_params, t.pos, o[:, 1], o[:, 0]), goal=t.goal, action=t.action,
                       reward=t.reward, terminated=t.terminated,
-                      next_patch=patch(env_params.occupancy, t.next_pos, size), next_goal=t.next_goal)
+                      next_patch=patch(env_params, t.next_pos, o[:, 2], o[:, 1]), next_goal=t.next_goal)
 
 
 def explore(ts: TrainState, key: jax.Array, nets: ddpg.Networks, cfg: TrainConfig) -> tuple[jax.Array, jax.Array]:
@@ -102,15 +104,18 @@ def iteration(ts: TrainState, env_params: env.EnvParams, nets: ddpg.Networks,
     key, k_act, k_step, k_learn = jax.random.split(ts.key, 4)
     action, pi = explore(ts, k_act, nets, cfg)
     obs, state, r, term, trunc, info = env.vector_step(k_step, ts.env_state, action, env_params)
+    centres = jnp.stack([ts.env_state.obstacles.prev, ts.env_state.obstacles.pos, info["final_obstacles"].pos], 1)
     tr = buffer.Transition(pos=ts.env_state.pos, goal=ts.obs.goal, action=action, reward=r,
                            terminated=term.astype(jnp.float32), next_pos=info["final_pos"],
-                           next_goal=info["final_obs"].goal)
+                           next_goal=info["final_obs"].goal, obstacles=centres)
     buf = buffer.add(ts.buffer, tr)
     learner, lm = learn(ts.learner, buf, k_learn, env_params, nets, cfg)
     ret = ts.ep_return + r
     done = term | trunc
     m = IterMetrics(
-        reward=jnp.mean(r), episodes=jnp.sum(done).astype(jnp.float32), successes=jnp.sum(term).astype(jnp.float32),
+        reward=jnp.mean(r), episodes=jnp.sum(done).astype(jnp.float32),
+        successes=jnp.sum(term & ~info["collision"]).astype(jnp.float32),
+        collisions=jnp.sum(info["collision"]).astype(jnp.float32),
         return_sum=jnp.sum(jnp.where(done, ret, 0.0)),
         length_sum=jnp.sum(jnp.where(done, info["length"], 0)).astype(jnp.float32),
         contact=jnp.mean(info["contact"].astype(jnp.float32)),
@@ -154,5 +159,5 @@ def make_train(cfg: TrainConfig, env_params: env.EnvParams) -> Callable:
 
 
 def policy(nets: ddpg.Networks) -> Callable:
-    """The greedy policy `(actor_params, Observation) -> action`."""
-    return lambda params, obs: nets.actor_fn(params, obs.patch, obs.goal)
+    """The greedy policy as a controller, `(actor_params, Observation, state) -> action` (the state unused)."""
+    return lambda params, obs, state=None: nets.actor_fn(params, obs.patch, obs.goal)

@@ -212,8 +212,7 @@ def test_numpy_oracle_agrees(train_map):
     pos = (free[rng.integers(len(free), size=n)] + rng.uniform(0, 1, (n, 2))).astype(np.float32)
     goal = (free[rng.integers(len(free), size=n)] + rng.uniform(0, 1, (n, 2))).astype(np.float32)
     act = rng.uniform(-1.2, 1.2, (n, 2)).astype(np.float32)
-    zeros = jnp.zeros(n, jnp.int32)
-    state = env.EnvState(pos=jnp.asarray(pos), goal=jnp.asarray(goal), time=zeros, slot=zeros)
+    state = env.states_at(jax.random.PRNGKey(0), jnp.asarray(pos), jnp.asarray(goal), params)
     nxt, r, term, info = jax.jit(jax.vmap(env.step_env, (0, 0, None)))(state, jnp.asarray(act), params)
     obs = jax.vmap(env.observe, (0, None))(state, params)
     for k in range(n):
@@ -232,11 +231,11 @@ def test_greedy_rollout_tail_equals_stepping_everyone(room_map):
     when all n keep stepping until the last has ended."""
     from jaxnav import rollout
     params = env.make_params(room_map, max_steps=60)
-    act = lambda p, obs: jnp.clip(p * obs.goal, -1.0, 1.0)  # head straight for the goal: can get stuck
+    act = lambda p, obs, state: jnp.clip(p * obs.goal, -1.0, 1.0)  # head straight for the goal: can get stuck
 
     def everyone(p, key, n):
-        c = jax.lax.while_loop(lambda c: ~jnp.all(c.done), lambda c: rollout._advance(c, act, p, params)[0],
-                               rollout._start(key, params, n, None))
+        c = jax.lax.while_loop(lambda c: ~jnp.all(c.done), lambda c: rollout._advance(c, act, p, params),
+                               rollout._start(key, params, n, None, 0))
         return c.ep
 
     key, p = jax.random.PRNGKey(5), jnp.float32(5.0)

@@ -62,7 +62,7 @@ def items(n, start=0):
     v = jnp.arange(start, start + n, dtype=jnp.float32)
     two = jnp.stack([v, -v], axis=1)
     return buffer.Transition(pos=two, goal=two, action=two, reward=v, terminated=jnp.zeros(n),
-                             next_pos=two, next_goal=two)
+                             next_pos=two, next_goal=two, obstacles=jnp.zeros((n, 3, 0, 2)))
 
 
 def test_buffer_wraps_around():

@@ -1,0 +1,165 @@
+"""Controllers for evaluation: the learned policy and two baselines that learn nothing.
+
+Each is a `Controller`: `act(params, obs, state) -> action` over a batch of environments, the signature
+`rollout` runs, so every evaluation path runs all of them unchanged and on the same episodes.
+
+- `policy`: the trained actor; it reads the observation only.
+- `follow`: steer along the observed goal vector at full speed (the guidance with no learning on top).
+- `replan`: the classical answer to moving obstacles. Every step it computes the exact shortest-path
+  distance field to the goal on the current occupancy (the static map plus the cells the obstacles'
+  discs, inflated by `INFLATE`, overlap now) and moves at full speed towards the neighbouring cell that
+  starts the shortest path; with no path it waits. The field is the wavefront of `geodesic.distance_field`
+  (8-connected, never cutting a corner, the collision rule), vmapped over the episodes: every agent plans
+  in the same compiled step, on any device. Without obstacles nothing changes between steps, so it plans
+  once per episode. It reads the full state (obstacle centres) that the learned policy never sees.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxnav import compiler, env, geodesic, obstacles
+
+NAMES = ("policy", "follow", "replan")
+INFLATE = 0.5  # the replanner treats a disc as this much larger (an obstacle moves up to 0.5 cells a step)
+
+
+class Controller(NamedTuple):
+    """A controller and its parameters: `act(params, obs, state) -> action [B, 2]`."""
+
+    name: str
+    act: Callable
+    params: Any
+
+
+def full_speed(direction: jax.Array) -> jax.Array:
+    """The largest action in the [-1, 1]^2 box along `direction` [..., 2] (zero for a zero direction)."""
+    m = jnp.max(jnp.abs(direction), axis=-1, keepdims=True)
+    return jnp.where(m > 1e-9, direction / jnp.maximum(m, 1e-9), 0.0)
+
+
+def follow_act(_, obs: env.Observation, state: env.EnvState | None = None) -> jax.Array:
+    """Full speed along the observed goal vector."""
+    return full_speed(obs.goal)
+
+
+def follow() -> Controller:
+    return Controller("follow", follow_act, None)
+
+
+@struct.dataclass
+class ReplanParams:
+    """What the replanner knows: the static map, its distance fields and the obstacles' size (one map)."""
+
+    blocked: jax.Array  # bool[H, W], the static map
+    radius: jax.Array  # obstacle radius + INFLATE: the disc a footprint covers
+    goal_cells: jax.Array  # int32[G, 2], the episodes' goal cells ...
+    static_fields: jax.Array  # float32[G, H, W], ... and their exact distance fields on the static map
+    n_obstacles: int = struct.field(pytree_node=False, default=0)
+    window: int = struct.field(pytree_node=False, default=0)  # 0: plan on the whole map; R: see `replan`
+
+
+def replan(env_params: env.EnvParams, blocked: np.ndarray, goals: np.ndarray, window: int = 0) -> Controller:
+    """The replanning controller for one map's params and the episodes' goals [n, 2].
+
+    `window` 0 replans on the whole map every step (exact). `window` R > 0 replans on the (2R + 1)^2
+    cells around the agent, with the obstacles inside them, and leaves the window through its border
+    cells at their static shortest-path distance: the classical split into a global plan on the static
+    map and a local plan around what moves, much cheaper per decision. The static fields (one per
+    distinct goal cell, built here) are its plan when nothing moves."""
+    if env.num_maps(env_params) != 1:
+        raise ValueError("the replan controller plans on one map, not a bank")
+    if window < 0:
+        raise ValueError(f"the replan window must be >= 0, got {window}")
+    b = jnp.asarray(blocked, bool)
+    cells, fields = np.zeros((1, 2), np.int32), jnp.zeros((1, 1, 1), jnp.float32)
+    if window or not env_params.n_obstacles:  # the whole-map replanner with obstacles needs no static field
+        cells = np.unique(np.floor(np.asarray(goals)).astype(np.int32), axis=0)
+        fields = compiler.jit(jax.vmap(geodesic.distance_field, (None, 0)))(b, jnp.asarray(cells))
+    params = ReplanParams(blocked=b, radius=env_params.obstacle_radius + INFLATE, goal_cells=jnp.asarray(cells),
+                          static_fields=fields, n_obstacles=env_params.n_obstacles, window=window)
+    return Controller("replan", replan_act, params)
+
+
+def plan(p: ReplanParams, state: env.EnvState) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """One agent's plan: (blocked now, distance field, the agent's cell in them), on the whole map or on
+    the window around the agent."""
+    goal = jnp.floor(state.goal).astype(jnp.int32)
+    h, w = p.blocked.shape
+    cell = jnp.clip(jnp.floor(state.pos).astype(jnp.int32), 0, jnp.array([h - 1, w - 1]))
+    if p.n_obstacles and not p.window:
+        now = p.blocked | obstacles.blocked_cells(state.obstacles.pos, p.radius, (h, w), 0.0, 0.0)
+        return now, geodesic.distance_field(now, goal, until=cell), cell
+    static = p.static_fields[jnp.argmax(jnp.all(p.goal_cells == goal, axis=1))]
+    if not p.n_obstacles:
+        return p.blocked, static, cell
+    r = p.window
+    size = 2 * r + 1
+    corner = cell - r  # the window's first cell in map coordinates (may lie outside the map)
+    crop = lambda a, fill: jax.lax.dynamic_slice(jnp.pad(a, r, constant_values=fill), tuple(corner + r), (size, size))
+    feet = obstacles.blocked_cells(state.obstacles.pos, p.radius, (size, size), corner[0], corner[1])
+    now = crop(p.blocked, True) | feet
+    ring = jnp.ones((size, size), bool).at[1:-1, 1:-1].set(False)
+    exits = jnp.where(ring, crop(static, jnp.inf), jnp.inf)  # leave the window at the static distance
+    local_goal = goal - corner
+    inside = jnp.all((local_goal >= 0) & (local_goal < size))
+    exits = jnp.where(inside, exits.at[jnp.clip(local_goal[0], 0, size - 1), jnp.clip(local_goal[1], 0, size - 1)]
+                      .set(0.0), exits)
+    return now, geodesic.relax(now, exits, until=jnp.array([r, r])), jnp.array([r, r])
+
+
+def next_cell(blocked: jax.Array, field: jax.Array, cell: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(the step to the neighbouring cell that starts the cheapest path from `cell`, whether there is one).
+
+    A move must be allowed on `blocked` (both cells free, and for a diagonal both orthogonal neighbours:
+    the collision rule) and end on a cell with a finite distance."""
+    h, w = blocked.shape
+    steps = jnp.array([(di, dj) for di, dj, _ in geodesic.MOVES], jnp.int32)
+    cost = jnp.array([c for _, _, c in geodesic.MOVES], jnp.float32)
+    free = lambda c: ~jnp.where(jnp.all((c >= 0) & (c < jnp.array([h, w])), axis=-1),
+                                blocked[jnp.clip(c[..., 0], 0, h - 1), jnp.clip(c[..., 1], 0, w - 1)], True)
+    dest = cell + steps
+    ok = free(dest) & free(cell + steps * jnp.array([1, 0])) & free(cell + steps * jnp.array([0, 1]))
+    d = jnp.where(ok, field[jnp.clip(dest[:, 0], 0, h - 1), jnp.clip(dest[:, 1], 0, w - 1)] + cost, jnp.inf)
+    best = jnp.argmin(d)
+    return steps[best], jnp.isfinite(d[best])
+
+
+def replan_one(p: ReplanParams, state: env.EnvState) -> jax.Array:
+    """One agent's action: full speed towards the centre of the next cell of its plan, or towards the goal
+    itself once the goal's cell is next to its own; zero (wait) when no path exists."""
+    blocked, field, cell = plan(p, state)
+    step, ok = next_cell(blocked, field, cell)
+    target = jnp.floor(state.pos) + step + 0.5
+    near = jnp.all(jnp.abs(jnp.floor(state.goal) - jnp.floor(state.pos)) <= 1)
+    target = jnp.where(near, state.goal, target)
+    return jnp.where(ok | near, full_speed(target - state.pos), 0.0)
+
+
+def replan_act(p: ReplanParams, obs: env.Observation, state: env.EnvState) -> jax.Array:
+    """Plan every agent's path on the current occupancy and steer along it (a batch)."""
+    return jax.vmap(lambda s: replan_one(p, s))(state)
+
+
+def policy(act: Callable, actor_params) -> Controller:
+    """The learned policy (`trainer.policy(nets)`) with its parameters."""
+    return Controller("policy", act, actor_params)
+
+
+def timing(ctrl: Controller, env_params: env.EnvParams, states: env.EnvState, repeats: int = 5) -> float:
+    """Seconds one decision of `ctrl` takes for the whole batch `states` (observation included, compiled,
+    best of `repeats`)."""
+    fn = compiler.jit(lambda p, s: ctrl.act(p, jax.vmap(env.observe, (0, None))(s, env_params), s))
+    jax.block_until_ready(fn(ctrl.params, states))
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(ctrl.params, states))
+        best = min(best, time.perf_counter() - t)
+    return best
+

@@ -1,0 +1,210 @@
+"""Moving obstacles: bouncing off walls, exact collision over a step, the patch's channels, resets."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from jaxnav import env, evaluate, mapgen, obstacles, physics
+from jaxnav.maps import build_map, wall_distance
+
+OPEN = np.zeros((21, 21), bool)
+
+
+def padded(blocked):
+    return jnp.asarray(physics.pad_occupancy(blocked))
+
+
+@jax.jit
+def _walk(grid, pos, vel):
+    """40 steps of 16 obstacles on a padded centre grid: their centres after every step."""
+    def body(o, _):
+        o, _, points = obstacles.advance(grid, o)
+        return o, (o.pos, points)
+    return jax.lax.scan(body, obstacles.Obstacles(pos=pos, vel=vel, prev=pos), None, length=40)[1]
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), density=st.floats(0.0, 0.3), speed=st.floats(0.1, 2.0))
+def test_discs_never_touch_static_walls(seed, density, speed):
+    """On random maps, every obstacle centre at every step and every knot of its motion (the bounce points)
+    stays at least a radius from every blocked square, so no disc overlaps a wall."""
+    blocked = mapgen.scattered(24, 24, seed % 10_000, target=density, r_min=1.0, r_max=2.5)
+    radius = 1.0
+    ok = obstacles.centre_grid(wall_distance(blocked), radius)
+    if not ok.any():
+        return
+    rng = np.random.default_rng(seed)
+    cells = np.argwhere(ok)[rng.integers(0, ok.sum(), 16)]
+    pos = jnp.asarray(cells + rng.uniform(0.05, 0.95, (16, 2)), jnp.float32)
+    angle = rng.uniform(0, 2 * np.pi, 16)
+    vel = jnp.asarray(speed * np.stack([np.sin(angle), np.cos(angle)], 1), jnp.float32)
+    centres, points = _walk(padded(~ok), pos, vel)
+    pts = np.concatenate([np.asarray(centres).reshape(-1, 2), np.asarray(points).reshape(-1, 2)])
+    assert evaluate.clearance(blocked, pts).min() >= radius - 1e-4
+    assert np.all(ok[tuple(np.floor(pts).astype(int).T)])  # and every centre is on the centre grid
+
+
+def test_bounce_reflects_off_a_wall():
+    # the centre grid is free in columns 0-9: moving right at 1 cell/step from column 9.2, the disc stops at
+    # the face (column 10) after 0.8 of the step, then goes back left for the remaining 0.2
+    grid = np.zeros((10, 20), bool)
+    grid[:, 10:] = True
+    p, v, times, points = obstacles.bounce(padded(grid), jnp.array([5.5, 9.2]), jnp.array([0.0, 1.0]))
+    np.testing.assert_allclose(v, [0.0, -1.0])
+    np.testing.assert_allclose(times[1], 0.8, atol=2e-3)
+    np.testing.assert_allclose(p, [5.5, 10.0 - 0.2], atol=2e-3)
+
+
+def timed_agent(blocked, p, v):
+    _, _, _, times, points = physics.timed_move(padded(blocked), jnp.asarray(p, jnp.float32), jnp.asarray(v, jnp.float32))
+    return times, points
+
+
+def sampled_path(free: np.ndarray, p, v, n: int, bounce: bool) -> np.ndarray:
+    """Brute force, written apart from the physics: the motion as n small steps, [n + 1, 2]. A step that
+    would enter a cell that is not `free` drops (agent: the slide) or reflects (obstacle) the velocity
+    components that caused it; if it is still blocked the body waits out that small step."""
+    ok = lambda q: bool(np.all(q >= 0) and np.all(q < free.shape) and free[tuple(np.floor(q).astype(int))])
+    q, vel = np.array(p, np.float64), np.array(v, np.float64)
+    out = [q.copy()]
+    for _ in range(n):
+        step = vel / n
+        if not ok(q + step):
+            hit = [ax for ax in (0, 1) if not ok(q + step * (np.arange(2) == ax))] or [0, 1]
+            vel[hit] = -vel[hit] if bounce else 0.0
+            step = vel / n
+        if ok(q + step):
+            q = q + step
+        out.append(q.copy())
+    return np.array(out)
+
+
+def brute_approach(blocked, grid, p, v, c, u, n=2000) -> float:
+    a = sampled_path(~blocked, p, v, n, bounce=False)
+    o = sampled_path(~grid, c, u, n, bounce=True)
+    return float(np.linalg.norm(a - o, axis=1).min())
+
+
+@pytest.mark.parametrize("walls", [False, True])
+def test_collision_matches_brute_force(walls):
+    """Random fast pairs (agent up to sqrt(2) cells a step, obstacle up to 2): the exact closest approach
+    over the step agrees with finely subdivided motion, with and without a wall that stops the agent
+    and bounces the obstacle (and the map's border, which bounces it too); no missed and no false
+    collisions."""
+    blocked = np.zeros((20, 20), bool)
+    if walls:
+        blocked[:, 12:] = True
+    grid = ~obstacles.centre_grid(wall_distance(blocked), 1.0)
+    rng = np.random.default_rng(1 + walls)
+    exact = jax.jit(lambda p, v, c, u: obstacles.closest_approach(
+        *physics.timed_move(padded(blocked), p, v)[3:], *obstacles.bounce(padded(grid), c, u)[2:]))
+    hits = misses = 0
+    for _ in range(60):
+        p = rng.uniform(4, 8 if walls else 16, 2).astype(np.float32)
+        if walls:
+            p[1] = rng.uniform(9.5, 11.9)
+        v = rng.uniform(-1, 1, 2).astype(np.float32)
+        v[1] = abs(v[1]) if walls else v[1]  # towards the wall
+        c = (p + rng.uniform(-2.5, 2.5, 2)).astype(np.float32)
+        c = np.clip(c, 2.5, [17.5, 9.4 if walls else 17.5]).astype(np.float32)
+        u = rng.uniform(-2, 2, 2).astype(np.float32)
+        d_exact = float(exact(jnp.asarray(p), jnp.asarray(v), jnp.asarray(c), jnp.asarray(u)))
+        d_brute = brute_approach(blocked, grid, p, v, c, u)
+        # the same closest approach, up to the sampling (steps of at most 1.5e-3 cells) and the 1e-3 by which
+        # a stop at a wall is placed inside the cell (`physics.EDGE_EPS`) ...
+        assert abs(d_exact - d_brute) <= 5e-3, (p, v, c, u, d_exact, d_brute)
+        if abs(d_brute - 1.0) > 0.02:  # ... and on the same side of the radius
+            assert (d_exact < 1.0) == (d_brute < 1.0), (p, v, c, u, d_exact, d_brute)
+            hits += d_brute < 1.0
+            misses += d_brute >= 1.0
+    assert hits >= 5 and misses >= 5
+
+
+def test_no_tunnelling_when_both_are_fast():
+    # head on: agent at column 2 moving +1.0, obstacle at column 4.5 moving -2.0; they are 2.5 and 0.5 apart at
+    # the ends of the step, but meet at t = 2.5 / 3 (closest approach 0)
+    times, points = timed_agent(OPEN, (10.5, 2.0), (0.0, 1.0))
+    o_times, o_points = obstacles.bounce(padded(OPEN), jnp.array([10.5, 4.5]), jnp.array([0.0, -2.0]))[2:]
+    assert float(obstacles.closest_approach(times, points, o_times, o_points)) < 1e-4
+    assert bool(obstacles.collides(times, points, o_times[None], o_points[None], 1.0))
+    # passing 1.2 rows apart: no collision with radius 1
+    o_times, o_points = obstacles.bounce(padded(OPEN), jnp.array([11.7, 4.5]), jnp.array([0.0, -2.0]))[2:]
+    np.testing.assert_allclose(obstacles.closest_approach(times, points, o_times, o_points), 1.2, atol=1e-5)
+    assert not bool(obstacles.collides(times, points, o_times[None], o_points[None], 1.0))
+
+
+def test_patch_shows_the_disc_now_and_one_step_earlier():
+    m = build_map(OPEN, name="open", min_goal_dist=4.0)
+    params = env.make_params(m, n_obstacles=1)
+    o = obstacles.Obstacles(pos=jnp.array([[10.5, 13.5]]), vel=jnp.zeros((1, 2)), prev=jnp.array([[10.5, 12.5]]))
+    patch = np.asarray(env.patch(params, jnp.array([10.5, 10.5]), o.pos, o.prev))
+    assert patch.shape == (11, 11, 2)
+    # patch[5 + di, 5 + dj] samples (10.5 + di, 10.5 + dj): the disc (radius 1) is 1 within 0.5 of its centre,
+    # 0 beyond 1.5, and the walls (10.5 cells away) are outside the patch
+    assert patch[5, 8, 0] == 1.0 and patch[5, 10, 0] == 0.0 and patch[5, 7, 0] == pytest.approx(0.5)
+    assert patch[5, 7, 1] == 1.0 and patch[5, 9, 1] == 0.0 and patch[5, 8, 1] == pytest.approx(0.5)
+    assert patch[:, :4].max() == 0.0  # nothing left of the agent in either channel
+    # walls show in both channels, as in the static patch
+    near = np.asarray(env.patch(params, jnp.array([10.5, 2.5]), o.pos, o.prev))
+    static = np.asarray(physics.patch_slice(params.occupancy, jnp.array([10.5, 2.5]), 11))
+    np.testing.assert_array_equal(near[..., 0], static)
+    np.testing.assert_array_equal(near[..., 1], static)
+
+
+def test_reset_keeps_obstacles_off_walls_and_clear_of_start_and_goal(train_map):
+    params = env.make_params(train_map, n_obstacles=8)
+    _, state = jax.jit(lambda k: env.vector_reset(k, params, 512))(jax.random.PRNGKey(0))
+    pos = np.asarray(state.obstacles.pos)  # [512, 8, 2]
+    assert pos.shape == (512, 8, 2)
+    for end in (state.pos, state.goal):
+        assert np.linalg.norm(pos - np.asarray(end)[:, None], axis=-1).min() >= float(params.obstacle_clear)
+    assert evaluate.clearance(train_map.blocked, pos.reshape(-1, 2)).min() >= 1.0
+    speed = np.linalg.norm(np.asarray(state.obstacles.vel), axis=-1)
+    assert speed.max() <= 0.5 + 1e-6 and speed.min() < 0.1 < 0.4 < speed.max()  # uniform up to the maximum
+    np.testing.assert_array_equal(state.obstacles.prev, state.obstacles.pos)
+
+
+def test_far_still_obstacles_change_nothing(room_map):
+    """Obstacles that never come near the agent leave the environment as it is without them: the same
+    positions, rewards, terminations, and the same wall patch in both channels. And reset draws the same
+    starts and goals with or without obstacles."""
+    static = env.make_params(room_map, max_steps=30)
+    moving = env.make_params(room_map, n_obstacles=2, max_steps=30)
+    key = jax.random.PRNGKey(3)
+    _, s0 = env.vector_reset(key, static, 64)
+    _, s1 = env.vector_reset(key, moving, 64)
+    np.testing.assert_array_equal(s0.pos, s1.pos)
+    np.testing.assert_array_equal(s0.goal, s1.goal)
+    far = jnp.full((64, 2, 2), 1000.0)
+    s1 = s1.replace(obstacles=obstacles.Obstacles(pos=far, vel=jnp.zeros((64, 2, 2)), prev=far))
+    step0 = jax.jit(lambda k, s, a: env.vector_step(k, s, a, static))
+    step1 = jax.jit(lambda k, s, a: env.vector_step(k, s, a, moving))
+    for t in range(30):
+        a = env.random_actions(jax.random.PRNGKey(100 + t), 64)
+        o0, s0, r0, te0, tr0, i0 = step0(jax.random.PRNGKey(t), s0, a)
+        o1, s1, r1, te1, tr1, i1 = step1(jax.random.PRNGKey(t), s1, a)
+        far_again = jnp.where(te1 | tr1, 1000.0, 0.0)[:, None, None]  # new episodes spawn new obstacles: move them away
+        s1 = s1.replace(obstacles=s1.obstacles.replace(pos=s1.obstacles.pos + far_again, prev=s1.obstacles.prev + far_again))
+        np.testing.assert_array_equal(s0.pos, s1.pos)
+        np.testing.assert_allclose(r0, r1, rtol=1e-6)
+        np.testing.assert_array_equal(te0, te1)
+        assert not np.any(i1["collision"])
+    kept = ~np.asarray(te1 | tr1)  # episodes that did not just restart (with obstacles not yet moved away)
+    for channel in (0, 1):
+        np.testing.assert_array_equal(o1.patch[..., channel][kept], o0.patch[kept])
+
+
+def test_collision_ends_the_episode_with_its_penalty(room_map):
+    params = env.make_params(room_map, n_obstacles=1)
+    goal = jnp.array([12.5, 12.5])
+    o = obstacles.Obstacles(pos=jnp.array([[3.5, 6.0]]), vel=jnp.zeros((1, 2)), prev=jnp.array([[3.5, 6.0]]))
+    s = env.EnvState(pos=jnp.array([3.5, 3.5]), goal=goal, time=jnp.int32(0), slot=jnp.int32(0), obstacles=o)
+    nxt, r, term, info = env.step_env(s, jnp.array([0.0, 1.0]), params)  # moves to (3.5, 4.5): 1.5 from the centre
+    assert not bool(info["collision"]) and not bool(term)
+    nxt, r, term, info = env.step_env(nxt, jnp.array([0.0, 1.0]), params)  # passes within 0.5 of it
+    assert bool(info["collision"]) and bool(term)
+    d_goal = float(jnp.linalg.norm(goal - nxt.pos))
+    # r_dist + r_margin (0 clearance to the disc: -0.3 * 0.5^-1.75) - (10 + 0.05 * d_goal * 100)
+    want = -0.05 * d_goal - 0.3 * 0.5**-1.75 - (10.0 + 0.05 * d_goal * 100.0)
+    assert float(r) == pytest.approx(want, rel=1e-5)
