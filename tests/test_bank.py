@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav import compiler, ddpg, env, geodesic, mapgen, physics, rollout, run, trainer
+from jaxnav import compiler, ddpg, env, geodesic, mapgen, obstacles, physics, rollout, run, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import build_map, goal_pairs
 
@@ -92,7 +92,7 @@ def test_geodesic_guidance_in_a_u_trap_points_away_from_the_goal():
     geo = env.make_bank_params([m], [table], guidance="geodesic")
     euc = env.make_bank_params([m], [table])
     s = env.EnvState(pos=jnp.asarray(start + 0.5, jnp.float32), goal=jnp.asarray(goal + 0.5, jnp.float32),
-                     time=jnp.int32(0), slot=jnp.int32(0))
+                     time=jnp.int32(0), slot=jnp.int32(0), obstacles=obstacles.none())
     g_geo, g_euc = env.observe(s, geo).goal, env.observe(s, euc).goal
     assert float(g_euc[0]) < 0 and float(g_geo[0]) > 0  # straight line: up; geodesic: down, out of the U
     # the reward's distance is the shortest path, longer than the straight line
@@ -110,9 +110,12 @@ def test_procedural_maps_are_varied_and_usable():
     assert kinds == {"scattered", "rooms", "corridors", "traps", "maze"}
 
 
+# A short run on a tiny map: constant learning rates and a longer random warm-up than the defaults keep it
+# from collapsing early (the actor saturating at a corner of the action box before the critic has learned
+# anything), which with the defaults' settings happened in 3 of 8 seeds.
 UTRAP_LEARN = TrainConfig(num_envs=64, total_steps=64 * 500, batch_size=128, updates_per_iter=4, buffer_size=20_000,
-                          warmup_steps=2048, conv="8x3x2", hidden="64,64", goal_features=16, max_steps=100,
-                          min_goal_dist=4.0, min_clearance=2.0, goals_per_map=256)
+                          warmup_steps=6400, lr_decay=1.0, conv="8x3x2", hidden="64,64", goal_features=16,
+                          max_steps=100, min_goal_dist=4.0, min_clearance=2.0, goals_per_map=256)
 
 
 def trap_episodes(size: int, n: int) -> np.ndarray:
@@ -124,23 +127,36 @@ def trap_episodes(size: int, n: int) -> np.ndarray:
     return np.concatenate([starts, goals], 1).astype(np.int32)
 
 
-@pytest.mark.parametrize("guidance", ["geodesic", "euclidean"])
-def test_u_trap_learning(guidance):
-    """Trained 32,000 steps (seconds) on a 24x24 map with one U-trap, then started inside the U with the goal
-    behind its top: geodesic guidance gets out (measured, seeds 0 and 1: 100%), the paper's straight-line
-    guidance stays trapped (seed 0: 0%)."""
+def trap_success(guidance: str, n_seeds: int) -> np.ndarray:
+    """Per seed (0 .. n_seeds - 1, trained vmapped in one program): the target actor's success rate on 64
+    episodes that start inside the U with the goal behind its closed top."""
     m = build_map(mapgen.utrap_map(24), name="utrap", min_goal_dist=4.0, min_clearance=2.0)
     cfg = dataclasses.replace(UTRAP_LEARN, guidance=guidance)
     params = run.env_params_for([m], cfg)
-    ts, _ = compiler.jit(trainer.make_train(cfg, params))(jax.random.PRNGKey(0))
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(n_seeds)])
+    ts, _ = compiler.jit(jax.vmap(trainer.make_train(cfg, params)))(keys)
     trap = trap_episodes(24, 64)
     ev = env.make_bank_params([m], [trap], guidance=guidance, max_steps=150)
     centres = jnp.asarray(trap + 0.5, jnp.float32)
-    starts = env.EnvState(pos=centres[:, :2], goal=centres[:, 2:], time=jnp.zeros(64, jnp.int32), slot=ev.pair_slot)
+    starts = env.states_at(jax.random.PRNGKey(0), centres[:, :2], centres[:, 2:], ev, slot=ev.pair_slot)
     act = trainer.policy(ddpg.make_networks(cfg))
-    episodes = rollout.run_greedy(act, ts.learner.actor, ev, jax.random.PRNGKey(0), 64, starts=starts)
-    rate = float(np.mean(episodes.success))
-    if guidance == "geodesic":
-        assert rate >= 0.8, f"geodesic guidance: {rate:.0%} of trap episodes reached the goal"
-    else:
-        assert rate <= 0.3, f"euclidean guidance unexpectedly escaped the trap in {rate:.0%} of episodes"
+    run_one = lambda p: rollout.run_greedy(act, p, ev, jax.random.PRNGKey(0), 64, starts=starts).success
+    return np.asarray(compiler.jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
+
+
+def test_u_trap_learning_with_geodesic_guidance():
+    """Trained 32,000 steps per seed on a 24x24 map with one U-trap, geodesic guidance gets out of the trap.
+
+    Measured (seeds 0-15 on an Intel Xeon with AVX-512, under the project's compiler options and under
+    JAXNAV_XLA_DEFAULTS=1): 27 of the 32 runs reach >= 98%, the others 72%, 59%, 59%, 0%, 0% (seed 11
+    fails under both). So a seed falls below 80% with probability about 0.16, and at most 3 of 5 do with
+    probability 0.997; seeds 0-4 gave 100% x 5 and 100% x 4 + 59%."""
+    rates = trap_success("geodesic", 5)
+    assert np.sum(rates >= 0.8) >= 2, f"geodesic guidance: trap success per seed {np.round(rates, 3)}"
+
+
+def test_u_trap_defeats_straight_line_guidance():
+    """The paper's straight-line guidance, trained the same way, stays in the trap: measured 0% in all 32
+    runs above (seeds 0-15, both compiler settings)."""
+    rates = trap_success("euclidean", 3)
+    assert np.all(rates <= 0.3), f"euclidean guidance escaped the trap: success per seed {np.round(rates, 3)}"
