@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import buffer, compiler, ddpg, env, geodesic, physics, plot, trainer
+from jaxnav import buffer, compiler, controllers, ddpg, env, geodesic, physics, plot, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import load_map, resolve_map_path
 from jaxnav.numpy_env import NumpyNavEnv
@@ -116,6 +116,34 @@ def geodesic_cost(name: str, n_goals: int, n_envs: int, steps: int) -> dict:
             "env_steps_per_s": rates}
 
 
+def obstacle_cost(m, sizes: list[int], k: int, steps: int) -> list[dict]:
+    """The full env step with k moving obstacles against the static one, at each size, in the same run."""
+    out = []
+    for n in sizes:
+        static = env_throughput(env.make_params(m), [n], steps)[0]["steps_per_s"]
+        moving = env_throughput(env.make_params(m, n_obstacles=k), [n], steps)[0]["steps_per_s"]
+        out.append({"num_envs": n, "obstacles": k, "static_steps_per_s": static, "steps_per_s": moving,
+                    "fraction_of_static": moving / static})
+    return out
+
+
+def controller_cost(name: str, n: int, k: int, window: int) -> dict:
+    """Milliseconds of one decision for n agents (observation included) with k obstacles: the policy (the
+    default network; its cost does not depend on training), the follower and the replanner (whole map
+    and a window)."""
+    m = load_map(resolve_map_path(name))
+    params = env.make_params(m, n_obstacles=k)
+    states = env.vector_reset(jax.random.PRNGKey(0), params, n)[1]
+    cfg = TrainConfig(obstacles=k)
+    nets = ddpg.make_networks(cfg)
+    actor = ddpg.init_learner(jax.random.PRNGKey(0), cfg, params.patch_size).actor
+    ctrls = {"policy": controllers.policy(trainer.policy(nets), actor), "follow": controllers.follow(),
+             "replan": controllers.replan(params, m.blocked, states.goal),
+             f"replan_window_{window}": controllers.replan(params, m.blocked, states.goal, window)}
+    ms = {name: 1e3 * controllers.timing(c, params, states, repeats=3) for name, c in ctrls.items()}
+    return {"map": name, "agents": n, "obstacles": k, "window": window, "decision_ms": ms}
+
+
 def matmul_peak(n: int, jit=compiler.jit) -> float:
     """fp32 dense-matmul GFLOP/s of this machine (an n x n by n x n product), compiled by `jit`."""
     a = jnp.ones((n, n), jnp.float32)
@@ -196,6 +224,9 @@ def run(quick: bool) -> dict:
     res["patch"] = patch_throughput(params, 512 if quick else 4096)
     res["geodesic"] = geodesic_cost("room16.png" if quick else "maze2.png", 16 if quick else 256, 64 if quick else 512,
                                     20 if quick else 200)
+    res["obstacles"] = obstacle_cost(m, [64] if quick else [512, 4096], 8, 20 if quick else 200)
+    res["controllers"] = controller_cost("room16.png" if quick else "heldout/clutter.png", 16 if quick else 1000, 8,
+                                         4 if quick else 12)
     side = 512 if quick else 2048  # the peak: the faster of XLA's defaults and the project's options
     res["compiler_options"] = compiler.options()
     res["matmul_gflops"] = {"xla_defaults": matmul_peak(side, jax.jit), "project": matmul_peak(side)}
@@ -218,6 +249,11 @@ def run(quick: bool) -> dict:
     return res
 
 
+def controller_line(c: dict) -> str:
+    return (f"one decision for {c['agents']} agents on {c['map']} with {c['obstacles']} obstacles: "
+            + ", ".join(f"{k} {v:.3g} ms" for k, v in c["decision_ms"].items()))
+
+
 def geodesic_line(g: dict) -> str:
     return (f"geodesic fields on {g['map']} ({g['shape'][0]}x{g['shape'][1]}): {g['goals']} goals in {g['table_s']:.2f} s "
             f"= {g['ms_per_field']:.2f} ms per field; env steps/s at {g['num_envs']} envs: euclidean "
@@ -234,6 +270,9 @@ def table(res: dict) -> str:
               f"patches/s: map_coordinates {res['patch']['map_coordinates']:,.0f}, slice {res['patch']['slice']:,.0f} "
               f"(max |difference| {res['patch']['max_abs_difference']:.1e})",
               geodesic_line(res["geodesic"]),
+              *[f"env steps/s with {o['obstacles']} moving obstacles at {o['num_envs']} envs: {o['steps_per_s']:,.0f} "
+                f"against {o['static_steps_per_s']:,.0f} without ({o['fraction_of_static']:.0%})" for o in res["obstacles"]],
+              controller_line(res["controllers"]),
               f"fp32 matmul peak {res['matmul_peak_gflops']:.0f} GFLOP/s (XLA defaults "
               f"{res['matmul_gflops']['xla_defaults']:.0f}, project options {res['matmul_gflops']['project']:.0f}: "
               f"{res['compiler_options'] or 'none'})",

@@ -34,8 +34,8 @@ class TrainConfig:
     obstacles: int = _f(0, "moving obstacles per environment: discs bouncing off the walls (0: the static map)")
     obstacle_radius: float = _f(1.0, "radius of the moving obstacles, in cells")
     obstacle_speed: float = _f(0.5, "maximum obstacle speed in cells per step (each draws its own per episode)")
-    collision_penalty: float = _f(10.0, "a collision ends the episode and pays -(this + C1 * d_goal * 100), the "
-                                        "goal distance's cost for 100 more steps: never cheaper than finishing")
+    collision_penalty: float = _f(25.0, "a collision ends the episode as a failure and pays -this; the learner "
+                                        "bootstraps through it, so a collision never ends the goal distance's cost")
     # learner
     batch_size: int = _f(256, "transitions per gradient step")
     updates_per_iter: int = _f(4, "gradient steps per environment step (of all envs)")

@@ -20,8 +20,8 @@ static map only: the planner behind the guidance does not know the moving obstac
 Moving obstacles (`n_obstacles` K > 0; `jaxnav/obstacles.py`): K discs per environment bounce around
 the static map. The patch then has two channels, [P, P, 2]: walls and obstacles now, and the same one
 step earlier, so their motion is observable; r_margin uses the distance to the nearest wall or obstacle
-edge, and touching a disc ends the episode as a failure. With K = 0 the environment is the static one,
-operation for operation (the patch stays [P, P]).
+edge, and touching a disc ends the episode as a failure with a penalty. With K = 0 the environment is the
+static one, operation for operation (the patch stays [P, P]).
 """
 from __future__ import annotations
 
@@ -60,8 +60,7 @@ class EnvParams:
     obstacle_radius: jax.Array = 1.0  # moving obstacles' radius (the centre grid is built for it)
     obstacle_speed: jax.Array = 0.5  # their speeds are drawn per episode, uniform in [0, this]
     obstacle_clear: jax.Array = 4.0  # at reset their centres are this far from the start and the goal
-    collision_penalty: jax.Array = 10.0  # a collision pays -(this + c1 * d_goal * collision_steps) ...
-    collision_steps: jax.Array = 100.0  # ... so that ending an episode on a disc never beats finishing it
+    collision_penalty: jax.Array = 25.0  # paid on the step an obstacle is hit (the episode ends there)
     obstacle_grid: jax.Array = None  # float32, like occupancy: 1 where no disc centre may be ([1, 1] if K = 0)
     obstacle_cells: jax.Array = None  # int32[M, N, 2], stacked cells of each map's centre grid
     obstacle_count: jax.Array = None  # int32[M], how many of each map's N rows are its own
@@ -91,7 +90,7 @@ class Observation:
 
 
 SCALARS = ("max_speed", "goal_radius", "goal_scale", "c1", "c2", "c3", "margin_cutoff", "use_margin", "r_goal",
-           "max_steps", "obstacle_radius", "obstacle_speed", "obstacle_clear", "collision_penalty", "collision_steps")
+           "max_steps", "obstacle_radius", "obstacle_speed", "obstacle_clear", "collision_penalty")
 
 
 def make_params(m: MapData, patch_size: int = PATCH_SIZE, guidance: str = "euclidean", n_obstacles: int = 0,
@@ -120,10 +119,7 @@ def _centre_tables(maps: list[MapData], h: int, w: int, radius: float) -> tuple[
     pitch = h + 2 * physics.PAD
     grids, cells = [], []
     for k, m in enumerate(maps):
-        ok = obstacles.centre_grid(m.wall_dist, radius)
-        if not ok.any():
-            raise ValueError(f"map {m.name}: no room for a moving obstacle of radius {radius:g} (it needs cells "
-                             f"at least {radius + np.sqrt(0.5):.2f} from every wall)")
+        ok = obstacles.check_room(m.wall_dist, radius, m.name)
         grids.append(physics.pad_occupancy(np.pad(~ok, ((0, h - ok.shape[0]), (0, w - ok.shape[1])),
                                                   constant_values=True)))
         cells.append(np.argwhere(ok).astype(np.int32) + np.array([k * pitch, 0], np.int32))
@@ -283,7 +279,7 @@ def step_env(state: EnvState, action: jax.Array, params: EnvParams) -> tuple[Env
     nxt = EnvState(pos=new_pos, goal=state.goal, time=state.time + 1, slot=state.slot, obstacles=moved)
     info = {"contact": contact, "d_wall": d_wall, "d_goal": d_goal}
     if params.n_obstacles:
-        r = r - jnp.where(collision, params.collision_penalty + params.c1 * d_goal * params.collision_steps, 0.0)
+        r = r - jnp.where(collision, params.collision_penalty, 0.0)
         info["collision"] = collision
         return nxt, r.astype(jnp.float32), reached | collision, info
     info["collision"] = jnp.zeros((), bool)

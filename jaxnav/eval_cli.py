@@ -15,6 +15,7 @@ from jaxnav.config import TrainConfig
 from jaxnav.maps import MapError, read_blocked, resolve_map_path
 
 METRICS = ["success", "collision", "timeout", "contact", "length_ratio", "min_clearance", "smoothness", "steps"]
+GIF_STEPS = 200  # the animation shows at most this many steps
 
 
 def parser() -> argparse.ArgumentParser:
@@ -41,7 +42,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the start/goal and obstacle draws (default: %(default)s)")
     p.add_argument("--scenarios", default=None, help="a Moving AI .scen file or a CSV of cell pairs (overrides --episodes)")
     p.add_argument("--paths", type=int, default=12, help="paths drawn in the picture (default: %(default)s)")
-    p.add_argument("--gif", default=None, metavar="FILE", help="also write an animated GIF of the first episodes")
+    p.add_argument("--gif", default=None, metavar="FILE", help=f"also write an animated GIF of the first episodes "
+                                                               f"(their first {GIF_STEPS} steps)")
     p.add_argument("--gif-episodes", type=int, default=3, help="episodes in the GIF (default: %(default)s)")
     p.add_argument("--out", default=None, help="output folder (default: <run folder>/eval, or runs/eval)")
     return p
@@ -95,16 +97,16 @@ def find_checkpoint(ns: argparse.Namespace) -> tuple[str | None, checkpoint.Load
     return path, checkpoint.load(path)
 
 
-def gif(ev: evaluate.Evaluation, blocked: np.ndarray, episodes: int, radius: float) -> bytes:
-    """The first episodes of the first seed as an animated GIF."""
-    ep, paths, centres = ev.recorded[0]
+def frames(ev: evaluate.Evaluation, recorded, episodes: int, radius: float, limit: int) -> list:
+    """Animation frames of the first episodes of one recorded row (at most `limit` steps)."""
+    ep, paths, centres = recorded
     e = min(episodes, paths.shape[1])
     outcome = ["success" if ep.success[k] else "collision" if ep.collided[k] else "timeout" for k in range(e)]
+    blocked = ev.blocked
     scale = max(2, min(5, 300 // max(blocked.shape)))
-    frames = plot.animation_frames(blocked, paths[:, :e], centres[:, :e], np.asarray(ep.length[:e]),
-                                   np.asarray(ev.starts.goal)[:e], outcome, radius, scale=scale,
-                                   titles=[ev.controller] * e)
-    return plot.gif_bytes(frames)
+    lengths = np.minimum(np.asarray(ep.length[:e]), limit)
+    return plot.animation_frames(blocked, paths[:, :e], centres[:, :e], lengths, np.asarray(ev.starts.goal)[:e],
+                                 outcome, radius, scale=scale, titles=[ev.controller] * e)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,7 +138,9 @@ def main(argv: list[str] | None = None) -> int:
                   "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
         buf = io.BytesIO()
         plot.side_by_side(ev.pictures).save(buf, format="PNG")
-        animation = gif(ev, blocked, ns.gif_episodes, scene.obstacle_radius) if ns.gif else None
+        animation = None
+        if ns.gif:
+            animation = plot.gif_bytes(frames(ev, ev.recorded[0], ns.gif_episodes, scene.obstacle_radius, GIF_STEPS))
         checkpoint.atomic_write(os.path.join(out, f"{stem}.json"), json.dumps(evaluate.jsonable(result), indent=1).encode())
         checkpoint.atomic_write(os.path.join(out, f"{stem}.png"), buf.getvalue())
         if animation is not None:

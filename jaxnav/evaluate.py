@@ -134,6 +134,7 @@ class Evaluation:
     decision_ms: float  # compute of one decision for all episodes at once (observation included)
     recorded: list  # per row: (Episodes, paths [T+1, n, 2], obstacle centres [T+1, n, K, 2]) for animations
     starts: env.EnvState
+    blocked: np.ndarray
 
 
 def episode_starts(m: MapData, pairs: np.ndarray | None, n: int, key: jax.Array, params: env.EnvParams):
@@ -220,7 +221,7 @@ def evaluate(loaded: checkpoint.Loaded | None, map_path: str, episodes: int, max
         recorded.append((ep, paths, centres))
     decision_ms = 1e3 * controllers.timing(ctrls[0], params, starts)
     return Evaluation(map_name=map_path, guidance=scene.guidance, controller=controller, per_seed=per_seed,
-                      pictures=pictures, decision_ms=decision_ms, recorded=recorded, starts=starts)
+                      pictures=pictures, decision_ms=decision_ms, recorded=recorded, starts=starts, blocked=blocked)
 
 
 def checked_actor(loaded: checkpoint.Loaded, nets: ddpg.Networks, patch_size: int):

@@ -1,13 +1,18 @@
 """The experiments, with numbers. Several seeds are trained at once (vmapped), then every seed is
-evaluated on the training map, the unseen maps, maze2 and (guidance study) the held-out maps.
+evaluated, and next to it the controllers that learn nothing, on the same episodes.
 
     python -m jaxnav.experiments --seeds 3 --out runs/paper --docs docs                   # the paper's ablation
     python -m jaxnav.experiments --study guidance --seeds 3 --out runs/guidance --docs docs
+    python -m jaxnav.experiments --study obstacles --seeds 3 --out runs/obstacles --docs docs
+    python -m jaxnav.experiments --study guidance --baselines-only --docs docs           # add baselines only
 
 The paper's study trains on train.png with and without r_margin; the guidance study trains the paper's
 method (train.png, euclidean guidance) against an agent trained on a bank of procedural maps with
-geodesic guidance. Writes the runs under --out, and under --docs the table (<study>.md), the JSON and
-path pictures.
+geodesic guidance; the obstacles study trains that agent with moving obstacles and evaluates it on the
+held-out maps with 8 and 24 of them. Every table also has the baselines of `jaxnav.controllers`
+(`follow` under each guidance the study uses, and `replan`), on the same episodes. `--baselines-only`
+skips training and adds the baseline rows to the study's existing JSON under --docs. Writes the runs
+under --out, and under --docs the table (<study>.md), the JSON and path pictures.
 """
 from __future__ import annotations
 
@@ -27,36 +32,113 @@ MAPS = ["train.png", "shapes.png", "corridor.png", "maze2.png"]
 HELDOUT = ["heldout/clutter.png", "heldout/rooms.png", "heldout/corridors.png", "heldout/maze.png",
            "heldout/traps.png"]  # never used for training, tuning or any decision (maps/validation/ were)
 BANK = "bank (32 procedural maps, geodesic, action-reg 0.01)"
+MOVING = "bank + 8 moving obstacles (geodesic, action-reg 0.01)"
+BANK_CFG = {"procedural": 32, "guidance": "geodesic", "action_reg": 0.01}
 STUDIES = {
     "paper": {"with r_margin": {}, "without r_margin": {"no_margin": True}},
-    "guidance": {"paper (train.png, euclidean)": {},
-                 BANK: {"procedural": 32, "guidance": "geodesic", "action_reg": 0.01}},
+    "guidance": {"paper (train.png, euclidean)": {}, BANK: BANK_CFG},
+    "obstacles": {MOVING: {**BANK_CFG, "obstacles": 8}},
 }
+MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, "obstacles": HELDOUT}
+DENSITIES = {"obstacles": (8, 24)}  # moving obstacles per episode at evaluation (static studies: none)
+FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"), "obstacles": ("geodesic",)}
 TAGS = {"with r_margin": "margin", "without r_margin": "no-margin", "paper (train.png, euclidean)": "paper",
-        BANK: "bank-geodesic"}
-COLUMNS = [("success", "success", "{:.1%}"), ("length_ratio", "length / shortest", "{:.3f}"),
-           ("contact", "wall contact", "{:.3f}"), ("min_clearance", "min clearance", "{:.2f}"),
-           ("smoothness", "heading change (rad/step)", "{:.3f}"), ("steps", "steps to goal", "{:.1f}")]
+        BANK: "bank-geodesic", MOVING: "moving"}
+COLUMNS = [("success", "success", "{:.1%}"), ("collision", "collision", "{:.1%}"),
+           ("length_ratio", "length / shortest", "{:.3f}"), ("contact", "wall contact", "{:.3f}"),
+           ("min_clearance", "min clearance", "{:.2f}"), ("smoothness", "heading change (rad/step)", "{:.3f}"),
+           ("steps", "steps to goal", "{:.1f}")]
+
+
+def follow_name(guidance: str) -> str:
+    return f"no learning: follow the {guidance} goal vector"
+
+
+REPLAN = "classical: replan the shortest path every step"
+REPLAN_WINDOW = 12  # the local replanner's window: (2 x 12 + 1)^2 cells around the agent
+LOCAL = f"classical: replan on the {2 * REPLAN_WINDOW + 1}x{2 * REPLAN_WINDOW + 1} cells around the agent"
 
 
 def over_seeds(per_seed: list[dict], metric: str) -> tuple[float, float]:
-    """Mean and standard deviation over seeds of a metric's per-seed mean."""
-    v = np.array([r[metric]["mean"] for r in per_seed], float)
-    return float(np.nanmean(v)), float(np.nanstd(v))
+    """Mean and standard deviation over seeds of a metric's per-seed mean (NaN for a metric not measured)."""
+    v = np.array([r[metric]["mean"] if metric in r and r[metric]["mean"] is not None else np.nan for r in per_seed],
+                 float)
+    return (float(np.nanmean(v)), float(np.nanstd(v))) if np.isfinite(v).any() else (np.nan, np.nan)
 
 
-def results_table(results: dict) -> str:
-    """Markdown: one row per (variant, map), mean +- std over seeds."""
-    head = "| variant | map | " + " | ".join(c[1] for c in COLUMNS) + " |"
-    lines = [head, "|" + "---|" * (len(COLUMNS) + 2)]
+def results_table(results: dict, decision_ms: dict | None = None, with_collisions: bool = False) -> str:
+    """Markdown: one row per (variant, map[, obstacles]): mean +- std over seeds (one value for a baseline)."""
+    cols = [c for c in COLUMNS if with_collisions or c[0] != "collision"]
+    extra = ["decision (ms, all episodes)"] if decision_ms else []
+    head = "| variant | map | " + " | ".join([c[1] for c in cols] + extra) + " |"
+    lines = [head, "|" + "---|" * (len(cols) + 2 + len(extra))]
     for variant, maps in results.items():
         for name, per_seed in maps.items():
             cells = []
-            for key, _, fmt in COLUMNS:
+            for key, _, fmt in cols:
                 m, s = over_seeds(per_seed, key)
-                cells.append(f"{fmt.format(m)} ± {fmt.format(s)}")
+                text = "—" if not np.isfinite(m) else fmt.format(m)
+                cells.append(text if len(per_seed) == 1 or not np.isfinite(m) else f"{text} ± {fmt.format(s)}")
+            if decision_ms:
+                cells.append(f"{decision_ms[variant][name]:.3g}")
             lines.append(f"| {variant} | {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def map_key(name: str, k: int | None) -> str:
+    return name if k is None else f"{name}, {k} obstacles"
+
+
+def scenes(study: str) -> list[int | None]:
+    return list(DENSITIES.get(study, (None,)))
+
+
+def evaluate_all(study: str, label: str, loaded, controller: str, guidance: str, episodes: int, docs: str,
+                 results: dict, decision: dict, tag: str, pictures: bool = True, window: int = 0) -> None:
+    """One controller (or a checkpoint's policy) on every map and density of a study, into `results`."""
+    cfg = loaded.config if loaded is not None else TrainConfig()
+    results.setdefault(label, {})
+    decision.setdefault(label, {})
+    for name in MAPS_OF[study]:
+        for k in scenes(study):
+            scene = evaluate.Scene.of(cfg, guidance=guidance, obstacles=k or 0)
+            t = time.time()
+            ev = evaluate.evaluate(loaded, name, episodes, 500, seed=0, controller=controller, scene=scene,
+                                   window=window)
+            key = map_key(name, k)
+            results[label][key] = ev.per_seed
+            decision[label][key] = ev.decision_ms
+            if pictures:
+                suffix = "" if k is None else f"-{k}"
+                ev.pictures[0].save(os.path.join(docs, f"paths-{tag}-{picture_name(name)}{suffix}.png"))
+            print(f"{label:>40} {key:>28}: success " + ", ".join(f"{r['success']['mean']:.1%}" for r in ev.per_seed)
+                  + f"  ({time.time() - t:.0f} s, decision {ev.decision_ms:.3g} ms)", flush=True)
+
+
+def baselines(study: str, episodes: int, docs: str, results: dict, decision: dict) -> None:
+    """The follower under each guidance of the study and the replanner, on the study's episodes."""
+    for guidance in FOLLOW_GUIDANCE[study]:
+        evaluate_all(study, follow_name(guidance), None, "follow", guidance, episodes, docs, results, decision,
+                     f"follow-{guidance}", pictures=False)
+    evaluate_all(study, REPLAN, None, "replan", "euclidean", episodes, docs, results, decision, "replan",
+                 pictures=False)
+    if study in DENSITIES:  # with obstacles the local replanner differs from the whole-map one
+        evaluate_all(study, LOCAL, None, "replan", "euclidean", episodes, docs, results, decision, "local",
+                     pictures=False, window=REPLAN_WINDOW)
+
+
+def animation(loaded, map_name: str, obstacles: int, episodes: int = 3, frames: int = 150) -> bytes:
+    """A GIF of the same few episodes under the policy (first seed), the follower and the replanner,
+    one row each, for the first `frames` steps."""
+    from jaxnav import eval_cli
+
+    scene = evaluate.Scene.of(loaded.config, obstacles=obstacles)
+    rows = []
+    for controller in ("policy", "follow", "replan"):
+        ev = evaluate.evaluate(loaded, map_name, episodes, 500, seed=0, controller=controller, scene=scene)
+        rows.append(eval_cli.frames(ev, ev.recorded[0], episodes, scene.obstacle_radius, frames))
+    n = max(len(r) for r in rows)
+    return plot.gif_bytes([plot.stack_vertical([r[min(t, len(r) - 1)] for r in rows]) for t in range(n)])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,35 +149,47 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=1000, help="evaluation episodes per map and seed")
     p.add_argument("--out", default="runs/paper", help="folder for the training runs")
     p.add_argument("--docs", default="docs", help="folder for the table and pictures")
+    p.add_argument("--baselines-only", action="store_true",
+                   help="no training: add the baselines to the study's results already in --docs")
+    p.add_argument("--reuse", action="store_true", help="evaluate the runs already under --out instead of training")
     ns = p.parse_args(argv)
     os.makedirs(ns.docs, exist_ok=True)
-    maps = MAPS + (HELDOUT if ns.study == "guidance" else [])
     stem = "results" if ns.study == "paper" else ns.study
-    results, timing = {}, {}
-    for variant, changes in STUDIES[ns.study].items():
+    json_path = os.path.join(ns.docs, f"{stem}.json")
+    results, decision, timing = {}, {}, {}
+    if ns.baselines_only:
+        with open(json_path) as f:
+            old = json.load(f)
+        results = {v: m for v, m in old["results"].items() if v in STUDIES[ns.study]}
+        decision, timing = old.get("decision_ms", {}), old.get("timing", {})
+    for variant, changes in ({} if ns.baselines_only else STUDIES[ns.study]).items():
         tag = TAGS[variant]
         out = os.path.join(ns.out, tag)
-        os.makedirs(out, exist_ok=True)
-        cfg = TrainConfig(num_seeds=ns.seeds, total_steps=ns.total_steps, out=out, **changes)
-        t = time.time()
-        summary = run.train(cfg, out)
-        timing[variant] = {"train_s": time.time() - t, "env_steps_per_seed": summary["env_steps"]}
+        if not ns.reuse:
+            os.makedirs(out, exist_ok=True)
+            cfg = TrainConfig(num_seeds=ns.seeds, total_steps=ns.total_steps, out=out, **changes)
+            t = time.time()
+            summary = run.train(cfg, out)
+            timing[variant] = {"train_s": time.time() - t, "env_steps_per_seed": summary["env_steps"]}
         loaded = checkpoint.load(out)
-        results[variant] = {}
-        for name in maps:
-            ev = evaluate.evaluate(loaded, name, ns.episodes, 500, seed=0)
-            results[variant][name] = ev.per_seed
-            ev.pictures[0].save(os.path.join(ns.docs, f"paths-{tag}-{picture_name(name)}.png"))
-            print(f"{variant:>18} {name:>14}: success " + ", ".join(f"{r['success']['mean']:.1%}" for r in ev.per_seed),
-                  flush=True)
-    table = results_table(results)
-    with open(os.path.join(ns.docs, f"{stem}.json"), "w") as f:
-        json.dump(evaluate.jsonable({"results": results, "timing": timing, "args": vars(ns)}), f, indent=1)
+        evaluate_all(ns.study, variant, loaded, "policy", loaded.config.guidance, ns.episodes, ns.docs, results,
+                     decision, tag)
+    baselines(ns.study, ns.episodes, ns.docs, results, decision)
+    moving = ns.study in DENSITIES
+    table = results_table(results, decision if moving else None, with_collisions=moving)
+    with open(json_path, "w") as f:
+        json.dump(evaluate.jsonable({"results": results, "decision_ms": decision, "timing": timing,
+                                     "args": vars(ns)}), f, indent=1)
     with open(os.path.join(ns.docs, f"{stem}.md"), "w") as f:
         f.write(table + "\n")
-    strip = [plot.side_by_side([Image.open(os.path.join(ns.docs, f"paths-{TAGS[v]}-{picture_name(n)}.png"))
-                                for n in maps]) for v in reversed(list(STUDIES[ns.study]))]
-    plot.stack_vertical(strip).save(os.path.join(ns.docs, "paths.png" if ns.study == "paper" else f"paths-{stem}.png"))
+    if ns.study == "obstacles" and not ns.baselines_only:
+        gif = animation(checkpoint.load(os.path.join(ns.out, TAGS[MOVING])), "heldout/maze.png", 8)
+        checkpoint.atomic_write(os.path.join(ns.docs, "obstacles.gif"), gif)
+    if not ns.baselines_only:
+        names = [f"{picture_name(n)}{'' if k is None else f'-{k}'}" for n in MAPS_OF[ns.study] for k in scenes(ns.study)]
+        strip = [plot.side_by_side([Image.open(os.path.join(ns.docs, f"paths-{TAGS[v]}-{n}.png")) for n in names])
+                 for v in reversed(list(STUDIES[ns.study]))]
+        plot.stack_vertical(strip).save(os.path.join(ns.docs, "paths.png" if ns.study == "paper" else f"paths-{stem}.png"))
     print(table)
     print(json.dumps(timing))
     return 0

@@ -41,6 +41,15 @@ def centre_grid(wall_dist: np.ndarray, radius: float) -> np.ndarray:
     return np.asarray(wall_dist) >= radius + np.sqrt(0.5)
 
 
+def check_room(wall_dist: np.ndarray, radius: float, name: str) -> np.ndarray:
+    """The centre grid of a map, or ValueError naming the map when it has no cell for a disc centre."""
+    ok = centre_grid(wall_dist, radius)
+    if not ok.any():
+        raise ValueError(f"map {name}: no room for a moving obstacle of radius {radius:g} (it needs cells at least "
+                         f"{radius + np.sqrt(0.5):.2f} from every wall)")
+    return ok
+
+
 def spawn(key: jax.Array, cells: jax.Array, count: jax.Array, start: jax.Array, goal: jax.Array, n: int,
           speed: jax.Array, clear: jax.Array) -> Obstacles:
     """n obstacles uniform on the eroded grid (`cells` int32[N, 2], the first `count` valid), each centre

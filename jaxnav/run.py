@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import buffer, checkpoint, compiler, ddpg, env, mapgen, physics, plot, rollout, trainer
+from jaxnav import buffer, checkpoint, compiler, ddpg, env, mapgen, obstacles, physics, plot, rollout, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import MAX_PAIRS, MapData, MapError, build_map, goal_pairs, load_map, resolve_map_path
 
@@ -68,6 +68,11 @@ def bank_for(cfg: TrainConfig, stored: list[tuple[str, np.ndarray]] | None = Non
     for i in range(cfg.procedural):
         kind, blocked = mapgen.procedural_map(cfg.procedural_size, cfg.procedural_seed + i)
         maps.append(build_map(blocked, name=f"procedural-{cfg.procedural_seed + i}-{kind}", **kw))
+    for m in maps if cfg.obstacles else []:
+        try:
+            obstacles.check_room(m.wall_dist, cfg.obstacle_radius, m.name)
+        except ValueError as e:
+            raise MapError(str(e)) from None
     return maps
 
 

@@ -105,8 +105,12 @@ def iteration(ts: TrainState, env_params: env.EnvParams, nets: ddpg.Networks,
     action, pi = explore(ts, k_act, nets, cfg)
     obs, state, r, term, trunc, info = env.vector_step(k_step, ts.env_state, action, env_params)
     centres = jnp.stack([ts.env_state.obstacles.prev, ts.env_state.obstacles.pos, info["final_obstacles"].pos], 1)
+    # a collision ends the episode but is no terminal state for the TD target: bootstrapping through it (as
+    # through a time limit) makes its value the penalty plus the value of where it happened, never less
+    # costly than going on; with a terminal value the goal distance's cost would stop there, and a far
+    # agent would gain by hitting an obstacle
     tr = buffer.Transition(pos=ts.env_state.pos, goal=ts.obs.goal, action=action, reward=r,
-                           terminated=term.astype(jnp.float32), next_pos=info["final_pos"],
+                           terminated=(term & ~info["collision"]).astype(jnp.float32), next_pos=info["final_pos"],
                            next_goal=info["final_obs"].goal, obstacles=centres)
     buf = buffer.add(ts.buffer, tr)
     learner, lm = learn(ts.learner, buf, k_learn, env_params, nets, cfg)

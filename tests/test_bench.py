@@ -20,4 +20,8 @@ def test_quick_benchmark(tmp_path, capsys):
     geo = res["geodesic"]
     assert geo["ms_per_field"] > 0 and all(r > 0 for r in geo["env_steps_per_s"].values())
     assert res["memory"]["peak_rss_bytes"] > res["memory"]["buffer_bytes"] > 0
+    moving = res["obstacles"][0]
+    assert 0 < moving["steps_per_s"] and 0 < moving["fraction_of_static"] < 1.5
+    ms = res["controllers"]["decision_ms"]
+    assert set(ms) == {"policy", "follow", "replan", "replan_window_4"} and all(v > 0 for v in ms.values())
     assert "NumPy baseline" in capsys.readouterr().out

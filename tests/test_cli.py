@@ -34,10 +34,10 @@ def cli_env():
     return {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": CACHE}
 
 
-def cli(script, *args, timeout=240):
+def cli(script, *args, timeout=240, cwd=ROOT):
     env = cli_env()
     return subprocess.run([sys.executable, os.path.join(ROOT, script), *args], capture_output=True, text=True,
-                          cwd=ROOT, timeout=timeout, env=env)
+                          cwd=cwd, timeout=timeout, env=env)
 
 
 def assert_clean_error(proc, *needles):
@@ -153,9 +153,10 @@ def write_unusual_maps(folder) -> list[str]:
     return list(paths.values())
 
 
-def test_bank_of_unusual_maps_with_geodesic_guidance(tmp_path):
+def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     """Every unusual format in one bank (a glob and repeated --map), plus a generated map, trained with
-    geodesic guidance; eval.py needs --map for a bank and evaluates with the checkpoint's guidance."""
+    geodesic guidance and moving obstacles, then resumed; eval.py needs --map for a bank, evaluates with
+    the checkpoint's guidance and obstacles, runs the baselines on the same episodes and writes a GIF."""
     from jaxnav.maps import read_blocked, resolve_map_path
     folder = tmp_path / "maps"
     for path in write_unusual_maps(str(folder)):  # each format reads back as the same room (eval.py's reader)
@@ -163,16 +164,53 @@ def test_bank_of_unusual_maps_with_geodesic_guidance(tmp_path):
     out = str(tmp_path / "bank")
     flags = [f for f in TINY[2:]] + ["--map", str(folder / "*.png"), "--map", str(folder / "m.bmp"), "--map",
                                      str(folder / "m.map"), "--procedural", "1", "--procedural-size", "24",
-                                     "--guidance", "geodesic", "--goals-per-map", "4", "--total-steps", "1600"]
+                                     "--guidance", "geodesic", "--goals-per-map", "4", "--total-steps", "1600",
+                                     "--obstacles", "2"]
     proc = cli("train.py", *flags, "--out", out)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "map bank: 7 map(s) of 24x24, 28 distance fields" in proc.stderr
+    header = open(os.path.join(out, "metrics.csv")).readline().strip()
+    assert header.endswith("q_mean,greedy_collision,collision_rate")
+    proc = cli("train.py", "--resume", out, "--total-steps", "2400")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert len(open(os.path.join(out, "metrics.csv")).read().splitlines()) == 1 + 15
     assert_clean_error(cli("eval.py", "--checkpoint", out), "bank of 7 maps", "--map")
-    proc = cli("eval.py", "--checkpoint", out, "--map", str(folder / "m.map"), "--episodes", "8", "--max-steps", "20",
-               "--paths", "2", "--out", str(tmp_path / "ev"))
+    assert_clean_error(cli("eval.py", "--checkpoint", out, "--map", "room16.png", "--obstacles", "0"),
+                       "--obstacles", "trained with")
+    common = ["--checkpoint", out, "--map", str(folder / "m.map"), "--episodes", "8", "--max-steps", "20",
+              "--paths", "2", "--out", str(tmp_path / "ev")]
+    proc = cli("eval.py", *common, "--gif", str(tmp_path / "a.gif"), "--gif-episodes", "2")
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "m.json"))
-    assert res["guidance"] == "geodesic" and res["episodes"] == 8
+    assert res["guidance"] == "geodesic" and res["episodes"] == 8 and res["obstacles"] == 2
+    s = res["per_seed"][0]
+    assert s["success"]["mean"] + s["collision"]["mean"] + s["timeout"]["mean"] == pytest.approx(1.0)
+    gif = Image.open(tmp_path / "a.gif")
+    assert gif.n_frames > 1 and gif.size[0] > 1.5 * gif.size[1] > 0  # two episodes side by side, animated
+    starts = {}
+    for controller in ("follow", "replan"):
+        proc = cli("eval.py", *common, "--controller", controller)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        res = json.load(open(tmp_path / "ev" / f"m-{controller}.json"))
+        assert res["controller"] == controller and res["obstacles"] == 2 and res["decision_ms"] > 0
+        assert f"controller {controller}" in proc.stdout
+
+
+def test_baseline_needs_no_checkpoint_and_bad_eval_flags(tmp_path):
+    """Without any run, eval.py evaluates a baseline on a named map (and the policy asks for a checkpoint)."""
+    proc = cli("eval.py", "--controller", "follow", "--map", "room16.png", "--obstacles", "2", "--episodes", "6",
+               "--max-steps", "30", "--out", str(tmp_path / "ev"), cwd=str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.load(open(tmp_path / "ev" / "room16-follow.json"))
+    assert res["checkpoint"] is None and res["obstacles"] == 2 and res["guidance"] == "euclidean"
+    assert_clean_error(cli("eval.py", "--map", "room16.png", cwd=str(tmp_path)), "no checkpoint under runs/")
+    assert_clean_error(cli("eval.py", "--controller", "follow", cwd=str(tmp_path)), "--map")
+    for flags, needle in ((["--obstacles", "-1"], "--obstacles"), (["--gif", "x.png"], "--gif"),
+                          (["--gif", str(tmp_path / "no" / "x.gif")], "folder"), (["--replan-window", "-2"], "window"),
+                          (["--obstacle-radius", "40", "--obstacles", "1"], "--obstacle-radius")):
+        assert_clean_error(cli("eval.py", "--controller", "replan", "--map", "room16.png", *flags, cwd=str(tmp_path)),
+                           needle)
+    assert not os.path.exists(tmp_path / "x.png")
 
 
 def write_bad_map(tmp_path, case):
@@ -227,7 +265,9 @@ def test_bad_maps(tmp_path, case):
     (["--batch-size", "2.5"], "--batch-size"), (["--gamma", "1.5"], "--gamma"), (["--conv", "3x3"], "--conv"),
     (["--policy", "best"], "--policy"),
     (["--guidance", "straight"], "--guidance"), (["--map", "no-such-*.png"], "matches no file"),
-    (["--procedural", "-1"], "--procedural"),
+    (["--procedural", "-1"], "--procedural"), (["--obstacles", "-1"], "--obstacles"),
+    (["--obstacle-speed", "9"], "--obstacle-speed"),
+    (["--map", "room16.png", "--obstacles", "1", "--obstacle-radius", "6"], "no room for a moving obstacle"),
 ])
 def test_bad_flags(tmp_path, flags, needle):
     proc = cli("train.py", *flags, "--out", str(tmp_path / "o"))

@@ -205,6 +205,6 @@ def test_collision_ends_the_episode_with_its_penalty(room_map):
     nxt, r, term, info = env.step_env(nxt, jnp.array([0.0, 1.0]), params)  # passes within 0.5 of it
     assert bool(info["collision"]) and bool(term)
     d_goal = float(jnp.linalg.norm(goal - nxt.pos))
-    # r_dist + r_margin (0 clearance to the disc: -0.3 * 0.5^-1.75) - (10 + 0.05 * d_goal * 100)
-    want = -0.05 * d_goal - 0.3 * 0.5**-1.75 - (10.0 + 0.05 * d_goal * 100.0)
+    # r_dist + r_margin (0 clearance to the disc: -0.3 * 0.5^-1.75) - the collision penalty, 25
+    want = -0.05 * d_goal - 0.3 * 0.5**-1.75 - 25.0
     assert float(r) == pytest.approx(want, rel=1e-5)
