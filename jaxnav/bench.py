@@ -116,11 +116,12 @@ def geodesic_cost(name: str, n_goals: int, n_envs: int, steps: int) -> dict:
             "env_steps_per_s": rates}
 
 
-def obstacle_cost(m, sizes: list[int], k: int, steps: int) -> list[dict]:
-    """The full env step with k moving obstacles against the static one, at each size, in the same run."""
+def obstacle_cost(m, static: list[dict], k: int, steps: int) -> list[dict]:
+    """The full env step with k moving obstacles against the static one (`static`: `env_throughput`'s
+    figures of this run), at each of its sizes."""
     out = []
-    for n in sizes:
-        static = env_throughput(env.make_params(m), [n], steps)[0]["steps_per_s"]
+    for row in static:
+        n, static = row["num_envs"], row["steps_per_s"]
         moving = env_throughput(env.make_params(m, n_obstacles=k), [n], steps)[0]["steps_per_s"]
         out.append({"num_envs": n, "obstacles": k, "static_steps_per_s": static, "steps_per_s": moving,
                     "fraction_of_static": moving / static})
@@ -224,7 +225,8 @@ def run(quick: bool) -> dict:
     res["patch"] = patch_throughput(params, 512 if quick else 4096)
     res["geodesic"] = geodesic_cost("room16.png" if quick else "maze2.png", 16 if quick else 256, 64 if quick else 512,
                                     20 if quick else 200)
-    res["obstacles"] = obstacle_cost(m, [64] if quick else [512, 4096], 8, 20 if quick else 200)
+    res["obstacles"] = obstacle_cost(m, [r for r in res["env"] if r["num_envs"] in (64, 512, 4096)][-2:], 8,
+                                     20 if quick else 200)
     res["controllers"] = controller_cost("room16.png" if quick else "heldout/clutter.png", 16 if quick else 1000, 8,
                                          4 if quick else 12)
     side = 512 if quick else 2048  # the peak: the faster of XLA's defaults and the project's options

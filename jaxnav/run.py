@@ -196,6 +196,12 @@ def nonfinite(m: trainer.IterMetrics, ts: trainer.TrainState, cfg: TrainConfig, 
     return None
 
 
+def mean_finite(values: list[float]) -> float:
+    """The mean of the finite values (NaN where there are none: no episode ended)."""
+    v = np.asarray(values, float)
+    return float(v[np.isfinite(v)].mean()) if np.isfinite(v).any() else float("nan")
+
+
 def draw_curves(rows: list[dict], path: str) -> None:
     """curves.png: episode return and success rates against environment steps, one line per seed."""
     seeds = sorted({r["seed"] for r in rows})
@@ -203,7 +209,9 @@ def draw_curves(rows: list[dict], path: str) -> None:
     x = np.array([r["env_steps"] for r in by[seeds[0]]], float)
     ret = {f"seed {s}": np.array([r["ep_return"] for r in by[s]]) for s in seeds}
     succ = {f"greedy, seed {s}": np.array([r["greedy_success"] for r in by[s]]) for s in seeds}
-    succ["training episodes (mean)"] = np.nanmean([[r["success_rate"] for r in by[s]] for s in seeds], axis=0)
+    rates = np.array([[r["success_rate"] for r in by[s]] for s in seeds], float)
+    seen = np.isfinite(rates).any(axis=0)  # chunks in which some seed finished an episode
+    succ["training episodes (mean)"] = np.where(seen, np.nanmean(np.where(seen, rates, 0.0), axis=0), np.nan)
     img = plot.stack_vertical([
         plot.line_plot(x, succ, "success rate vs environment steps (greedy: fresh start/goal pairs)", ylim=(0, 1)),
         plot.line_plot(x, ret, "mean return of finished training episodes vs environment steps"),
@@ -296,7 +304,7 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
                            "env_steps_per_s": cfg.chunk_iters * cfg.num_envs * cfg.num_seeds / dt})
             save_outputs(out_dir, cfg, setup.maps, ts, rows, timing, c + 1)
             steps = int(np.asarray(ts.env_steps).max())
-            mean_row = {k: float(np.nanmean([r[k] for r in new])) for k in ("greedy_success", "success_rate", "ep_return")}
+            mean_row = {k: mean_finite([r[k] for r in new]) for k in ("greedy_success", "success_rate", "ep_return")}
             print(progress_line(steps, total, timing[-1]["env_steps_per_s"], mean_row), file=log, flush=True)
             if stop.requested and c + 1 < n_chunks:
                 status = "interrupted"

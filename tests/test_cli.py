@@ -1,4 +1,6 @@
 """train.py and eval.py as a user runs them: subprocesses, bad input, checkpoints, resume, determinism."""
+import contextlib
+import io
 import json
 import os
 import shutil
@@ -32,6 +34,26 @@ def compilation_cache():
 
 def cli_env():
     return {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": CACHE}
+
+
+def inproc(script, *args, cwd=ROOT):
+    """What `cli` does, in this process: train.py's or eval.py's main() (all the script runs) with its
+    output captured, so the many error paths and evaluations need no new interpreter. An exception that
+    main() lets through fails the test with its traceback."""
+    from jaxnav import eval_cli, train_cli
+    main = {"train.py": train_cli.main, "eval.py": eval_cli.main}[script]
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    os.chdir(cwd)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(list(args))
+            except SystemExit as e:  # argparse's own errors
+                code = e.code
+    finally:
+        os.chdir(here)
+    return subprocess.CompletedProcess([script, *args], code, out.getvalue(), err.getvalue())
 
 
 def cli(script, *args, timeout=240, cwd=ROOT):
@@ -107,12 +129,12 @@ def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
 
 def test_refuses_existing_run_folder(tiny_run):
     out, _ = tiny_run
-    assert_clean_error(cli("train.py", *TINY, "--out", out), "--resume", "--overwrite")
+    assert_clean_error(inproc("train.py", *TINY, "--out", out), "--resume", "--overwrite")
 
 
 def test_eval_end_to_end(tiny_run, tmp_path):
     out, _ = tiny_run
-    proc = cli("eval.py", "--checkpoint", out, "--episodes", "30", "--max-steps", "40", "--out", str(tmp_path))
+    proc = inproc("eval.py", "--checkpoint", out, "--episodes", "30", "--max-steps", "40", "--out", str(tmp_path))
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "room16.json"))
     assert res["episodes"] == 30 and len(res["per_seed"]) == 1
@@ -126,12 +148,12 @@ def test_eval_scenario_files(tiny_run, tmp_path):
     out, _ = tiny_run
     scen = tmp_path / "r.scen"
     scen.write_text("version 1\n0\troom16.map\t16\t16\t3\t3\t12\t12\t12.7\n0\troom16.map\t16\t16\t12\t3\t3\t12\t12.7\n")
-    proc = cli("eval.py", "--checkpoint", out, "--scenarios", str(scen), "--max-steps", "40", "--out", str(tmp_path))
+    proc = inproc("eval.py", "--checkpoint", out, "--scenarios", str(scen), "--max-steps", "40", "--out", str(tmp_path))
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert json.load(open(tmp_path / "room16.json"))["episodes"] == 2
     bad = tmp_path / "bad.scen"
     bad.write_text("version 1\n0\tx.map\t20\t20\t3\t3\t12\t12\t12.7\n")
-    assert_clean_error(cli("eval.py", "--checkpoint", out, "--scenarios", str(bad)), "20x20", "16x16")
+    assert_clean_error(inproc("eval.py", "--checkpoint", out, "--scenarios", str(bad)), "20x20", "16x16")
 
 
 def write_unusual_maps(folder) -> list[str]:
@@ -164,22 +186,22 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     out = str(tmp_path / "bank")
     flags = [f for f in TINY[2:]] + ["--map", str(folder / "*.png"), "--map", str(folder / "m.bmp"), "--map",
                                      str(folder / "m.map"), "--procedural", "1", "--procedural-size", "24",
-                                     "--guidance", "geodesic", "--goals-per-map", "4", "--total-steps", "1600",
+                                     "--guidance", "geodesic", "--goals-per-map", "4", "--total-steps", "800",
                                      "--obstacles", "2"]
     proc = cli("train.py", *flags, "--out", out)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "map bank: 7 map(s) of 24x24, 28 distance fields" in proc.stderr
     header = open(os.path.join(out, "metrics.csv")).readline().strip()
     assert header.endswith("q_mean,greedy_collision,collision_rate")
-    proc = cli("train.py", "--resume", out, "--total-steps", "2400")
+    proc = cli("train.py", "--resume", out, "--total-steps", "1600")  # a process: it finds the compiled program cached
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert len(open(os.path.join(out, "metrics.csv")).read().splitlines()) == 1 + 15
-    assert_clean_error(cli("eval.py", "--checkpoint", out), "bank of 7 maps", "--map")
-    assert_clean_error(cli("eval.py", "--checkpoint", out, "--map", "room16.png", "--obstacles", "0"),
+    assert len(open(os.path.join(out, "metrics.csv")).read().splitlines()) == 1 + 10
+    assert_clean_error(inproc("eval.py", "--checkpoint", out), "bank of 7 maps", "--map")
+    assert_clean_error(inproc("eval.py", "--checkpoint", out, "--map", "room16.png", "--obstacles", "0"),
                        "--obstacles", "trained with")
     common = ["--checkpoint", out, "--map", str(folder / "m.map"), "--episodes", "8", "--max-steps", "20",
               "--paths", "2", "--out", str(tmp_path / "ev")]
-    proc = cli("eval.py", *common, "--gif", str(tmp_path / "a.gif"), "--gif-episodes", "2")
+    proc = inproc("eval.py", *common, "--gif", str(tmp_path / "a.gif"), "--gif-episodes", "2")
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "m.json"))
     assert res["guidance"] == "geodesic" and res["episodes"] == 8 and res["obstacles"] == 2
@@ -189,7 +211,7 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     assert gif.n_frames > 1 and gif.size[0] > 1.5 * gif.size[1] > 0  # two episodes side by side, animated
     starts = {}
     for controller in ("follow", "replan"):
-        proc = cli("eval.py", *common, "--controller", controller)
+        proc = inproc("eval.py", *common, "--controller", controller)
         assert proc.returncode == 0, proc.stderr[-3000:]
         res = json.load(open(tmp_path / "ev" / f"m-{controller}.json"))
         assert res["controller"] == controller and res["obstacles"] == 2 and res["decision_ms"] > 0
@@ -198,17 +220,17 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
 
 def test_baseline_needs_no_checkpoint_and_bad_eval_flags(tmp_path):
     """Without any run, eval.py evaluates a baseline on a named map (and the policy asks for a checkpoint)."""
-    proc = cli("eval.py", "--controller", "follow", "--map", "room16.png", "--obstacles", "2", "--episodes", "6",
+    proc = inproc("eval.py", "--controller", "follow", "--map", "room16.png", "--obstacles", "2", "--episodes", "6",
                "--max-steps", "30", "--out", str(tmp_path / "ev"), cwd=str(tmp_path))
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "room16-follow.json"))
     assert res["checkpoint"] is None and res["obstacles"] == 2 and res["guidance"] == "euclidean"
-    assert_clean_error(cli("eval.py", "--map", "room16.png", cwd=str(tmp_path)), "no checkpoint under runs/")
-    assert_clean_error(cli("eval.py", "--controller", "follow", cwd=str(tmp_path)), "--map")
+    assert_clean_error(inproc("eval.py", "--map", "room16.png", cwd=str(tmp_path)), "no checkpoint under runs/")
+    assert_clean_error(inproc("eval.py", "--controller", "follow", cwd=str(tmp_path)), "--map")
     for flags, needle in ((["--obstacles", "-1"], "--obstacles"), (["--gif", "x.png"], "--gif"),
                           (["--gif", str(tmp_path / "no" / "x.gif")], "folder"), (["--replan-window", "-2"], "window"),
                           (["--obstacle-radius", "40", "--obstacles", "1"], "--obstacle-radius")):
-        assert_clean_error(cli("eval.py", "--controller", "replan", "--map", "room16.png", *flags, cwd=str(tmp_path)),
+        assert_clean_error(inproc("eval.py", "--controller", "replan", "--map", "room16.png", *flags, cwd=str(tmp_path)),
                            needle)
     assert not os.path.exists(tmp_path / "x.png")
 
@@ -255,7 +277,8 @@ BAD_MAPS = {"missing": "not found", "directory": "directory", "empty": "empty", 
 def test_bad_maps(tmp_path, case):
     path = write_bad_map(tmp_path, case)
     out = tmp_path / "out"
-    proc = cli("train.py", "--map", path, "--out", str(out))
+    run = cli if case == "missing" else inproc  # one case as a real process, the others in this one
+    proc = run("train.py", "--map", path, "--out", str(out))
     assert_clean_error(proc, path, BAD_MAPS[case])
     assert not out.exists(), "a bad map must not leave an output folder behind"
 
@@ -270,7 +293,7 @@ def test_bad_maps(tmp_path, case):
     (["--map", "room16.png", "--obstacles", "1", "--obstacle-radius", "6"], "no room for a moving obstacle"),
 ])
 def test_bad_flags(tmp_path, flags, needle):
-    proc = cli("train.py", *flags, "--out", str(tmp_path / "o"))
+    proc = inproc("train.py", *flags, "--out", str(tmp_path / "o"))
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert needle in proc.stderr.strip().splitlines()[-1]
     assert not (tmp_path / "o").exists()
@@ -281,13 +304,13 @@ def test_unknown_flag_and_unwritable_out(tmp_path):
     assert proc.returncode == 2 and "unrecognized arguments" in proc.stderr
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    assert_clean_error(cli("train.py", *TINY, "--out", str(blocker / "sub")), "--out", "cannot write")
+    assert_clean_error(inproc("train.py", *TINY, "--out", str(blocker / "sub")), "--out", "cannot write")
 
 
 def test_memory_estimate_refuses_huge_runs(tmp_path):
-    proc = cli("train.py", "--buffer-size", str(10**12), "--out", str(tmp_path / "o"))
+    proc = inproc("train.py", "--buffer-size", str(10**12), "--out", str(tmp_path / "o"))
     assert_clean_error(proc, "GiB", "--buffer-size")
-    proc = cli("train.py", "--num-envs", str(10**9), "--out", str(tmp_path / "o"))
+    proc = inproc("train.py", "--num-envs", str(10**9), "--out", str(tmp_path / "o"))
     assert_clean_error(proc, "GiB", "--num-envs 1,000,000,000")
     assert not (tmp_path / "o").exists()
 
@@ -295,16 +318,16 @@ def test_memory_estimate_refuses_huge_runs(tmp_path):
 def test_bad_checkpoints(tiny_run, tmp_path):
     out, _ = tiny_run
     good = open(os.path.join(out, "checkpoint.ckpt"), "rb").read()
-    assert_clean_error(cli("eval.py", "--checkpoint", str(tmp_path / "none.ckpt")), "not found")
+    assert_clean_error(inproc("eval.py", "--checkpoint", str(tmp_path / "none.ckpt")), "not found")
     (tmp_path / "trunc.ckpt").write_bytes(good[: len(good) // 2])
-    assert_clean_error(cli("eval.py", "--checkpoint", str(tmp_path / "trunc.ckpt")), "truncated")
+    assert_clean_error(inproc("eval.py", "--checkpoint", str(tmp_path / "trunc.ckpt")), "truncated")
     flipped = bytearray(good)
     flipped[len(good) // 2] ^= 0xFF
     (tmp_path / "flip.ckpt").write_bytes(bytes(flipped))
-    assert_clean_error(cli("eval.py", "--checkpoint", str(tmp_path / "flip.ckpt")), "corrupted")
+    assert_clean_error(inproc("eval.py", "--checkpoint", str(tmp_path / "flip.ckpt")), "corrupted")
     (tmp_path / "junk.ckpt").write_bytes(b"hello")
-    assert_clean_error(cli("eval.py", "--checkpoint", str(tmp_path / "junk.ckpt")), "not a jaxnav checkpoint")
-    assert_clean_error(cli("train.py", "--resume", str(tmp_path / "trunc.ckpt")), "truncated")
+    assert_clean_error(inproc("eval.py", "--checkpoint", str(tmp_path / "junk.ckpt")), "not a jaxnav checkpoint")
+    assert_clean_error(inproc("train.py", "--resume", str(tmp_path / "trunc.ckpt")), "truncated")
 
 
 def test_policy_choice_and_checkpoints_from_before_it(tiny_run, tmp_path, monkeypatch):
@@ -341,10 +364,10 @@ def test_incompatible_checkpoint(tiny_run, tmp_path):
     path = str(tmp_path / "other.ckpt")
     tree_state = ld.state
     checkpoint.save(path, other, ld.bank, tree_state, ld.extra)
-    assert_clean_error(cli("eval.py", "--checkpoint", path), "do not fit")
+    assert_clean_error(inproc("eval.py", "--checkpoint", path), "do not fit")
     os.makedirs(tmp_path / "run")
     os.replace(path, tmp_path / "run" / "checkpoint.ckpt")
-    assert_clean_error(cli("train.py", "--resume", str(tmp_path / "run")), "this configuration")
+    assert_clean_error(inproc("train.py", "--resume", str(tmp_path / "run")), "this configuration")
 
 
 def test_sigint_saves_and_says_how_to_resume(tmp_path):
@@ -379,7 +402,7 @@ def test_nan_guard_keeps_last_good_checkpoint(tiny_run, tmp_path):
     bad = dataclasses.replace(ld.config, critic_lr=1e30, actor_lr=1e30, max_grad_norm=1e30, total_steps=9600)
     checkpoint.save(str(run / "checkpoint.ckpt"), bad, ld.bank, ld.state, ld.extra)
     before = (run / "checkpoint.ckpt").read_bytes()
-    proc = cli("train.py", "--resume", str(run))
+    proc = inproc("train.py", "--resume", str(run))
     assert proc.returncode == 3, proc.stderr[-2000:]
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("error: non-finite") and "env step" in last and "last good checkpoint" in last

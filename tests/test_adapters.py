@@ -1,0 +1,80 @@
+"""The gymnax and Gymnasium adapters, checked against each library's own expectations."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+gymnax_env = pytest.importorskip("jaxnav.gymnax_env", reason="the gymnax extra is not installed")
+gymnasium_env = pytest.importorskip("jaxnav.gymnasium_env", reason="the gymnasium extra is not installed")
+import gymnasium  # noqa: E402  (after the skips above)
+
+
+@pytest.mark.parametrize("flatten", [False, True])
+def test_gymnax_spaces_contain_what_reset_and_step_return(flatten):
+    env = gymnax_env.NavEnv.from_map("room16.png", flatten=flatten, n_obstacles=2, max_steps=20)
+    params = env.default_params
+    obs, state = env.reset(jax.random.PRNGKey(0), params)
+    space = env.observation_space(params)
+    assert bool(space.contains(obs))
+    action = env.action_space(params).sample(jax.random.PRNGKey(1))
+    assert bool(env.action_space(params).contains(action))
+    obs, state, reward, terminated, truncated, info = env.step(jax.random.PRNGKey(2), state, action, params)
+    assert bool(space.contains(obs)) and reward.shape == () and "final_observation" in info
+    if flatten:
+        assert obs.shape == (11 * 11 * 2 + 2,)
+
+
+def test_gymnax_loop_in_the_style_of_purejaxrl():
+    """jit(vmap) over environments and scan over steps, with gymnax's own auto-reset and time limit: a
+    policy that heads for the goal finishes episodes, and the time limit truncates the others."""
+    env = gymnax_env.NavEnv.from_map("room16.png", flatten=True, max_steps=25)
+    params = env.default_params
+    n = 64
+
+    def rollout(key):
+        obs, state = jax.vmap(env.reset, (0, None))(jax.random.split(key, n), params)
+
+        def body(carry, k):
+            obs, state = carry
+            action = jnp.clip(4.0 * obs[:, -2:], -1.0, 1.0)  # the goal vector: the last two entries
+            obs, state, r, term, trunc, _ = jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k, n), state,
+                                                                                   action, params)
+            return (obs, state), (r, term, trunc)
+
+        return jax.lax.scan(body, (obs, state), jax.random.split(key, 60))[1]
+
+    r, term, trunc = jax.jit(rollout)(jax.random.PRNGKey(0))
+    assert r.shape == (60, n) and int(term.sum()) > n // 2 and int(trunc.sum()) > 0
+    assert not bool(jnp.any(term & trunc))
+
+
+def test_gymnasium_env_passes_the_env_checker():
+    from gymnasium.utils.env_checker import check_env
+    env = gymnasium.make("jaxnav/Nav-v0", map="room16.png", max_steps=30, disable_env_checker=True)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=3)
+    assert env.observation_space.contains(obs)
+    total, done = 0.0, False
+    for _ in range(30):
+        obs, r, term, trunc, info = env.step(env.action_space.sample())
+        total += r
+        if term or trunc:
+            done = True
+            break
+    assert done and np.isfinite(total)  # 30 steps: the goal is reached or the time limit ends the episode
+
+
+def test_gymnasium_vector_env_steps_every_env_at_once():
+    envs = gymnasium.make_vec("jaxnav/Nav-v0", num_envs=32, vectorization_mode="vector_entry_point",
+                              map="room16.png", max_steps=20, flatten=True, n_obstacles=1)
+    obs, _ = envs.reset(seed=0)
+    assert obs.shape == (32, 11 * 11 * 2 + 2) and envs.observation_space.contains(obs)
+    ended = 0
+    for _ in range(25):
+        obs, r, term, trunc, info = envs.step(envs.action_space.sample())
+        assert r.shape == (32,) and obs.dtype == np.float32
+        done = term | trunc
+        ended += int(done.sum())
+        assert np.array_equal(info["_final_obs"], done) and info["final_obs"].shape == obs.shape
+    assert ended >= 32  # every environment reached the 20-step limit once
+    envs.close()
