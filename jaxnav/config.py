@@ -17,6 +17,7 @@ class TrainConfig:
 
     map: str = _f("", "training map: a name in maps/ or a path (image or Moving AI .map); repeat the flag or "
                       "use a glob for a bank of maps (default: train.png, or none with --procedural)")
+    unknown_free: bool = _f(False, "ROS map_server maps (.yaml): treat unknown cells as free (default: untraversable)")
     procedural: int = _f(0, "generated maps added to the bank (scattered shapes, rooms, corridors, U-traps, mazes)")
     procedural_size: int = _f(64, "side of the generated maps, in cells")
     procedural_seed: int = _f(0, "generated map i uses seed procedural_seed + i")

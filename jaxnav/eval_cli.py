@@ -12,7 +12,8 @@ import numpy as np
 
 from jaxnav import checkpoint, controllers, evaluate, plot, scenarios
 from jaxnav.config import TrainConfig
-from jaxnav.maps import MapError, read_blocked, resolve_map_path
+from jaxnav import rosmap
+from jaxnav.maps import ROS_SUFFIXES, MapError, read_blocked, resolve_map_path
 
 METRICS = ["success", "collision", "timeout", "contact", "length_ratio", "min_clearance", "smoothness", "steps"]
 GIF_STEPS = 200  # the animation shows at most this many steps
@@ -45,6 +46,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--gif", default=None, metavar="FILE", help=f"also write an animated GIF of the first episodes "
                                                                f"(their first {GIF_STEPS} steps)")
     p.add_argument("--gif-episodes", type=int, default=3, help="episodes in the GIF (default: %(default)s)")
+    p.add_argument("--unknown-free", action="store_true", help="ROS map_server maps: unknown cells are free")
     p.add_argument("--out", default=None, help="output folder (default: <run folder>/eval, or runs/eval)")
     return p
 
@@ -119,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         if loaded is None and ns.map is None:
             raise ValueError("--map: name the map (there is no checkpoint to take it from)")
         map_name = ns.map or loaded.map_name
-        blocked = read_blocked(resolve_map_path(map_name)) if ns.map else loaded.blocked
+        blocked = read_blocked(resolve_map_path(map_name), ns.unknown_free) if ns.map else loaded.blocked
         pairs = scenarios.load(ns.scenarios, blocked) if ns.scenarios else None
         n = len(pairs) if pairs is not None else ns.episodes
         cfg = loaded.config if loaded is not None else TrainConfig()
@@ -136,6 +138,13 @@ def main(argv: list[str] | None = None) -> int:
                   "obstacle_speed": scene.obstacle_speed, "replan_window": ns.replan_window, "episodes": n,
                   "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
                   "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
+        world = None
+        if map_name.lower().endswith(ROS_SUFFIXES):  # a ROS map: the first episode's path in metres too
+            frame = rosmap.read_ros(resolve_map_path(map_name), ns.unknown_free)[1]
+            ep, paths, _ = ev.recorded[0]
+            world = frame.to_world(paths[: int(ep.length[0]) + 1, 0])
+            result["frame"] = {"resolution": frame.resolution, "origin": list(frame.origin)}
+            result["path_m"] = np.round(world, 3).tolist()
         buf = io.BytesIO()
         plot.side_by_side(ev.pictures).save(buf, format="PNG")
         animation = None
@@ -149,6 +158,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(table(ev))
+    if world is not None:
+        print(f"episode 0 in metres ({rosmap.frame_line(resolve_map_path(map_name))}): "
+              + " -> ".join(f"({x:.2f}, {y:.2f})" for x, y in world))
     print(f"wrote {os.path.join(out, stem + '.json')} and {os.path.join(out, stem + '.png')}"
           + (f" and {ns.gif}" if ns.gif else ""))
     return 0

@@ -101,10 +101,17 @@ def load_movingai(path: str) -> np.ndarray:
     return ~np.isin(grid, [".", "G", "S"])
 
 
-def read_blocked(path: str) -> np.ndarray:
-    """Read any supported map file (an image, or a Moving AI `.map`)."""
+ROS_SUFFIXES = (".yaml", ".yml")
+
+
+def read_blocked(path: str, unknown_free: bool = False) -> np.ndarray:
+    """Read any supported map file: an image, a Moving AI `.map`, or a ROS map_server `.yaml` (whose unknown
+    cells are untraversable unless `unknown_free`)."""
     if path.lower().endswith(".map"):
         return load_movingai(path)
+    if path.lower().endswith(ROS_SUFFIXES):
+        from jaxnav import rosmap
+        return rosmap.read_ros(path, unknown_free)[0]
     return load_image(path)
 
 
@@ -234,9 +241,9 @@ def resolve_map_path(name: str, maps_dir: str | None = None) -> str:
     return candidate if os.path.exists(candidate) or os.sep not in name else name
 
 
-def load_map(path: str, **kwargs) -> MapData:
+def load_map(path: str, unknown_free: bool = False, **kwargs) -> MapData:
     """Read a map file and precompute everything for it (see `build_map` for the options)."""
-    return build_map(read_blocked(path), name=path, **kwargs)
+    return build_map(read_blocked(path, unknown_free), name=path, **kwargs)
 
 
 def goal_pairs(m: MapData, n_goals: int, per_goal: int, seed: int, min_goal_dist: float = 10.0) -> np.ndarray:

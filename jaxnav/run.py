@@ -64,7 +64,7 @@ def bank_for(cfg: TrainConfig, stored: list[tuple[str, np.ndarray]] | None = Non
         found = sorted(glob.glob(path)) if glob.has_magic(path) else [path]
         if not found:
             raise MapError(f"map {name}: the pattern matches no file")
-        maps += [load_map(f, **kw) for f in found]
+        maps += [load_map(f, cfg.unknown_free, **kw) for f in found]
     for i in range(cfg.procedural):
         kind, blocked = mapgen.procedural_map(cfg.procedural_size, cfg.procedural_seed + i)
         maps.append(build_map(blocked, name=f"procedural-{cfg.procedural_seed + i}-{kind}", **kw))

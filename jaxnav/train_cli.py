@@ -7,9 +7,9 @@ import os
 import sys
 import time
 
-from jaxnav import checkpoint, config
+from jaxnav import checkpoint, config, rosmap
 from jaxnav.config import ConfigError, TrainConfig
-from jaxnav.maps import MapError
+from jaxnav.maps import ROS_SUFFIXES, MapError
 
 
 def parser() -> argparse.ArgumentParser:
@@ -78,6 +78,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg, out, loaded = resolve(ns, argv)
         from jaxnav import run
         maps = run.bank_for(cfg, loaded.bank if loaded is not None else None)  # map errors before any write
+        for m in maps if loaded is None else []:
+            if m.name.lower().endswith(ROS_SUFFIXES):
+                print(f"map {m.name}: {rosmap.frame_line(m.name)}", file=sys.stderr)
         shape = tuple(max(m.blocked.shape[k] for m in maps) for k in (0, 1))
         check_memory(cfg, shape, len(maps))
         if loaded is None:
