@@ -28,6 +28,8 @@ class TrainConfig:
     total_steps: int = _f(2_048_000, "environment steps in total (all envs together, per seed)")
     seed: int = _f(0, "random seed (seed i of --num-seeds uses seed + i)")
     num_seeds: int = _f(1, "independent agents trained at once, vmapped in one program")
+    devices: int = _f(0, "devices to use, 0 = all (1: the one-device program exactly); --num-seeds > 1 spreads the "
+                         "seeds over them, one seed trains data-parallel on them")
     no_margin: bool = _f(False, "drop the wall-margin reward r_margin (the paper's ablation)")
     max_steps: int = _f(400, "episode time limit (truncation)")
     min_clearance: float = _f(3.0, "minimum wall clearance of start and goal cells")
@@ -93,6 +95,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     """Check every field; raise ConfigError naming the flag."""
     positive = ["num_envs", "total_steps", "num_seeds", "max_steps", "batch_size", "updates_per_iter",
                 "buffer_size", "chunk_iters", "eval_episodes", "goal_features", "policy_delay", "goals_per_map"]
+    if cfg.devices < 0:
+        raise ConfigError(f"--devices must be >= 0 (0: all), got {cfg.devices}")
     if not 0 <= cfg.obstacles <= 256:
         raise ConfigError(f"--obstacles must be in [0, 256], got {cfg.obstacles}")
     if not 0 < cfg.obstacle_radius <= 8:

@@ -67,10 +67,11 @@ class Networks(NamedTuple):
     critic_opt: optax.GradientTransformation
     n_critics: int
     policy_delay: int
+    axis_name: str | None = None  # data parallel: gradients are averaged over this mapped axis
 
 
-def make_networks(cfg: TrainConfig) -> Networks:
-    """Networks and optimisers for a config."""
+def make_networks(cfg: TrainConfig, axis_name: str | None = None) -> Networks:
+    """Networks and optimisers for a config (`axis_name`: the devices' axis of a data-parallel run)."""
     actor = Actor(cfg.conv_layers, cfg.hidden_layers, cfg.goal_features)
     critic = Critic(cfg.conv_layers, cfg.hidden_layers, cfg.goal_features)
 
@@ -87,7 +88,13 @@ def make_networks(cfg: TrainConfig) -> Networks:
     return Networks(actor=actor, critic=critic, actor_fn=actor.apply,
                     actor_pre_fn=lambda p, patch, goal: actor.apply(p, patch, goal, pre_tanh=True), critic_fn=critic_fn, actor_opt=opt(cfg.actor_lr),
                     critic_opt=opt(cfg.critic_lr), n_critics=2 if cfg.td3 else 1,
-                    policy_delay=cfg.policy_delay if cfg.td3 else 1)
+                    policy_delay=cfg.policy_delay if cfg.td3 else 1, axis_name=axis_name)
+
+
+def averaged(tree, nets: Networks):
+    """Gradients (or figures) averaged over the data-parallel devices; unchanged on one device. With equal
+    shards the mean of the shards' mean gradients is the whole batch's, and every device applies it."""
+    return tree if nets.axis_name is None else jax.lax.pmean(tree, nets.axis_name)
 
 
 def make_hyper(cfg: TrainConfig) -> Hyper:
@@ -137,11 +144,13 @@ def update(ls: LearnerState, batch: Batch, key: jax.Array, nets: Networks) -> tu
     y = losses.td_target(batch.reward, batch.terminated, q_next, h.gamma, h.reward_scale)
     (c_loss, q_mean), c_grad = jax.value_and_grad(losses.critic_loss, has_aux=True)(
         ls.critic, nets.critic_fn, batch.patch, batch.goal, batch.action, y)
+    c_grad = averaged(c_grad, nets)
     c_upd, c_opt = nets.critic_opt.update(c_grad, ls.critic_opt, ls.critic)
     critic = optax.apply_updates(ls.critic, c_upd)
 
     a_loss, a_grad = jax.value_and_grad(losses.actor_loss)(
         ls.actor, nets.actor_pre_fn, critic, nets.critic_fn, batch.patch, batch.goal, h.action_reg)
+    a_grad = averaged(a_grad, nets)
     a_upd, a_opt = nets.actor_opt.update(a_grad, ls.actor_opt, ls.actor)
     actor = optax.apply_updates(ls.actor, a_upd)
     new = ls.replace(actor=actor, critic=critic, actor_opt=a_opt, critic_opt=c_opt,
@@ -153,4 +162,4 @@ def update(ls: LearnerState, batch: Batch, key: jax.Array, nets: Networks) -> tu
         new = new.replace(actor=pick(ls.actor, new.actor), actor_opt=pick(ls.actor_opt, new.actor_opt),
                           actor_target=pick(ls.actor_target, new.actor_target),
                           critic_target=pick(ls.critic_target, new.critic_target))
-    return new, {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": q_mean}
+    return new, averaged({"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": q_mean}, nets)

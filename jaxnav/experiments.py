@@ -5,6 +5,7 @@ evaluated, and next to it the controllers that learn nothing, on the same episod
     python -m jaxnav.experiments --study guidance --seeds 3 --out runs/guidance --docs docs
     python -m jaxnav.experiments --study obstacles --seeds 3 --out runs/obstacles --docs docs
     python -m jaxnav.experiments --study guidance --baselines-only --docs docs           # add baselines only
+    python -m jaxnav.experiments --study training --seeds 3 --docs docs   # baselines on train.py's final evaluation
 
 The paper's study trains on train.png with and without r_margin; the guidance study trains the paper's
 method (train.png, euclidean guidance) against an agent trained on a bank of procedural maps with
@@ -141,9 +142,33 @@ def animation(loaded, map_name: str, obstacles: int, episodes: int = 3, frames: 
     return plot.gif_bytes([plot.stack_vertical([r[min(t, len(r) - 1)] for r in rows]) for t in range(n)])
 
 
+def training_baselines(seeds: int, docs: str) -> dict:
+    """The follower and the replanner on the episodes of the final greedy evaluation of `python train.py
+    --seed S` (defaults otherwise) for S = 0 .. seeds - 1: the same start/goal table and key as the run's
+    last chunk. No training."""
+    import jax
+
+    from jaxnav import controllers, env, rollout
+    out = {}
+    for seed in range(seeds):
+        cfg = TrainConfig(seed=seed)
+        maps = run.bank_for(cfg)
+        params = run.eval_params_for(maps, cfg)
+        last = -(-cfg.iterations // cfg.chunk_iters) - 1
+        key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000 + last)
+        starts = env.vector_reset(key, params, cfg.eval_episodes)[1]
+        for ctrl in (controllers.follow(), controllers.replan(params, maps[0].blocked, starts.goal)):
+            ep = rollout.run_greedy(ctrl.act, ctrl.params, params, key, cfg.eval_episodes, starts=starts)
+            out.setdefault(ctrl.name, []).append(float(ep.success.mean()))
+        print(f"seed {seed}: " + ", ".join(f"{k} {v[-1]:.1%}" for k, v in out.items()), flush=True)
+    with open(os.path.join(docs, "training-baselines.json"), "w") as f:
+        json.dump({"greedy_success": out, "episodes": TrainConfig().eval_episodes, "seeds": seeds}, f, indent=1)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxnav.experiments", description=__doc__.splitlines()[0])
-    p.add_argument("--study", choices=sorted(STUDIES), default="paper", help="which comparison to run")
+    p.add_argument("--study", choices=sorted(STUDIES) + ["training"], default="paper", help="which comparison to run")
     p.add_argument("--seeds", type=int, default=3, help="seeds per variant (vmapped)")
     p.add_argument("--total-steps", type=int, default=TrainConfig.total_steps, help="env steps per seed")
     p.add_argument("--episodes", type=int, default=1000, help="evaluation episodes per map and seed")
@@ -154,6 +179,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reuse", action="store_true", help="evaluate the runs already under --out instead of training")
     ns = p.parse_args(argv)
     os.makedirs(ns.docs, exist_ok=True)
+    if ns.study == "training":
+        training_baselines(ns.seeds, ns.docs)
+        return 0
     stem = "results" if ns.study == "paper" else ns.study
     json_path = os.path.join(ns.docs, f"{stem}.json")
     results, decision, timing = {}, {}, {}

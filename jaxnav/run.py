@@ -21,7 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import buffer, checkpoint, compiler, ddpg, env, mapgen, obstacles, physics, plot, rollout, trainer
+from jax.sharding import PartitionSpec as P
+
+from jaxnav import buffer, checkpoint, compiler, ddpg, env, mapgen, obstacles, parallel, physics, plot, rollout, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import MAX_PAIRS, MapData, MapError, build_map, goal_pairs, load_map, resolve_map_path
 
@@ -44,9 +46,10 @@ class Setup(NamedTuple):
 
     maps: list[MapData]  # the training bank (one map for most runs)
     params: env.EnvParams  # training env
-    init: Callable  # keys [S] -> TrainState [S]
-    run_chunk: Callable  # (TrainState [S], params) -> (TrainState, IterMetrics [S, chunk])
+    init: Callable  # keys [S] -> TrainState [R] (R: seeds, or data-parallel replicas)
+    run_chunk: Callable  # (TrainState [R], params) -> (TrainState, IterMetrics [R, chunk])
     evaluate: Callable  # (actor params [S], key) -> Episodes [S, eval_episodes]
+    layout: parallel.Layout
 
 
 STARTS_PER_GOAL = 256  # rows per goal cell in a geodesic start/goal table
@@ -105,20 +108,44 @@ def env_params_for(maps: list[MapData], cfg: TrainConfig, seed: int = 0, n_goals
         raise MapError(str(e)) from None
 
 
+def eval_params_for(maps: list[MapData], cfg: TrainConfig) -> env.EnvParams:
+    """The params of the greedy evaluation after each chunk: the bank with start/goal tables of its own."""
+    return env_params_for(maps, cfg, seed=1, n_goals=max(4, min(cfg.goals_per_map, -(-cfg.eval_episodes // len(maps)))))
+
+
 def make_setup(cfg: TrainConfig, maps: list[MapData]) -> Setup:
-    """Both start/goal tables (evaluation draws fresh pairs from its own) and the jitted, seed-vmapped
-    functions."""
+    """Both start/goal tables (evaluation draws fresh pairs from its own) and the jitted functions of the
+    config's device layout (`jaxnav.parallel`): seeds vmapped (and sharded over the devices), or one
+    agent's replicas in `shard_map` with their gradients averaged."""
+    layout = parallel.layout_for(cfg)
     params = env_params_for(maps, cfg)
-    eval_goals = max(4, min(cfg.goals_per_map, -(-cfg.eval_episodes // len(maps))))
-    eval_params = env_params_for(maps, cfg, seed=1, n_goals=eval_goals)
-    nets = ddpg.make_networks(cfg)
-    act = trainer.policy(nets)
-    init = compiler.jit(jax.vmap(lambda k: trainer.init_state(k, params, cfg)))
-    chunk = compiler.jit(jax.vmap(lambda ts, p: trainer.run_iterations(ts, p, nets, cfg, cfg.chunk_iters),
-                             in_axes=(0, None)), donate_argnums=0)
-    evaluate = compiler.jit(jax.vmap(lambda ap, k: rollout.run_greedy(act, ap, eval_params, k, cfg.eval_episodes),
-                                in_axes=(0, None)))
-    return Setup(maps, params, init, chunk, evaluate)
+    eval_params = eval_params_for(maps, cfg)
+    act = trainer.policy(ddpg.make_networks(cfg))
+    evaluate = jax.vmap(lambda ap, k: rollout.run_greedy(act, ap, eval_params, k, cfg.eval_episodes), in_axes=(0, None))
+    if layout.mode == "data":
+        local = parallel.local_config(cfg, layout)
+        nets = ddpg.make_networks(local, axis_name=parallel.AXIS)
+        replicas = jnp.arange(layout.replicas)
+        init = lambda keys: jax.vmap(lambda r: trainer.init_state(keys[0], params, local, replica=r))(replicas)
+
+        def one_device(ts, p):
+            ts, m = trainer.run_iterations(jax.tree_util.tree_map(lambda x: x[0], ts), p, nets, local, cfg.chunk_iters)
+            return jax.tree_util.tree_map(lambda x: x[None], (ts, m))
+
+        chunk = jax.shard_map(one_device, mesh=layout.mesh, in_specs=(P(parallel.AXIS), P()),
+                              out_specs=(P(parallel.AXIS), P(parallel.AXIS)), check_vma=False)
+    else:
+        nets = ddpg.make_networks(cfg)
+        init = jax.vmap(lambda k: trainer.init_state(k, params, cfg))
+        chunk = jax.vmap(lambda ts, p: trainer.run_iterations(ts, p, nets, cfg, cfg.chunk_iters), in_axes=(0, None))
+    if layout.mode == "single":
+        jitted = (compiler.jit(init), compiler.jit(chunk, donate_argnums=0), compiler.jit(evaluate))
+    else:
+        s, r = layout.sharded(), layout.replicated()
+        params = jax.device_put(params, r)
+        jitted = (compiler.jit(init, out_shardings=s), compiler.jit(chunk, donate_argnums=0, out_shardings=(s, s)),
+                  compiler.jit(evaluate, out_shardings=r))
+    return Setup(maps, params, *jitted, layout)
 
 
 def estimate_bytes(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1) -> dict[str, int]:
@@ -264,11 +291,15 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
     if maps is None:
         maps = bank_for(cfg, resumed.bank if resumed is not None else None)
     setup = make_setup(cfg, maps)
+    layout = setup.layout
+    writer = jax.process_index() == 0  # across hosts only process 0 prints and writes
+    log = log if writer else open(os.devnull, "w")
     ts = setup.init(seed_keys(cfg))
     ckpt_path = os.path.join(out_dir, checkpoint.FILENAME)
     rows, timing, first = [], [], 0
     if resumed is not None:
-        ts = jax.device_put(checkpoint.restore_into(jax.device_get(ts), resumed.state, ckpt_path))
+        state = parallel.replicas_for(resumed.state, cfg, layout.replicas) if cfg.num_seeds == 1 else resumed.state
+        ts = parallel.put(checkpoint.restore_into(parallel.gather(ts), state, ckpt_path), layout)
         rows, timing, first = resumed.extra["rows"], resumed.extra["timing"], resumed.extra["chunks"]
     offset = timing[-1]["elapsed_s"] if timing else 0.0  # wall time of the earlier processes of this run
     fields = setup.params.fields.shape[0] if cfg.guidance == "geodesic" else 0
@@ -276,34 +307,42 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
           f"fields, {env.nbytes(setup.params) / 2**20:.1f} MiB (training tables; evaluation has its own)",
           file=log, flush=True)
     mb = buffer.nbytes(jax.tree_util.tree_map(lambda x: x[0], ts.buffer)) / 2**20
-    print(f"replay buffer: {cfg.buffer_size:,} transitions, {mb:.1f} MiB per seed x {cfg.num_seeds} seed(s)",
+    per = "device" if layout.mode == "data" else "seed"
+    print(f"replay buffer: {cfg.buffer_size:,} transitions, {mb:.1f} MiB per {per} x {layout.replicas} {per}(s)"
+          + (f"; {layout.mode} over {len(layout.devices)} devices" if layout.mode != "single" else ""),
           file=log, flush=True)
     t0 = time.time()
     run_chunk = setup.run_chunk.lower(ts, setup.params).compile()
-    policy = lambda ts: ddpg.policy_params(ts.learner, cfg.policy)
+    first_replica = (lambda t: jax.tree_util.tree_map(lambda x: x[:1], t)) if layout.mode == "data" else (lambda t: t)
+    policy = lambda ts: first_replica(ddpg.policy_params(ts.learner, cfg.policy))
+    steps_of = lambda state: (np.sum(state.env_steps, keepdims=True) if layout.mode == "data"
+                              else np.asarray(state.env_steps))  # per seed (a data-parallel run: all devices)
     evaluate = setup.evaluate.lower(policy(ts), jax.random.PRNGKey(0)).compile()
     compile_s = time.time() - t0
     print(f"compiled the training program in {compile_s:.1f} s", file=log, flush=True)
     n_chunks = math.ceil(cfg.iterations / cfg.chunk_iters)
     total = n_chunks * cfg.chunk_iters * cfg.num_envs
     status = "finished"
+    state = parallel.gather(ts)  # the state on the host, after every chunk: checks, rows, checkpoint
     with Stop() as stop:
         for c in range(first, n_chunks):
             tc = time.time()
-            start_steps = int(np.asarray(ts.env_steps).max())
+            start_steps = int(steps_of(state).max())
             ts, m = run_chunk(ts, setup.params)
-            bad = nonfinite(m, ts, cfg, start_steps)
+            m, state = parallel.combine(parallel.gather(m), layout), parallel.gather(ts)
+            bad = nonfinite(m, state, cfg, start_steps)
             if bad:
                 raise RunError(f"{bad}; stopped, the last good checkpoint is kept in {ckpt_path}")
-            ep = evaluate(policy(ts), jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000 + c))
+            ep = parallel.gather(evaluate(policy(ts), jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000 + c)))
             greedy = np.asarray(ep.success).mean(axis=1)
-            new = summarise(m, greedy, c, np.asarray(ts.env_steps), np.asarray(ep.collided).mean(axis=1))
+            new = summarise(m, greedy, c, steps_of(state), np.asarray(ep.collided).mean(axis=1))
             rows += new
             dt = time.time() - tc
             timing.append({"chunk": c, "wall_s": dt, "elapsed_s": offset + time.time() - t_start,
                            "env_steps_per_s": cfg.chunk_iters * cfg.num_envs * cfg.num_seeds / dt})
-            save_outputs(out_dir, cfg, setup.maps, ts, rows, timing, c + 1)
-            steps = int(np.asarray(ts.env_steps).max())
+            if writer:
+                save_outputs(out_dir, cfg, setup.maps, state, rows, timing, c + 1)
+            steps = int(steps_of(state).max())
             mean_row = {k: mean_finite([r[k] for r in new]) for k in ("greedy_success", "success_rate", "ep_return")}
             print(progress_line(steps, total, timing[-1]["env_steps_per_s"], mean_row), file=log, flush=True)
             if stop.requested and c + 1 < n_chunks:
@@ -311,7 +350,7 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
                 break
     final = rows[-cfg.num_seeds:]
     wall = time.time() - t_start
-    summary = {"status": status, "env_steps": int(np.asarray(ts.env_steps).max()), "wall_s": wall,
+    summary = {"status": status, "env_steps": int(steps_of(state).max()), "wall_s": wall,
                "compile_s": compile_s, "greedy_success": [r["greedy_success"] for r in final],
                "eval_episodes": cfg.eval_episodes, "out": out_dir}
     return summary

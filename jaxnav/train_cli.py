@@ -20,7 +20,32 @@ def parser() -> argparse.ArgumentParser:
                    help="continue the run in DIR from its last checkpoint (its stored config is used; "
                         "--total-steps may extend it)")
     p.add_argument("--overwrite", action="store_true", help="replace a run already in the output folder")
+    hosts = p.add_argument_group("several hosts (jax.distributed; one process per host, the same command on each)")
+    hosts.add_argument("--coordinator", metavar="HOST:PORT", default=None, help="address of process 0")
+    hosts.add_argument("--num-processes", type=config._int, default=1, help="processes in all (default: %(default)s)")
+    hosts.add_argument("--process-id", type=config._int, default=0, help="this process's index (default: %(default)s)")
+    hosts.add_argument("--distributed", action="store_true",
+                       help="let jax.distributed find the cluster itself (SLURM, Open MPI)")
     return p
+
+
+def start_hosts(ns: argparse.Namespace) -> None:
+    """Join the other processes of a multi-host run, before JAX is used (CPU collectives over gloo)."""
+    if ns.coordinator is None and not ns.distributed and ns.num_processes == 1:
+        return
+    if ns.coordinator is not None and not 0 <= ns.process_id < ns.num_processes:
+        raise ConfigError(f"--process-id {ns.process_id} must be in [0, --num-processes {ns.num_processes})")
+    import jax
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    if ns.coordinator is None and ns.num_processes > 1 and not ns.distributed:
+        raise ConfigError("--num-processes needs --coordinator HOST:PORT (or --distributed)")
+    try:
+        if ns.distributed and ns.coordinator is None:
+            jax.distributed.initialize()
+        else:
+            jax.distributed.initialize(ns.coordinator, ns.num_processes, ns.process_id)
+    except (RuntimeError, ValueError) as e:
+        raise ConfigError(f"--coordinator {ns.coordinator}: cannot join the other processes ({e})") from None
 
 
 def default_out(cfg: TrainConfig) -> str:
@@ -50,8 +75,10 @@ def resolve(ns: argparse.Namespace, argv: list[str]) -> tuple[TrainConfig, str, 
     if ns.resume:
         loaded = checkpoint.load(ns.resume)
         cfg = loaded.config
-        if any(a == "--total-steps" or a.startswith("--total-steps=") for a in argv):
-            cfg = dataclasses.replace(cfg, total_steps=ns.total_steps)
+        for flag in ("total_steps", "devices"):  # a resumed run may go on longer, or on other devices
+            name = "--" + flag.replace("_", "-")
+            if any(a == name or a.startswith(name + "=") for a in argv):
+                cfg = dataclasses.replace(cfg, **{flag: getattr(ns, flag)})
         cfg = dataclasses.replace(cfg, out=ns.resume)
         return config.validate(cfg), ns.resume, loaded
     cfg = config.validate(config.from_args(ns))
@@ -75,15 +102,20 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ns = parser().parse_args(argv)
     try:
+        start_hosts(ns)
         cfg, out, loaded = resolve(ns, argv)
+        import jax
+        writer = jax.process_index() == 0
         from jaxnav import run
         maps = run.bank_for(cfg, loaded.bank if loaded is not None else None)  # map errors before any write
-        for m in maps if loaded is None else []:
+        for m in maps if loaded is None and writer else []:
             if m.name.lower().endswith(ROS_SUFFIXES):
                 print(f"map {m.name}: {rosmap.frame_line(m.name)}", file=sys.stderr)
         shape = tuple(max(m.blocked.shape[k] for m in maps) for k in (0, 1))
         check_memory(cfg, shape, len(maps))
-        if loaded is None:
+        from jaxnav import parallel
+        parallel.layout_for(cfg)  # device errors before any write too
+        if loaded is None and writer:
             prepare_out(out, ns.overwrite)
         summary = run.train(cfg, out, loaded, maps=maps)
     except (ConfigError, MapError, checkpoint.CheckpointError) as e:
@@ -95,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 3
         raise
+    if not writer:
+        return 0
     g = summary["greedy_success"]
     succ = ", ".join(f"{x:.1%}" for x in g)
     rate = summary["env_steps"] * cfg.num_seeds / max(summary["wall_s"], 1e-9)

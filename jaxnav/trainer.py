@@ -58,9 +58,12 @@ class Trainer(NamedTuple):
     nets: ddpg.Networks
 
 
-def init_state(key: jax.Array, env_params: env.EnvParams, cfg: TrainConfig) -> TrainState:
-    """A fresh run: new networks, an empty buffer, all environments reset."""
+def init_state(key: jax.Array, env_params: env.EnvParams, cfg: TrainConfig, replica=None) -> TrainState:
+    """A fresh run: new networks, an empty buffer, all environments reset. `replica` (data parallel): the
+    device's index; replicas of one key share the networks and get environments and keys of their own."""
     k_learn, k_env, k_run = jax.random.split(key, 3)
+    if replica is not None:
+        k_env, k_run = jax.random.fold_in(k_env, replica), jax.random.fold_in(k_run, replica)
     obs, state = env.vector_reset(k_env, env_params, cfg.num_envs)
     return TrainState(learner=ddpg.init_learner(k_learn, cfg, env_params.patch_size),
                       buffer=buffer.init(cfg.buffer_size, cfg.obstacles), env_state=state, obs=obs,

@@ -104,3 +104,20 @@ def test_scen_and_csv(tmp_path):
     outside.write_text("3,40,1,1\n")
     with pytest.raises(scenarios.ScenarioError, match="outside"):
         scenarios.load(str(outside), blocked)
+
+
+def test_results_table_shows_baselines_as_single_values():
+    from jaxnav import experiments
+    row = lambda s, c: {"success": {"mean": s}, "collision": {"mean": c}, "length_ratio": {"mean": 1.0},
+                        "contact": {"mean": 0.0}, "min_clearance": {"mean": 1.0}, "smoothness": {"mean": 0.1},
+                        "steps": {"mean": 40.0}}
+    results = {"learned": {"m.png, 8 obstacles": [row(0.99, 0.01), row(0.97, 0.03)]},
+               "follow": {"m.png, 8 obstacles": [row(0.8, 0.2)]}}
+    decision = {"learned": {"m.png, 8 obstacles": 3.9}, "follow": {"m.png, 8 obstacles": 0.12}}
+    lines = experiments.results_table(results, decision, with_collisions=True).splitlines()
+    assert lines[0].startswith("| variant | map | success | collision |") and lines[0].endswith("decision (ms, all episodes) |")
+    assert "| learned | m.png, 8 obstacles | 98.0% ± 1.0% | 2.0% ± 1.0% |" in lines[2]  # mean ± std over seeds
+    assert lines[3].startswith("| follow | m.png, 8 obstacles | 80.0% | 20.0% |") and lines[3].endswith("| 0.12 |")
+    # results stored before the collision metric existed show a dash, not a crash
+    old = {"learned": {"m.png": [{k: v for k, v in row(0.9, 0.0).items() if k != "collision"}]}}
+    assert "| — |" in experiments.results_table(old, with_collisions=True)

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from jaxnav import env, evaluate, mapgen, obstacles, physics
+from jaxnav import compiler, controllers, ddpg, env, evaluate, mapgen, obstacles, physics, rollout, run, trainer
+from jaxnav.config import TrainConfig
 from jaxnav.maps import build_map, wall_distance
 
 OPEN = np.zeros((21, 21), bool)
@@ -208,3 +209,31 @@ def test_collision_ends_the_episode_with_its_penalty(room_map):
     # r_dist + r_margin (0 clearance to the disc: -0.3 * 0.5^-1.75) - the collision penalty, 25
     want = -0.05 * d_goal - 0.3 * 0.5**-1.75 - 25.0
     assert float(r) == pytest.approx(want, rel=1e-5)
+
+
+OBSTACLE_LEARN = TrainConfig(num_envs=64, total_steps=64 * 500, batch_size=128, updates_per_iter=4, buffer_size=20_000,
+                             warmup_steps=6400, lr_decay=1.0, conv="8x3x2", hidden="64,64", goal_features=16,
+                             max_steps=100, min_goal_dist=8.0, min_clearance=2.0, obstacles=4)
+
+
+def test_learned_agent_collides_less_than_the_follower():
+    """Three seeds trained 32,000 steps each (vmapped) on an open 24x24 map with 4 moving obstacles; on the
+    same 256 episodes every seed's target actor ends fewer of them on an obstacle than the no-learning
+    follower (full speed along the goal vector).
+
+    Measured (seeds 0-15 on an Intel Xeon with AVX-512, under the project's compiler options and under
+    JAXNAV_XLA_DEFAULTS=1): the follower collides in 13.3% of the episodes; the learned seeds in 0-8.2%
+    (median 0.8%), all 32 runs below the follower."""
+    m = build_map(np.zeros((24, 24), bool), name="open", min_goal_dist=8.0, min_clearance=2.0)
+    params = run.env_params_for([m], OBSTACLE_LEARN)
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(3)])
+    ts, _ = compiler.jit(jax.vmap(trainer.make_train(OBSTACLE_LEARN, params)))(keys)
+    ev = env.make_params(m, n_obstacles=4, max_steps=100)
+    starts = env.vector_reset(jax.random.PRNGKey(7), ev, 256)[1]
+    act = trainer.policy(ddpg.make_networks(OBSTACLE_LEARN))
+    one = lambda p: rollout.run_greedy(act, p, ev, jax.random.PRNGKey(0), 256, starts=starts).collided
+    learned = np.asarray(compiler.jit(jax.vmap(one))(ts.learner.actor_target)).mean(axis=1)
+    follow = controllers.follow()
+    followed = float(np.mean(rollout.run_greedy(follow.act, None, ev, jax.random.PRNGKey(0), 256, starts=starts).collided))
+    assert followed >= 0.05, f"the follower collided in only {followed:.1%}: the test map is too easy"
+    assert np.all(learned < followed), f"learned collision rates {np.round(learned, 3)}, follower {followed:.3f}"

@@ -1,0 +1,80 @@
+"""Run by tests/test_parallel.py in a process that sees two CPU devices
+(XLA_FLAGS=--xla_force_host_platform_device_count=2): trains, resumes and updates on one and on two
+devices, and prints what it found as JSON for the test to assert on."""
+import json
+import os
+import shutil
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(__file__))
+from test_cli import TINY  # noqa: E402
+
+from jaxnav import checkpoint, ddpg, parallel, train_cli  # noqa: E402
+from jaxnav.config import TrainConfig  # noqa: E402
+
+FLAGS = [*TINY, "--total-steps", "640"]
+
+
+def rows(path):
+    return np.loadtxt(os.path.join(path, "metrics.csv"), delimiter=",", skiprows=1)
+
+
+def replicas_equal(path):
+    leaves = jax.tree_util.tree_leaves(checkpoint.load(path).state["learner"])
+    return all(np.array_equal(np.asarray(x)[0], np.asarray(x)[r]) for x in leaves for r in range(np.shape(x)[0]))
+
+
+def update_on_shards(n: int) -> dict:
+    """One gradient step on a fixed global batch of 64: on one device, and as n shards of 64 / n whose
+    gradients are averaged (the data-parallel update). Largest parameter and loss differences."""
+    cfg = TrainConfig(conv="4x3x2", hidden="32", goal_features=8, batch_size=64)
+    nets = ddpg.make_networks(cfg)
+    ls = ddpg.init_learner(jax.random.PRNGKey(0), cfg, 11)
+    k = jax.random.split(jax.random.PRNGKey(1), 7)
+    b = 64
+    batch = ddpg.Batch(patch=jax.random.uniform(k[0], (b, 11, 11)), goal=jax.random.uniform(k[1], (b, 2), minval=-0.5),
+                       action=jax.random.uniform(k[2], (b, 2), minval=-1.0), reward=jax.random.normal(k[3], (b,)),
+                       terminated=jnp.zeros(b), next_patch=jax.random.uniform(k[4], (b, 11, 11)),
+                       next_goal=jax.random.uniform(k[5], (b, 2), minval=-0.5))
+    one, m_one = jax.jit(lambda ls, batch: ddpg.update(ls, batch, k[6], nets))(ls, batch)
+    sharded_nets = ddpg.make_networks(cfg, axis_name=parallel.AXIS)
+    layout = parallel.Layout("data", tuple(jax.devices()[:n]), n)
+    spec = jax.sharding.PartitionSpec(parallel.AXIS)
+    run = jax.shard_map(lambda ls, batch: ddpg.update(ls, batch, k[6], sharded_nets), mesh=layout.mesh,
+                        in_specs=(jax.sharding.PartitionSpec(), spec), out_specs=jax.sharding.PartitionSpec(),
+                        check_vma=False)
+    many, m_many = jax.jit(run)(ls, batch)
+    diff = max(float(jnp.max(jnp.abs(a - c))) for a, c in zip(jax.tree_util.tree_leaves(one.actor) +
+                                                               jax.tree_util.tree_leaves(one.critic),
+                                                               jax.tree_util.tree_leaves(many.actor) +
+                                                               jax.tree_util.tree_leaves(many.critic)))
+    moved = max(float(jnp.max(jnp.abs(a - c))) for a, c in zip(jax.tree_util.tree_leaves(one.critic),
+                                                                jax.tree_util.tree_leaves(ls.critic)))
+    return {"param_diff": diff, "param_step": moved, "critic_loss": [float(m_one["critic_loss"]),
+                                                                      float(m_many["critic_loss"])]}
+
+
+def main(out: str) -> None:
+    assert len(jax.devices()) == 2, jax.devices()
+    res = {}
+    for name, extra in (("seeds_2", ["--num-seeds", "2", "--devices", "2"]), ("seeds_1", ["--num-seeds", "2", "--devices", "1"]),
+                        ("data_2", ["--devices", "2"])):
+        res[name + "_rc"] = train_cli.main([*FLAGS, *extra, "--out", os.path.join(out, name)])
+    res["seeds_max_diff"] = float(np.nanmax(np.abs(rows(os.path.join(out, "seeds_2")) - rows(os.path.join(out, "seeds_1")))))
+    res["seeds_rows"] = rows(os.path.join(out, "seeds_2")).shape[0]
+    res["data_replicas_equal"] = replicas_equal(os.path.join(out, "data_2"))
+    for name, devices in (("seeds_2", "1"), ("seeds_2", "2"), ("data_2", "1")):
+        path = os.path.join(out, f"{name}-resumed-on-{devices}")
+        shutil.copytree(os.path.join(out, name), path)
+        res[f"{name}_resume_{devices}_rc"] = train_cli.main(["--resume", path, "--total-steps", "800", "--devices", devices])
+        res[f"{name}_resume_{devices}_rows"] = rows(path).shape[0]
+    res["update"] = update_on_shards(2)
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
