@@ -256,6 +256,54 @@ def controller_line(c: dict) -> str:
             + ", ".join(f"{k} {v:.3g} ms" for k, v in c["decision_ms"].items()))
 
 
+def devices_here(n: int, quick: bool) -> dict:
+    """The trainer on n devices of this process: one agent data-parallel (env steps/s, updates/s of the
+    global batch) and a sweep of 4 seeds spread over them (wall time of one chunk of every seed)."""
+    from jaxnav import run
+    maps = run.bank_for(TrainConfig())
+    base = TrainConfig(devices=n, buffer_size=51_200, warmup_steps=0, chunk_iters=5 if quick else 50, eval_episodes=10,
+                       **(QUICK_NETWORK if quick else {}))
+    out = {"devices": n}
+    for mode, cfg in (("data", dataclasses.replace(base, num_envs=64 if quick else 512)),
+                      ("seeds", dataclasses.replace(base, num_envs=16 if quick else 128, num_seeds=4))):
+        setup = run.make_setup(cfg, maps)
+        ts = setup.init(run.seed_keys(cfg))
+        chunk = setup.run_chunk.lower(ts, setup.params).compile()
+        ts, _ = chunk(ts, setup.params)  # warm-up
+        jax.block_until_ready(ts)
+        t = time.perf_counter()
+        ts, m = chunk(ts, setup.params)
+        jax.block_until_ready(m)
+        dt = time.perf_counter() - t
+        steps = cfg.chunk_iters * cfg.num_envs * cfg.num_seeds
+        out[mode] = {"num_envs": cfg.num_envs, "num_seeds": cfg.num_seeds, "chunk_s": dt, "env_steps_per_s": steps / dt,
+                     "updates_per_s": cfg.chunk_iters * cfg.updates_per_iter * cfg.num_seeds / dt}
+    return out
+
+
+def device_scaling(counts: list[int], quick: bool) -> list[dict]:
+    """`devices_here` for each device count, each in a child process (on CPU with that many forced host
+    devices: the flag must be set before JAX starts; on a GPU node the real devices)."""
+    rows = []
+    for n in counts:
+        env_vars = dict(os.environ)
+        if jax.default_backend() == "cpu":
+            env_vars["XLA_FLAGS"] = (env_vars.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
+        with tempfile.NamedTemporaryFile(suffix=".json") as f:
+            cmd = [sys.executable, "-m", "jaxnav.bench", "--devices-child", str(n), "--json", f.name] + (["--quick"] if quick else [])
+            subprocess.run(cmd, check=True, capture_output=True, env=env_vars,
+                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+            rows.append(json.load(open(f.name)))
+    return rows
+
+
+def devices_table(rows: list[dict]) -> str:
+    lines = [f"{'devices':>8} {'data: env steps/s':>18} {'updates/s':>10} {'seeds: 4-seed chunk s':>22}"]
+    lines += [f"{r['devices']:>8} {r['data']['env_steps_per_s']:>18,.0f} {r['data']['updates_per_s']:>10,.1f} "
+              f"{r['seeds']['chunk_s']:>22.2f}" for r in rows]
+    return "\n".join(lines)
+
+
 def geodesic_line(g: dict) -> str:
     return (f"geodesic fields on {g['map']} ({g['shape'][0]}x{g['shape'][1]}): {g['goals']} goals in {g['table_s']:.2f} s "
             f"= {g['ms_per_field']:.2f} ms per field; env steps/s at {g['num_envs']} envs: euclidean "
@@ -299,7 +347,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", default="bench.json", help="where to write the results")
     p.add_argument("--plot", default=None, help="scaling plot PNG (default: docs/scaling.png in full mode)")
     p.add_argument("--only-geodesic", action="store_true", help="only the geodesic-guidance costs (maze2, 256 goals)")
+    p.add_argument("--devices", default=None, metavar="N,N,...",
+                   help="only the trainer against the number of devices, e.g. 1,2,4 (forced host devices on CPU)")
+    p.add_argument("--devices-child", type=int, default=None, help=argparse.SUPPRESS)
     ns = p.parse_args(argv)
+    if ns.devices_child is not None:
+        with open(ns.json, "w") as f:
+            json.dump(devices_here(ns.devices_child, ns.quick), f)
+        return 0
+    if ns.devices is not None:
+        res = {"machine": machine(), "devices": device_scaling([int(n) for n in ns.devices.split(",")], ns.quick)}
+        with open(ns.json, "w") as f:
+            json.dump(res, f, indent=1)
+        print(f"machine: {res['machine']['cpu']}, {res['machine']['cores']} cores, {res['machine']['backend']}\n"
+              + devices_table(res["devices"]))
+        return 0
     if ns.only_geodesic:
         res = {"machine": machine(), "geodesic": geodesic_cost("maze2.png", 256, 512, 200)}
         with open(ns.json, "w") as f:
