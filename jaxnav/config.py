@@ -15,9 +15,9 @@ class TrainConfig:
     """Everything a training run depends on. Shape-setting fields are static in the compiled program;
     the learner's scalars (gamma, tau, noise, reward scale, learning rates) become traced leaves."""
 
-    map: str = _f("", "training map: a name in maps/ or a path (image or Moving AI .map); repeat the flag or "
+    map: str = _f("", "training map: a name in maps/ or a path (an image, a Moving AI .map or a ROS .yaml); repeat the flag or "
                       "use a glob for a bank of maps (default: train.png, or none with --procedural)")
-    unknown_free: bool = _f(False, "ROS map_server maps (.yaml): treat unknown cells as free (default: untraversable)")
+    unknown_free: bool = _f(False, "ROS map_server maps (.yaml): treat unknown cells as free, not as untraversable")
     procedural: int = _f(0, "generated maps added to the bank (scattered shapes, rooms, corridors, U-traps, mazes)")
     procedural_size: int = _f(64, "side of the generated maps, in cells")
     procedural_seed: int = _f(0, "generated map i uses seed procedural_seed + i")

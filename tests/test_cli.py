@@ -407,3 +407,12 @@ def test_nan_guard_keeps_last_good_checkpoint(tiny_run, tmp_path):
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("error: non-finite") and "env step" in last and "last good checkpoint" in last
     assert (run / "checkpoint.ckpt").read_bytes() == before
+
+
+@pytest.mark.parametrize("script", ["train.py", "eval.py"])
+def test_help_states_each_default_once(script):
+    proc = inproc(script, "--help")
+    assert proc.returncode == 0 and "usage:" in proc.stdout
+    text = " ".join(proc.stdout.split())  # argparse wraps help over lines
+    for entry in text.split(" --")[1:]:
+        assert entry.count("(default:") <= 1, entry
