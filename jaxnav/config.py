@@ -154,8 +154,9 @@ def add_arguments(parser: argparse.ArgumentParser, cls=TrainConfig) -> None:
             parser.add_argument(flag, action="store_true", help=f.metadata["help"])
         else:
             typ = {"int": _int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
+            text = f.metadata["help"]  # its own words for the default, or the value
             parser.add_argument(flag, type=typ, default=f.default, metavar=f.name.upper(),
-                                help=f.metadata["help"] + " (default: %(default)s)")
+                                help=text if "(default:" in text else text + " (default: %(default)s)")
 
 
 def from_args(ns: argparse.Namespace, cls=TrainConfig) -> Any:
