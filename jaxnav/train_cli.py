@@ -13,8 +13,7 @@ from jaxnav.maps import ROS_SUFFIXES, MapError
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="train.py", description="Train a jaxnav DDPG agent on a map.",
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(prog="train.py", description="Train a jaxnav DDPG agent on a map.")
     config.add_arguments(p)
     p.add_argument("--resume", metavar="DIR", default=None,
                    help="continue the run in DIR from its last checkpoint (its stored config is used; "
