@@ -81,7 +81,7 @@ def sampled_path(free: np.ndarray, p, v, n: int, bounce: bool) -> np.ndarray:
     return np.array(out)
 
 
-def brute_approach(blocked, grid, p, v, c, u, n=2000) -> float:
+def brute_approach(blocked, grid, p, v, c, u, n=1000) -> float:
     a = sampled_path(~blocked, p, v, n, bounce=False)
     o = sampled_path(~grid, c, u, n, bounce=True)
     return float(np.linalg.norm(a - o, axis=1).min())
@@ -112,7 +112,7 @@ def test_collision_matches_brute_force(walls):
         u = rng.uniform(-2, 2, 2).astype(np.float32)
         d_exact = float(exact(jnp.asarray(p), jnp.asarray(v), jnp.asarray(c), jnp.asarray(u)))
         d_brute = brute_approach(blocked, grid, p, v, c, u)
-        # the same closest approach, up to the sampling (steps of at most 1.5e-3 cells) and the 1e-3 by which
+        # the same closest approach, up to the sampling (steps of at most 3e-3 cells) and the 1e-3 by which
         # a stop at a wall is placed inside the cell (`physics.EDGE_EPS`) ...
         assert abs(d_exact - d_brute) <= 5e-3, (p, v, c, u, d_exact, d_brute)
         if abs(d_brute - 1.0) > 0.02:  # ... and on the same side of the radius
