@@ -225,7 +225,7 @@ def spawn_obstacles(key: jax.Array, pos: jax.Array, goal: jax.Array, params: Env
     if not params.n_obstacles:
         return obstacles.none()
     m = map_index(params, pos)
-    return obstacles.spawn(key, params.obstacle_cells[m], params.obstacle_count[m], pos, goal, params.n_obstacles,
+    return obstacles.spawn(key, params.obstacle_cells, m, params.obstacle_count[m], pos, goal, params.n_obstacles,
                            params.obstacle_speed, params.obstacle_clear)
 
 

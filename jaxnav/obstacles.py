@@ -50,14 +50,15 @@ def check_room(wall_dist: np.ndarray, radius: float, name: str) -> np.ndarray:
     return ok
 
 
-def spawn(key: jax.Array, cells: jax.Array, count: jax.Array, start: jax.Array, goal: jax.Array, n: int,
-          speed: jax.Array, clear: jax.Array) -> Obstacles:
-    """n obstacles uniform on the eroded grid (`cells` int32[N, 2], the first `count` valid), each centre
+def spawn(key: jax.Array, cells: jax.Array, m: jax.Array, count: jax.Array, start: jax.Array, goal: jax.Array,
+          n: int, speed: jax.Array, clear: jax.Array) -> Obstacles:
+    """n obstacles uniform on map m's eroded grid (`cells` int32[M, N, 2]: row m's first `count` are map
+    m's, indexed in one gather), each centre
     at least `clear` from `start` and `goal` where one of its `TRIES` draws is (else its farthest draw);
     heading uniform, speed uniform in [0, speed]."""
     k_idx, k_in, k_dir, k_speed = jax.random.split(key, 4)
     idx = jax.random.randint(k_idx, (n, TRIES), 0, jnp.maximum(count, 1))
-    cand = cells[idx].astype(jnp.float32) + jax.random.uniform(k_in, (n, TRIES, 2), jnp.float32, 0.05, 0.95)
+    cand = cells[m, idx].astype(jnp.float32) + jax.random.uniform(k_in, (n, TRIES, 2), jnp.float32, 0.05, 0.95)
     room = jnp.minimum(jnp.linalg.norm(cand - start, axis=-1), jnp.linalg.norm(cand - goal, axis=-1))
     ok = room >= clear
     pick = jnp.where(jnp.any(ok, axis=1), jnp.argmax(ok, axis=1), jnp.argmax(room, axis=1))
@@ -90,23 +91,38 @@ def advance(grid: jax.Array, obs: Obstacles) -> tuple[Obstacles, jax.Array, jax.
     return Obstacles(pos=pos, vel=vel, prev=obs.pos), times, points
 
 
-def closest_approach(a_times: jax.Array, a_points: jax.Array, b_times: jax.Array, b_points: jax.Array) -> jax.Array:
-    """Smallest distance between two piecewise-linear motions over the step (exact).
+def closest_approach_sq(a_times: jax.Array, a_points: jax.Array, b_times: jax.Array, b_points: jax.Array) -> jax.Array:
+    """Smallest squared distance between two piecewise-linear motions over the step (exact).
 
-    Between consecutive knots of either motion both are linear in time, so their difference is too and
-    its closest approach to 0 on that piece is a point-to-segment distance.
+    Each motion has three pieces (knots `times` [4], `points` [4, 2]). On the overlap of a piece of one
+    with a piece of the other both are linear in time, so their difference is too and its closest
+    approach to 0 there is a point-to-segment distance; the minimum over the 3 x 3 overlaps is exact.
     """
-    knots = jnp.sort(jnp.concatenate([a_times, b_times]))
-    rel = physics.path_at(a_times, a_points, knots) - physics.path_at(b_times, b_points, knots)  # [8, 2]
-    zero = jnp.zeros(2, jnp.float32)
-    return jnp.min(jax.vmap(physics.segment_distance, (0, 0, None))(rel[:-1], rel[1:], zero))
+    a0, a1, b0, b1 = a_times[:-1, None], a_times[1:, None], b_times[None, :-1], b_times[None, 1:]
+    lo, hi = jnp.maximum(a0, b0), jnp.minimum(a1, b1)  # [3, 3], empty where hi < lo
+
+    def at(t0, t1, p0, p1, t):
+        return p0 + (jnp.clip((t - t0) / jnp.maximum(t1 - t0, 1e-9), 0.0, 1.0))[..., None] * (p1 - p0)
+
+    pa = lambda t: at(a0, a1, a_points[:-1, None], a_points[1:, None], t)
+    pb = lambda t: at(b0, b1, b_points[None, :-1], b_points[None, 1:], t)
+    r0, r1 = pa(lo) - pb(lo), pa(hi) - pb(hi)  # [3, 3, 2]: the relative motion on each overlap
+    d = r1 - r0
+    f = jnp.clip(-jnp.sum(r0 * d, -1) / jnp.maximum(jnp.sum(d * d, -1), 1e-12), 0.0, 1.0)
+    q = r0 + f[..., None] * d
+    return jnp.min(jnp.where(hi >= lo, jnp.sum(q * q, -1), jnp.inf))
+
+
+def closest_approach(a_times: jax.Array, a_points: jax.Array, b_times: jax.Array, b_points: jax.Array) -> jax.Array:
+    """Smallest distance between two piecewise-linear motions over the step (exact)."""
+    return jnp.sqrt(closest_approach_sq(a_times, a_points, b_times, b_points))
 
 
 def collides(a_times: jax.Array, a_points: jax.Array, times: jax.Array, points: jax.Array,
              radius: jax.Array) -> jax.Array:
     """Whether the agent's motion over the step comes closer than `radius` to any obstacle centre."""
-    d = jax.vmap(closest_approach, (None, None, 0, 0))(a_times, a_points, times, points)
-    return jnp.any(d < radius)
+    d2 = jax.vmap(closest_approach_sq, (None, None, 0, 0))(a_times, a_points, times, points)
+    return jnp.any(d2 < radius * radius)
 
 
 def edge_distance(pos: jax.Array, centres: jax.Array, radius: jax.Array) -> jax.Array:
@@ -121,9 +137,10 @@ def footprint(pos: jax.Array, centres: jax.Array, radius: jax.Array, size: int) 
     bilinear sampling gives a wall's edge.
     """
     off = physics.patch_offsets(size)
-    pts = jnp.stack(jnp.meshgrid(pos[0] + off, pos[1] + off, indexing="ij"), axis=-1)  # [size, size, 2]
-    d = jnp.linalg.norm(pts[:, :, None, :] - centres[None, None], axis=-1)  # [size, size, K]
-    return jnp.max(jnp.clip(radius + 0.5 - d, 0.0, 1.0), axis=-1)
+    dy = (pos[0] + off)[:, None] - centres[:, 0]  # [size, K]
+    dx = (pos[1] + off)[:, None] - centres[:, 1]
+    d2 = jnp.min(dy[:, None, :] ** 2 + dx[None, :, :] ** 2, axis=-1)  # the nearest centre: one root per cell
+    return jnp.clip(radius + 0.5 - jnp.sqrt(d2), 0.0, 1.0)
 
 
 def blocked_cells(centres: jax.Array, radius: jax.Array, shape: tuple[int, int], row0: jax.Array,
