@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
-from test_cli import TINY  # noqa: E402
+from helpers import TINY  # noqa: E402
 
 from jaxnav import checkpoint, ddpg, parallel, train_cli  # noqa: E402
 from jaxnav.config import TrainConfig  # noqa: E402
@@ -73,8 +73,6 @@ def main(out: str) -> None:
         res[f"{name}_resume_{devices}_rc"] = train_cli.main(["--resume", path, "--total-steps", "800", "--devices", devices])
         res[f"{name}_resume_{devices}_rows"] = rows(path).shape[0]
     res["update"] = update_on_shards(2)
-    from jaxnav import bench
-    res["bench"] = bench.devices_here(2, quick=True)
     print(json.dumps(res))
 
 

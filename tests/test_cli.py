@@ -1,80 +1,16 @@
 """train.py and eval.py as a user runs them: subprocesses, bad input, checkpoints, resume, determinism."""
-import contextlib
-import io
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 
 import numpy as np
 import pytest
 from PIL import Image
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = ["--map", "room16.png", "--num-envs", "16", "--total-steps", "4800", "--batch-size", "32",
-        "--updates-per-iter", "1", "--buffer-size", "512", "--warmup-steps", "64", "--conv", "4x3x2",
-        "--hidden", "32", "--goal-features", "8", "--chunk-iters", "10", "--eval-episodes", "20",
-        "--min-goal-dist", "4", "--max-steps", "50"]
-
-
-# The subprocesses share a persistent compilation cache, fresh for each test session: runs of the same
-# config (the repeated, killed, resumed and interrupted runs below) compile their program once.
-CACHE = os.path.join(tempfile.gettempdir(), f"jaxnav-test-xla-cache-{os.getpid()}")
-
-
-@pytest.fixture(scope="module", autouse=True)
-def compilation_cache():
-    yield
-    shutil.rmtree(CACHE, ignore_errors=True)
-
-
-def cli_env():
-    return {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": CACHE}
-
-
-def inproc(script, *args, cwd=ROOT):
-    """What `cli` does, in this process: train.py's or eval.py's main() (all the script runs) with its
-    output captured, so the many error paths and evaluations need no new interpreter. An exception that
-    main() lets through fails the test with its traceback."""
-    from jaxnav import eval_cli, train_cli
-    main = {"train.py": train_cli.main, "eval.py": eval_cli.main}[script]
-    out, err = io.StringIO(), io.StringIO()
-    here = os.getcwd()
-    os.chdir(cwd)
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                code = main(list(args))
-            except SystemExit as e:  # argparse's own errors
-                code = e.code
-    finally:
-        os.chdir(here)
-    return subprocess.CompletedProcess([script, *args], code, out.getvalue(), err.getvalue())
-
-
-def cli(script, *args, timeout=240, cwd=ROOT):
-    env = cli_env()
-    return subprocess.run([sys.executable, os.path.join(ROOT, script), *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=timeout, env=env)
-
-
-def assert_clean_error(proc, *needles):
-    assert proc.returncode == 2, proc.stderr[-2000:]
-    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:"), proc.stderr[-2000:]
-    assert "Traceback" not in proc.stderr
-    for n in needles:
-        assert n in lines[0], lines[0]
-
-
-def room(size=24) -> np.ndarray:
-    lum = np.full((size, size), 255, np.uint8)
-    lum[size // 2 - 1: size // 2 + 1, size // 2 - 1: size // 2 + 1] = 0
-    return lum
+from helpers import ROOT, TINY, assert_clean_error, cli, cli_env, inproc
 
 
 @pytest.fixture(scope="module")
@@ -154,68 +90,6 @@ def test_eval_scenario_files(tiny_run, tmp_path):
     bad = tmp_path / "bad.scen"
     bad.write_text("version 1\n0\tx.map\t20\t20\t3\t3\t12\t12\t12.7\n")
     assert_clean_error(inproc("eval.py", "--checkpoint", out, "--scenarios", str(bad)), "20x20", "16x16")
-
-
-def write_unusual_maps(folder) -> list[str]:
-    """The same small room in every unusual but valid format: 16-bit, palette, RGBA, 1-bit, BMP, Moving AI."""
-    os.makedirs(folder, exist_ok=True)
-    lum = room()
-    paths = {kind: os.path.join(folder, f"m-{kind}.png") for kind in ("L16", "P", "RGBA", "1")}
-    Image.fromarray(lum.astype(np.uint16) * 257).save(paths["L16"])
-    Image.fromarray(lum).convert("P").save(paths["P"])
-    rgba = np.zeros(lum.shape + (4,), np.uint8)
-    rgba[..., 3] = 255 - lum  # transparent = free
-    Image.fromarray(rgba).save(paths["RGBA"])
-    Image.fromarray(lum).convert("1").save(paths["1"])
-    paths["BMP"] = os.path.join(folder, "m.bmp")
-    Image.fromarray(lum).convert("RGB").save(paths["BMP"])
-    paths["MAP"] = os.path.join(folder, "m.map")
-    rows = ["".join("@" if v == 0 else "." for v in r) for r in lum]
-    open(paths["MAP"], "w").write(f"type octile\nheight {lum.shape[0]}\nwidth {lum.shape[1]}\nmap\n" + "\n".join(rows) + "\n")
-    return list(paths.values())
-
-
-def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
-    """Every unusual format in one bank (a glob and repeated --map), plus a generated map, trained with
-    geodesic guidance and moving obstacles, then resumed; eval.py needs --map for a bank, evaluates with
-    the checkpoint's guidance and obstacles, runs the baselines on the same episodes and writes a GIF."""
-    from jaxnav.maps import read_blocked, resolve_map_path
-    folder = tmp_path / "maps"
-    for path in write_unusual_maps(str(folder)):  # each format reads back as the same room (eval.py's reader)
-        np.testing.assert_array_equal(read_blocked(resolve_map_path(path)), room() == 0)
-    out = str(tmp_path / "bank")
-    flags = [f for f in TINY[2:]] + ["--map", str(folder / "*.png"), "--map", str(folder / "m.bmp"), "--map",
-                                     str(folder / "m.map"), "--procedural", "1", "--procedural-size", "24",
-                                     "--guidance", "geodesic", "--goals-per-map", "4", "--total-steps", "800",
-                                     "--obstacles", "2"]
-    proc = cli("train.py", *flags, "--out", out)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "map bank: 7 map(s) of 24x24, 28 distance fields" in proc.stderr
-    header = open(os.path.join(out, "metrics.csv")).readline().strip()
-    assert header.endswith("q_mean,greedy_collision,collision_rate")
-    proc = cli("train.py", "--resume", out, "--total-steps", "1600")  # a process: it finds the compiled program cached
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert len(open(os.path.join(out, "metrics.csv")).read().splitlines()) == 1 + 10
-    assert_clean_error(inproc("eval.py", "--checkpoint", out), "bank of 7 maps", "--map")
-    assert_clean_error(inproc("eval.py", "--checkpoint", out, "--map", "room16.png", "--obstacles", "0"),
-                       "--obstacles", "trained with")
-    common = ["--checkpoint", out, "--map", str(folder / "m.map"), "--episodes", "8", "--max-steps", "20",
-              "--paths", "2", "--out", str(tmp_path / "ev")]
-    proc = inproc("eval.py", *common, "--gif", str(tmp_path / "a.gif"), "--gif-episodes", "2")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    res = json.load(open(tmp_path / "ev" / "m.json"))
-    assert res["guidance"] == "geodesic" and res["episodes"] == 8 and res["obstacles"] == 2
-    s = res["per_seed"][0]
-    assert s["success"]["mean"] + s["collision"]["mean"] + s["timeout"]["mean"] == pytest.approx(1.0)
-    gif = Image.open(tmp_path / "a.gif")
-    assert gif.n_frames > 1 and gif.size[0] > 1.5 * gif.size[1] > 0  # two episodes side by side, animated
-    starts = {}
-    for controller in ("follow", "replan"):
-        proc = inproc("eval.py", *common, "--controller", controller)
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        res = json.load(open(tmp_path / "ev" / f"m-{controller}.json"))
-        assert res["controller"] == controller and res["obstacles"] == 2 and res["decision_ms"] > 0
-        assert f"controller {controller}" in proc.stdout
 
 
 def test_baseline_needs_no_checkpoint_and_bad_eval_flags(tmp_path):

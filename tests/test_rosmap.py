@@ -84,9 +84,7 @@ def test_bad_yaml_is_a_clear_error(tmp_path, case, needle):
 def test_eval_prints_a_path_in_metres(tmp_path):
     """eval.py on a ROS map (a baseline, no checkpoint): the JSON keeps the frame and the first path in
     metres, and the output prints it."""
-    import sys
-    sys.path.insert(0, os.path.dirname(__file__))
-    from test_cli import assert_clean_error, inproc
+    from helpers import assert_clean_error, inproc
     room = np.full((24, 24), 254, np.uint8)
     room[10:14, 10:14] = 0
     room[0, :] = 205  # a row of unknown cells at the top: blocked by default

@@ -1,0 +1,52 @@
+"""A bank of every unusual map format, with geodesic guidance and moving obstacles, through train.py,
+--resume and eval.py (its own file: the heaviest CLI test, so the two test workers share the load)."""
+import json
+import os
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from helpers import TINY, assert_clean_error, cli, inproc, room, write_unusual_maps
+
+
+def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
+    """Every unusual format in one bank (a glob and repeated --map), plus a generated map, trained with
+    geodesic guidance and moving obstacles, then resumed; eval.py needs --map for a bank, evaluates with
+    the checkpoint's guidance and obstacles, runs the baselines on the same episodes and writes a GIF."""
+    from jaxnav.maps import read_blocked, resolve_map_path
+    folder = tmp_path / "maps"
+    for path in write_unusual_maps(str(folder)):  # each format reads back as the same room (eval.py's reader)
+        np.testing.assert_array_equal(read_blocked(resolve_map_path(path)), room() == 0)
+    out = str(tmp_path / "bank")
+    flags = [f for f in TINY[2:]] + ["--map", str(folder / "*.png"), "--map", str(folder / "m.bmp"), "--map",
+                                     str(folder / "m.map"), "--procedural", "1", "--procedural-size", "24",
+                                     "--guidance", "geodesic", "--goals-per-map", "4", "--total-steps", "800",
+                                     "--obstacles", "2"]
+    proc = cli("train.py", *flags, "--out", out)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "map bank: 7 map(s) of 24x24, 28 distance fields" in proc.stderr
+    header = open(os.path.join(out, "metrics.csv")).readline().strip()
+    assert header.endswith("q_mean,greedy_collision,collision_rate")
+    proc = cli("train.py", "--resume", out, "--total-steps", "1600")  # a process: it finds the compiled program cached
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert len(open(os.path.join(out, "metrics.csv")).read().splitlines()) == 1 + 10
+    assert_clean_error(inproc("eval.py", "--checkpoint", out), "bank of 7 maps", "--map")
+    assert_clean_error(inproc("eval.py", "--checkpoint", out, "--map", "room16.png", "--obstacles", "0"),
+                       "--obstacles", "trained with")
+    common = ["--checkpoint", out, "--map", str(folder / "m.map"), "--episodes", "8", "--max-steps", "20",
+              "--paths", "2", "--out", str(tmp_path / "ev")]
+    proc = inproc("eval.py", *common, "--gif", str(tmp_path / "a.gif"), "--gif-episodes", "2")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.load(open(tmp_path / "ev" / "m.json"))
+    assert res["guidance"] == "geodesic" and res["episodes"] == 8 and res["obstacles"] == 2
+    s = res["per_seed"][0]
+    assert s["success"]["mean"] + s["collision"]["mean"] + s["timeout"]["mean"] == pytest.approx(1.0)
+    gif = Image.open(tmp_path / "a.gif")
+    assert gif.n_frames > 1 and gif.size[0] > 1.5 * gif.size[1] > 0  # two episodes side by side, animated
+    for controller in ("follow", "replan"):
+        proc = inproc("eval.py", *common, "--controller", controller)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        res = json.load(open(tmp_path / "ev" / f"m-{controller}.json"))
+        assert res["controller"] == controller and res["obstacles"] == 2 and res["decision_ms"] > 0
+        assert f"controller {controller}" in proc.stdout
