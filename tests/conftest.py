@@ -2,6 +2,7 @@
 import os
 import shutil
 import sys
+import tempfile
 
 import pytest
 
@@ -23,9 +24,16 @@ def room_map():
     return load_map(os.path.join(MAPS, "room16.png"), min_goal_dist=4.0)
 
 
-@pytest.fixture(scope="session", autouse=True)
-def compilation_cache():
-    """The CLI tests' persistent compilation cache lives for one test session (per worker)."""
-    yield
-    from helpers import CACHE
-    shutil.rmtree(CACHE, ignore_errors=True)
+def pytest_configure(config):
+    """One persistent compilation cache for the whole test session, shared by both workers, their
+    subprocesses and the tests in them: a program compiled twice (the same HLO from two tests, or a run
+    and its resume) is compiled once. Made by the first process (the controller) and removed by it."""
+    if "JAXNAV_TEST_CACHE" not in os.environ:
+        os.environ["JAXNAV_TEST_CACHE"] = tempfile.mkdtemp(prefix="jaxnav-test-xla-cache-")
+        config.jaxnav_cache_owner = True
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.environ["JAXNAV_TEST_CACHE"])
+
+
+def pytest_unconfigure(config):
+    if getattr(config, "jaxnav_cache_owner", False):
+        shutil.rmtree(os.environ.pop("JAXNAV_TEST_CACHE"), ignore_errors=True)

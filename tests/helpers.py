@@ -17,9 +17,9 @@ TINY = ["--map", "room16.png", "--num-envs", "16", "--total-steps", "4800", "--b
         "--min-goal-dist", "4", "--max-steps", "50"]
 
 
-# The subprocesses share a persistent compilation cache, fresh for each test session (conftest.py removes
-# it): runs of the same config (repeated, killed, resumed, interrupted) compile their program once.
-CACHE = os.path.join(tempfile.gettempdir(), f"jaxnav-test-xla-cache-{os.getpid()}")
+# The session's persistent compilation cache (conftest.py makes and removes it): runs of the same config
+# (repeated, killed, resumed, interrupted) compile their program once.
+CACHE = os.environ.get("JAXNAV_TEST_CACHE") or os.path.join(tempfile.gettempdir(), f"jaxnav-test-xla-cache-{os.getpid()}")
 
 
 def cli_env():

@@ -23,7 +23,7 @@ def test_two_processes_train_one_agent(tmp_path):
     port = free_port()
     cmd = lambda i: [sys.executable, os.path.join(ROOT, "train.py"), *TINY, "--total-steps", "480", "--out", out,
                      "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(i)]
-    env = {**cli_env(), "JAX_COMPILATION_CACHE_DIR": CACHE + "-hosts"}
+    env = {**cli_env(), "JAX_COMPILATION_CACHE_DIR": os.path.join(CACHE, "hosts")}  # its own: two processes, one program
     procs = [subprocess.Popen(cmd(i), cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for i in (1, 0)]
     outs = [p.communicate(timeout=300) for p in procs]
