@@ -53,9 +53,8 @@ def check_room(wall_dist: np.ndarray, radius: float, name: str) -> np.ndarray:
 def spawn(key: jax.Array, cells: jax.Array, m: jax.Array, count: jax.Array, start: jax.Array, goal: jax.Array,
           n: int, speed: jax.Array, clear: jax.Array) -> Obstacles:
     """n obstacles uniform on map m's eroded grid (`cells` int32[M, N, 2]: row m's first `count` are map
-    m's, indexed in one gather), each centre
-    at least `clear` from `start` and `goal` where one of its `TRIES` draws is (else its farthest draw);
-    heading uniform, speed uniform in [0, speed]."""
+    m's, indexed in one gather), each centre at least `clear` from `start` and `goal` where one of its
+    `TRIES` draws is (else its farthest draw); heading uniform, speed uniform in [0, speed]."""
     k_idx, k_in, k_dir, k_speed = jax.random.split(key, 4)
     idx = jax.random.randint(k_idx, (n, TRIES), 0, jnp.maximum(count, 1))
     cand = cells[m, idx].astype(jnp.float32) + jax.random.uniform(k_in, (n, TRIES, 2), jnp.float32, 0.05, 0.95)
@@ -100,13 +99,8 @@ def closest_approach_sq(a_times: jax.Array, a_points: jax.Array, b_times: jax.Ar
     """
     a0, a1, b0, b1 = a_times[:-1, None], a_times[1:, None], b_times[None, :-1], b_times[None, 1:]
     lo, hi = jnp.maximum(a0, b0), jnp.minimum(a1, b1)  # [3, 3], empty where hi < lo
-
-    def at(t0, t1, p0, p1, t):
-        return p0 + (jnp.clip((t - t0) / jnp.maximum(t1 - t0, 1e-9), 0.0, 1.0))[..., None] * (p1 - p0)
-
-    pa = lambda t: at(a0, a1, a_points[:-1, None], a_points[1:, None], t)
-    pb = lambda t: at(b0, b1, b_points[None, :-1], b_points[None, 1:], t)
-    r0, r1 = pa(lo) - pb(lo), pa(hi) - pb(hi)  # [3, 3, 2]: the relative motion on each overlap
+    rel = lambda t: physics.path_at(a_times, a_points, t) - physics.path_at(b_times, b_points, t)
+    r0, r1 = rel(lo), rel(hi)  # [3, 3, 2]: the relative motion at the ends of each overlap
     d = r1 - r0
     f = jnp.clip(-jnp.sum(r0 * d, -1) / jnp.maximum(jnp.sum(d * d, -1), 1e-12), 0.0, 1.0)
     q = r0 + f[..., None] * d

@@ -73,6 +73,8 @@ def main(out: str) -> None:
         res[f"{name}_resume_{devices}_rc"] = train_cli.main(["--resume", path, "--total-steps", "800", "--devices", devices])
         res[f"{name}_resume_{devices}_rows"] = rows(path).shape[0]
     res["update"] = update_on_shards(2)
+    from jaxnav import bench
+    res["bench"] = bench.devices_here(2, quick=True)
     print(json.dumps(res))
 
 

@@ -47,3 +47,9 @@ def test_data_parallel_update_equals_one_device_update(checks):
     u = checks["update"]
     assert u["param_diff"] <= 1e-5 < u["param_step"]
     assert u["critic_loss"][0] == pytest.approx(u["critic_loss"][1], rel=1e-5)
+
+
+def test_device_benchmark_on_two_devices(checks):
+    b = checks["bench"]
+    assert b["devices"] == 2 and b["data"]["env_steps_per_s"] > 0 and b["data"]["updates_per_s"] > 0
+    assert b["seeds"]["num_seeds"] == 4 and b["seeds"]["chunk_s"] > 0
