@@ -222,8 +222,9 @@ def test_learned_agent_collides_less_than_the_follower():
     follower (full speed along the goal vector).
 
     Measured (seeds 0-15 on an Intel Xeon with AVX-512, under the project's compiler options and under
-    JAXNAV_XLA_DEFAULTS=1): the follower collides in 13.3% of the episodes; the learned seeds in 0-8.2%
-    (median 0.8%), all 32 runs below the follower."""
+    JAXNAV_XLA_DEFAULTS=1; re-measured after the collision test moved to piece overlaps): the follower
+    collides in 13.3% of the episodes; the learned seeds in 0-8.2% (median 1.0%) with the project's
+    options and 0-6.6% (median 1.2%) with XLA's defaults, all 32 runs below the follower."""
     m = build_map(np.zeros((24, 24), bool), name="open", min_goal_dist=8.0, min_clearance=2.0)
     params = run.env_params_for([m], OBSTACLE_LEARN)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in range(3)])
