@@ -31,7 +31,7 @@ from flax import struct
 
 import numpy as np
 
-from jaxnav import geodesic, obstacles, physics
+from jaxnav import geodesic, obstacles, physics, sparse
 from jaxnav.maps import PATCH_SIZE, MapData
 
 GUIDANCE = ("euclidean", "geodesic")
@@ -255,35 +255,79 @@ def reset(key: jax.Array, params: EnvParams) -> tuple[Observation, EnvState]:
     return observe(state, params), state
 
 
-def step_env(state: EnvState, action: jax.Array, params: EnvParams) -> tuple[EnvState, jax.Array, jax.Array, dict]:
-    """One step without auto-reset: returns (next state, reward, terminated, info).
+@struct.dataclass
+class Motion:
+    """What one step moves, before its outcome: the agent's motion (piecewise linear over the step, see
+    `physics.timed_move`) and the obstacles' (`obstacles.advance`; leaves [0, ...] when K = 0)."""
 
-    `terminated` is set when the goal is reached or an obstacle is hit (`info["collision"]`); a hit
-    takes precedence over reaching the goal in the same step.
-    """
+    pos: jax.Array  # float32[2], where the agent ends
+    bend: jax.Array  # float32[2], where it met a wall and turned along it
+    contact: jax.Array  # bool[], it touched a wall
+    times: jax.Array  # float32[4] and ...
+    points: jax.Array  # ... float32[4, 2]: the agent's knots
+    obstacles: obstacles.Obstacles  # where they end
+    o_times: jax.Array  # float32[K, 4] and ...
+    o_points: jax.Array  # ... float32[K, 4, 2]: theirs
+
+
+def motion(state: EnvState, action: jax.Array, params: EnvParams) -> Motion:
+    """Move the agent by its (clipped) action and every obstacle by its velocity."""
     a = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
     new_pos, bend, contact, times, points = physics.timed_move(params.occupancy, state.pos, params.max_speed * a)
-    path_dist = jnp.minimum(physics.segment_distance(state.pos, bend, state.goal),
-                            physics.segment_distance(bend, new_pos, state.goal))
-    reached = path_dist <= params.goal_radius
-    d_goal = goal_signal(new_pos, state.goal, state.slot, params)[1]
-    d_wall = physics.sample_field(params.wall_dist, new_pos)
-    moved = state.obstacles
     if params.n_obstacles:
         moved, o_times, o_points = obstacles.advance(params.obstacle_grid, state.obstacles)
-        collision = obstacles.collides(times, points, o_times, o_points, params.obstacle_radius)
-        d_wall = jnp.minimum(d_wall, obstacles.edge_distance(new_pos, moved.pos, params.obstacle_radius))
+    else:
+        moved, o_times, o_points = state.obstacles, jnp.zeros((0, 4), jnp.float32), jnp.zeros((0, 4, 2), jnp.float32)
+    return Motion(pos=new_pos, bend=bend, contact=contact, times=times, points=points, obstacles=moved,
+                  o_times=o_times, o_points=o_points)
+
+
+def outcome(state: EnvState, mo: Motion, collision: jax.Array | None, params: EnvParams):
+    """The step's (next state, reward, terminated, info) from its motion and whether the agent hit an
+    obstacle (None when K = 0)."""
+    path_dist = jnp.minimum(physics.segment_distance(state.pos, mo.bend, state.goal),
+                            physics.segment_distance(mo.bend, mo.pos, state.goal))
+    reached = path_dist <= params.goal_radius
+    d_goal = goal_signal(mo.pos, state.goal, state.slot, params)[1]
+    d_wall = physics.sample_field(params.wall_dist, mo.pos)
+    if params.n_obstacles:
+        d_wall = jnp.minimum(d_wall, obstacles.edge_distance(mo.pos, mo.obstacles.pos, params.obstacle_radius))
         reached = reached & ~collision
     r = physics.reward(d_goal, d_wall, reached, params.c1, params.c2, params.c3, params.margin_cutoff,
                        params.r_goal, params.use_margin)
-    nxt = EnvState(pos=new_pos, goal=state.goal, time=state.time + 1, slot=state.slot, obstacles=moved)
-    info = {"contact": contact, "d_wall": d_wall, "d_goal": d_goal}
+    nxt = EnvState(pos=mo.pos, goal=state.goal, time=state.time + 1, slot=state.slot, obstacles=mo.obstacles)
+    info = {"contact": mo.contact, "d_wall": d_wall, "d_goal": d_goal}
     if params.n_obstacles:
         r = r - jnp.where(collision, params.collision_penalty, 0.0)
         info["collision"] = collision
         return nxt, r.astype(jnp.float32), reached | collision, info
     info["collision"] = jnp.zeros((), bool)
     return nxt, r.astype(jnp.float32), reached, info
+
+
+def step_env(state: EnvState, action: jax.Array, params: EnvParams) -> tuple[EnvState, jax.Array, jax.Array, dict]:
+    """One step without auto-reset: returns (next state, reward, terminated, info).
+
+    `terminated` is set when the goal is reached or an obstacle is hit (`info["collision"]`); a hit
+    takes precedence over reaching the goal in the same step.
+    """
+    mo = motion(state, action, params)
+    collision = None
+    if params.n_obstacles:
+        collision = obstacles.collides(mo.times, mo.points, mo.o_times, mo.o_points, params.obstacle_radius)
+    return outcome(state, mo, collision, params)
+
+
+def _ended(stepped: EnvState, r, terminated, info, nxt: EnvState, params: EnvParams):
+    """step's outputs once the next states are chosen (`nxt`: fresh where the episode ended)."""
+    truncated = (stepped.time >= params.max_steps) & ~terminated
+    info = {**info, "final_obs": observe(stepped, params), "final_pos": stepped.pos,
+            "final_obstacles": stepped.obstacles, "length": stepped.time}
+    return observe(nxt, params), nxt, r, terminated, truncated, info
+
+
+def _done(stepped: EnvState, terminated: jax.Array, params: EnvParams) -> jax.Array:
+    return terminated | (stepped.time >= params.max_steps)
 
 
 def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
@@ -294,13 +338,16 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     `info["final_obstacles"]`) for bootstrapping.
     """
     stepped, r, terminated, info = step_env(state, action, params)
-    truncated = (stepped.time >= params.max_steps) & ~terminated
-    done = terminated | truncated
     fresh = reset_state(key, params)
+    done = _done(stepped, terminated, params)
     nxt = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), fresh, stepped)
-    info = {**info, "final_obs": observe(stepped, params), "final_pos": stepped.pos,
-            "final_obstacles": stepped.obstacles, "length": stepped.time}
-    return observe(nxt, params), nxt, r, terminated, truncated, info
+    return _ended(stepped, r, terminated, info, nxt, params)
+
+
+def reset_where(keys: jax.Array, done: jax.Array, states: EnvState, params: EnvParams, size: int) -> EnvState:
+    """`states` with a fresh episode (`reset_state(keys[i])`) in every row i where `done`, computed only
+    for those rows, `size` at a time (`sparse.update_where`)."""
+    return sparse.update_where(done, lambda rows: jax.vmap(reset_state, (0, None))(keys[rows], params), states, size)
 
 
 def random_actions(key: jax.Array, n: int) -> jax.Array:
@@ -314,7 +361,19 @@ def vector_reset(key: jax.Array, params: EnvParams, n: int):
 
 
 def vector_step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
-    """Step a batch of environments (leading axis of `state` and `action`) at once."""
-    keys = jax.random.split(key, action.shape[0])
-    return jax.vmap(step, in_axes=(0, 0, 0, None))(keys, state, action, params)
+    """Step a batch of environments (leading axis of `state` and `action`) at once: `step` for each.
 
+    With moving obstacles the two costly parts are computed only where needed (`sparse.update_where`):
+    the exact collision test for the agent-obstacle pairs close enough to touch, and the reset (drawing
+    K obstacles) for the environments whose episode ended; the results are the same.
+    """
+    n = action.shape[0]
+    keys = jax.random.split(key, n)
+    if not params.n_obstacles:
+        return jax.vmap(step, in_axes=(0, 0, 0, None))(keys, state, action, params)
+    mo = jax.vmap(motion, (0, 0, None))(state, action, params)
+    collision = obstacles.batch_collides(mo.times, mo.points, mo.o_times, mo.o_points, params.obstacle_radius,
+                                         max(1, n * params.n_obstacles // 32))
+    stepped, r, terminated, info = jax.vmap(outcome, (0, 0, 0, None))(state, mo, collision, params)
+    nxt = reset_where(keys, _done(stepped, terminated, params), stepped, params, max(1, n // 32))
+    return jax.vmap(_ended, (0, 0, 0, 0, 0, None))(stepped, r, terminated, info, nxt, params)

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav import physics
+from jaxnav import physics, sparse
 
 TRIES = 16  # candidate cells drawn per obstacle at reset; the first clear of start and goal is used
 
@@ -90,18 +90,28 @@ def advance(grid: jax.Array, obs: Obstacles) -> tuple[Obstacles, jax.Array, jax.
     return Obstacles(pos=pos, vel=vel, prev=obs.pos), times, points
 
 
+def pieces(times: jax.Array, points: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """A piecewise-linear motion (knots `times` [4], `points` [4, 2]) as its three pieces' start times
+    [3], start points [3, 2] and velocities [3, 2]; a piece of zero duration (a jump) gets a finite one."""
+    dur = times[1:] - times[:-1]
+    return times[:-1], points[:-1], (points[1:] - points[:-1]) / jnp.maximum(dur, 1e-9)[:, None]
+
+
 def closest_approach_sq(a_times: jax.Array, a_points: jax.Array, b_times: jax.Array, b_points: jax.Array) -> jax.Array:
     """Smallest squared distance between two piecewise-linear motions over the step (exact).
 
-    Each motion has three pieces (knots `times` [4], `points` [4, 2]). On the overlap of a piece of one
-    with a piece of the other both are linear in time, so their difference is too and its closest
+    Each motion has three pieces (knots `times` [4], `points` [4, 2]). On the overlap [lo, hi] of piece i
+    of one with piece j of the other both are linear in time, so their difference is too and its closest
     approach to 0 there is a point-to-segment distance; the minimum over the 3 x 3 overlaps is exact.
+    Positions are taken from each piece's own start, `p_i + (t - t_i) v_i`, so a jump's large velocity
+    only ever multiplies a zero duration.
     """
-    a0, a1, b0, b1 = a_times[:-1, None], a_times[1:, None], b_times[None, :-1], b_times[None, 1:]
-    lo, hi = jnp.maximum(a0, b0), jnp.minimum(a1, b1)  # [3, 3], empty where hi < lo
-    rel = lambda t: physics.path_at(a_times, a_points, t) - physics.path_at(b_times, b_points, t)
-    r0, r1 = rel(lo), rel(hi)  # [3, 3, 2]: the relative motion at the ends of each overlap
-    d = r1 - r0
+    ta, pa, va = pieces(a_times, a_points)
+    tb, pb, vb = pieces(b_times, b_points)
+    lo = jnp.maximum(ta[:, None], tb[None, :])  # [3, 3], empty where hi < lo
+    hi = jnp.minimum(a_times[1:, None], b_times[None, 1:])
+    r0 = (pa[:, None] + (lo - ta[:, None])[..., None] * va[:, None]) - (pb[None] + (lo - tb[None])[..., None] * vb[None])
+    d = (hi - lo)[..., None] * (va[:, None] - vb[None])  # [3, 3, 2]: the relative motion over each overlap
     f = jnp.clip(-jnp.sum(r0 * d, -1) / jnp.maximum(jnp.sum(d * d, -1), 1e-12), 0.0, 1.0)
     q = r0 + f[..., None] * d
     return jnp.min(jnp.where(hi >= lo, jnp.sum(q * q, -1), jnp.inf))
@@ -117,6 +127,34 @@ def collides(a_times: jax.Array, a_points: jax.Array, times: jax.Array, points: 
     """Whether the agent's motion over the step comes closer than `radius` to any obstacle centre."""
     d2 = jax.vmap(closest_approach_sq, (None, None, 0, 0))(a_times, a_points, times, points)
     return jnp.any(d2 < radius * radius)
+
+
+def path_length(points: jax.Array) -> jax.Array:
+    """Length of a motion's path over the step (knots `points` [4, 2])."""
+    return jnp.sum(jnp.linalg.norm(points[1:] - points[:-1], axis=-1))
+
+
+def may_touch(a_points: jax.Array, b_points: jax.Array, radius: jax.Array) -> jax.Array:
+    """False only where two motions surely stay `radius` apart: each stays within its path length of its
+    start, so they are never closer than the starts' distance less both lengths (less 1e-3 for rounding)."""
+    gap = jnp.linalg.norm(a_points[0] - b_points[0]) - path_length(a_points) - path_length(b_points)
+    return gap < radius + 1e-3
+
+
+def batch_collides(a_times: jax.Array, a_points: jax.Array, times: jax.Array, points: jax.Array, radius: jax.Array,
+                   size: int) -> jax.Array:
+    """`collides` for n agents ([n, 4], [n, 4, 2]) and their K obstacles each ([n, K, 4], [n, K, 4, 2]): the
+    exact test runs only for the pairs that `may_touch`, `size` pairs at a time (`sparse.update_where`)."""
+    n, k = times.shape[:2]
+    near = jax.vmap(jax.vmap(may_touch, (None, 0, None)), (0, 0, None))(a_points, points, radius).reshape(-1)
+    flat_t, flat_p = times.reshape(n * k, 4), points.reshape(n * k, 4, 2)
+
+    def hit(rows):
+        agent = rows // k
+        d2 = jax.vmap(closest_approach_sq)(a_times[agent], a_points[agent], flat_t[rows], flat_p[rows])
+        return d2 < radius * radius
+
+    return jnp.any(sparse.update_where(near, hit, jnp.zeros(n * k, bool), size).reshape(n, k), axis=1)
 
 
 def edge_distance(pos: jax.Array, centres: jax.Array, radius: jax.Array) -> jax.Array:

@@ -135,6 +135,28 @@ def test_no_tunnelling_when_both_are_fast():
     assert not bool(obstacles.collides(times, points, o_times[None], o_points[None], 1.0))
 
 
+def test_batched_collision_skips_only_pairs_that_cannot_touch():
+    """`batch_collides` runs the exact test only for pairs that `may_touch` (a few at a time): the same
+    answer as testing every pair, for 64 agents with 8 fast obstacles each on a map with a wall (agent
+    up to sqrt(2) cells a step, obstacles up to 2, so bends and bounces occur), where some pairs are
+    near and most are not. Flags of the same exact test: equal."""
+    blocked = np.zeros((20, 20), bool)
+    blocked[:, 12:] = True
+    grid = ~obstacles.centre_grid(wall_distance(blocked), 1.0)
+    rng = np.random.default_rng(3)
+    p = jnp.asarray(rng.uniform([2, 2], [18, 11.9], (64, 2)), jnp.float32)
+    c = jnp.asarray(rng.uniform([2.5, 2.5], [17.5, 9.4], (64, 8, 2)), jnp.float32)
+    v = jnp.asarray(rng.uniform(-1, 1, (64, 2)), jnp.float32)
+    u = jnp.asarray(rng.uniform(-2, 2, (64, 8, 2)), jnp.float32)
+    times, points = jax.vmap(lambda p, v: physics.timed_move(padded(blocked), p, v)[3:])(p, v)
+    o_times, o_points = jax.vmap(jax.vmap(lambda c, u: obstacles.bounce(padded(grid), c, u)[2:]))(c, u)
+    every = jax.vmap(obstacles.collides, (0, 0, 0, 0, None))(times, points, o_times, o_points, 1.0)
+    some = jax.jit(lambda *a: obstacles.batch_collides(*a, 1.0, 4))(times, points, o_times, o_points)
+    np.testing.assert_array_equal(some, every)
+    near = jax.vmap(jax.vmap(obstacles.may_touch, (None, 0, None)), (0, 0, None))(points, o_points, 1.0)
+    assert 8 < int(np.sum(every)) < int(np.sum(near)) < 0.5 * near.size  # hits; near misses; most pairs skipped
+
+
 def test_patch_shows_the_disc_now_and_one_step_earlier():
     m = build_map(OPEN, name="open", min_goal_dist=4.0)
     params = env.make_params(m, n_obstacles=1)
@@ -164,6 +186,31 @@ def test_reset_keeps_obstacles_off_walls_and_clear_of_start_and_goal(train_map):
     speed = np.linalg.norm(np.asarray(state.obstacles.vel), axis=-1)
     assert speed.max() <= 0.5 + 1e-6 and speed.min() < 0.1 < 0.4 < speed.max()  # uniform up to the maximum
     np.testing.assert_array_equal(state.obstacles.prev, state.obstacles.pos)
+
+
+def test_batched_step_resets_only_the_ended_episodes_and_equals_stepping_each(room_map):
+    """`vector_step` with obstacles resets only the environments whose episode ended, n // 16 at a time;
+    it gives what `step` gives each environment on its own (whose reset is computed and then kept or not),
+    also on the steps where almost every episode ends at once (about 30 resets in rounds of 2). Two compiled programs:
+    integers and flags equal, floats to 1e-6 (the same operations on the same values; measured equal)."""
+    params = env.make_params(room_map, n_obstacles=8, max_steps=4, obstacle_speed=1.0, goal_radius=3.0)
+    n = 32
+    _, s0 = env.vector_reset(jax.random.PRNGKey(5), params, n)
+    batched = jax.jit(lambda k, s, a: env.vector_step(k, s, a, params))
+    each = jax.jit(lambda k, s, a: jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k, n), s, a, params))
+    sa = sb = s0
+    ended = []
+    for t in range(9):  # steps 4 and 8: those not yet restarted truncate together
+        a = env.random_actions(jax.random.PRNGKey(50 + t), n)
+        out_a, out_b = batched(jax.random.PRNGKey(t), sa, a), each(jax.random.PRNGKey(t), sb, a)
+        for x, y in zip(jax.tree_util.tree_leaves(out_a), jax.tree_util.tree_leaves(out_b)):
+            if np.issubdtype(np.asarray(x).dtype, np.floating):
+                np.testing.assert_allclose(x, y, rtol=0, atol=1e-6)
+            else:
+                np.testing.assert_array_equal(x, y)
+        sa, sb = out_a[1], out_b[1]
+        ended.append(int(np.sum(out_a[3] | out_a[4])))
+    assert max(ended) > n // 2 and any(0 < e <= n // 16 for e in ended)  # many rounds, and a round of a few
 
 
 def test_far_still_obstacles_change_nothing(room_map):

@@ -1,0 +1,30 @@
+"""An expensive per-row function computed only for the rows of a batch that need it.
+
+A vmapped function costs as much for the rows whose result is thrown away as for the others. Where few
+rows of a large batch need it (the environments whose episode just ended; the agent-obstacle pairs
+close enough to touch) `update_where` gathers those rows, `size` at a time, and scatters the results
+back: each row gets exactly what the function gives it, and a step where many rows need it takes more
+rounds rather than a wrong answer.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+
+def update_where(mask: jax.Array, fn: Callable, out, size: int):
+    """`out` (a pytree of leaves [n, ...]) with each row i where `mask[i]` replaced by `fn`'s result
+    for it. `fn(rows)` maps row indices int32[size] to leaves [size, ...] like `out`'s; it is called on
+    at most `size` rows at a time (the unused slots of a round repeat row n - 1 and are dropped)."""
+    n = mask.shape[0]
+
+    def some(carry):
+        out, left = carry
+        idx = jnp.nonzero(left, size=size, fill_value=n)[0]  # n marks an empty slot
+        new = fn(jnp.minimum(idx, n - 1))
+        out = jax.tree_util.tree_map(lambda o, f: o.at[idx].set(f, mode="drop"), out, new)
+        return out, left.at[idx].set(False, mode="drop")
+
+    return jax.lax.while_loop(lambda c: jnp.any(c[1]), some, (out, mask))[0]
