@@ -270,12 +270,13 @@ class Motion:
     o_points: jax.Array  # ... float32[K, 4, 2]: theirs
 
 
-def motion(state: EnvState, action: jax.Array, params: EnvParams) -> Motion:
-    """Move the agent by its (clipped) action and every obstacle by its velocity."""
+def motion(state: EnvState, action: jax.Array, params: EnvParams, advanced: tuple | None = None) -> Motion:
+    """Move the agent by its (clipped) action and every obstacle by its velocity (`advanced`: the
+    obstacles' `obstacles.advance` result when it is already computed)."""
     a = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
     new_pos, bend, contact, times, points = physics.timed_move(params.occupancy, state.pos, params.max_speed * a)
     if params.n_obstacles:
-        moved, o_times, o_points = obstacles.advance(params.obstacle_grid, state.obstacles)
+        moved, o_times, o_points = advanced or obstacles.advance(params.obstacle_grid, state.obstacles)
     else:
         moved, o_times, o_points = state.obstacles, jnp.zeros((0, 4), jnp.float32), jnp.zeros((0, 4, 2), jnp.float32)
     return Motion(pos=new_pos, bend=bend, contact=contact, times=times, points=points, obstacles=moved,
@@ -363,17 +364,19 @@ def vector_reset(key: jax.Array, params: EnvParams, n: int):
 def vector_step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     """Step a batch of environments (leading axis of `state` and `action`) at once: `step` for each.
 
-    With moving obstacles the two costly parts are computed only where needed (`sparse.update_where`):
-    the exact collision test for the agent-obstacle pairs close enough to touch, and the reset (drawing
-    K obstacles) for the environments whose episode ended; the results are the same.
+    With moving obstacles the costly parts are computed only where needed (`sparse.update_where`): the
+    bounce for the discs that may meet a wall this step, the exact collision test for the agent-obstacle
+    pairs close enough to touch, and the reset (drawing K obstacles) for the environments whose episode
+    ended; the results are the same.
     """
     n = action.shape[0]
     keys = jax.random.split(key, n)
     if not params.n_obstacles:
         return jax.vmap(step, in_axes=(0, 0, 0, None))(keys, state, action, params)
-    mo = jax.vmap(motion, (0, 0, None))(state, action, params)
-    collision = obstacles.batch_collides(mo.times, mo.points, mo.o_times, mo.o_points, params.obstacle_radius,
-                                         max(1, n * params.n_obstacles // 32))
+    size = max(1, n * params.n_obstacles // 32)
+    advanced = obstacles.batch_advance(params.obstacle_grid, state.obstacles, size)
+    mo = jax.vmap(motion, (0, 0, None, 0))(state, action, params, advanced)
+    collision = obstacles.batch_collides(mo.times, mo.points, mo.o_times, mo.o_points, params.obstacle_radius, size)
     stepped, r, terminated, info = jax.vmap(outcome, (0, 0, 0, None))(state, mo, collision, params)
     nxt = reset_where(keys, _done(stepped, terminated, params), stepped, params, max(1, n // 32))
     return jax.vmap(_ended, (0, 0, 0, 0, 0, None))(stepped, r, terminated, info, nxt, params)

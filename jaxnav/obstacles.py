@@ -84,6 +84,39 @@ def bounce(grid: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.
     return p2, jnp.where(hit2, -v1, v1), times, jnp.stack([p, p1, p2, p2])
 
 
+def glide(grid: jax.Array, p: jax.Array, v: jax.Array) -> tuple[tuple, jax.Array]:
+    """`bounce`'s result for a disc that meets no wall this step, and whether this one surely does not.
+
+    Slower than 1 cell per step on each axis, a centre crosses at most one row and one column boundary,
+    into the cells whose blocking `physics.sweep` would check; where all of them are free, the sweep
+    stops nowhere and `bounce` reduces to what is computed here, operation for operation.
+    """
+    cell = jnp.floor(p).astype(jnp.int32)
+    step = jnp.sign(v).astype(jnp.int32)
+    speed = jnp.abs(v)
+    dist = jnp.where(v > 0, cell + 1 - p, p - cell)
+    tmax = jnp.where(speed > 0, dist / jnp.where(speed > 0, speed, 1.0), jnp.inf)
+    cross = (tmax <= 1.0).astype(jnp.int32)  # bool[2] as 0 / 1
+    entered = lambda d: physics.is_blocked(grid, cell + d * step)
+    meets = (cross[0] * entered(jnp.array([1, 0])) | cross[1] * entered(jnp.array([0, 1]))
+             | cross[0] * cross[1] * entered(jnp.array([1, 1]))).astype(bool)
+    p1 = physics.settle(p + 1.0 * v, cell + cross * step)
+    times = jnp.stack([0.0, 1.0, 1.0, 1.0]).astype(p.dtype)
+    return (p1, v, times, jnp.stack([p, p1, p1, p1])), jnp.all(speed < 1.0) & ~meets
+
+
+def batch_advance(grid: jax.Array, obs: Obstacles, size: int) -> tuple[Obstacles, jax.Array, jax.Array]:
+    """`advance` for n environments' obstacles (leaves [n, K, 2]): `bounce` runs only for the discs that
+    may meet a wall this step (`glide`), `size` at a time (`sparse.update_where`)."""
+    n, k = obs.pos.shape[:2]
+    p, v = obs.pos.reshape(n * k, 2), obs.vel.reshape(n * k, 2)
+    free_move, free = jax.vmap(glide, (None, 0, 0))(grid, p, v)
+    full = lambda rows: jax.vmap(bounce, (None, 0, 0))(grid, p[rows], v[rows])
+    pos, vel, times, points = sparse.update_where(~free, full, free_move, size)
+    return (Obstacles(pos=pos.reshape(n, k, 2), vel=vel.reshape(n, k, 2), prev=obs.pos),
+            times.reshape(n, k, 4), points.reshape(n, k, 4, 2))
+
+
 def advance(grid: jax.Array, obs: Obstacles) -> tuple[Obstacles, jax.Array, jax.Array]:
     """Every obstacle's step: (next state, times [K, 4], points [K, 4, 2])."""
     pos, vel, times, points = jax.vmap(bounce, (None, 0, 0))(grid, obs.pos, obs.vel)
@@ -129,16 +162,18 @@ def collides(a_times: jax.Array, a_points: jax.Array, times: jax.Array, points: 
     return jnp.any(d2 < radius * radius)
 
 
-def path_length(points: jax.Array) -> jax.Array:
-    """Length of a motion's path over the step (knots `points` [4, 2])."""
-    return jnp.sum(jnp.linalg.norm(points[1:] - points[:-1], axis=-1))
+def reach(points: jax.Array) -> jax.Array:
+    """An upper bound on how far a motion (knots `points` [4, 2]) gets from its start over the step: the
+    L1 length of its path (no square roots)."""
+    return jnp.sum(jnp.abs(points[1:] - points[:-1]))
 
 
 def may_touch(a_points: jax.Array, b_points: jax.Array, radius: jax.Array) -> jax.Array:
-    """False only where two motions surely stay `radius` apart: each stays within its path length of its
-    start, so they are never closer than the starts' distance less both lengths (less 1e-3 for rounding)."""
-    gap = jnp.linalg.norm(a_points[0] - b_points[0]) - path_length(a_points) - path_length(b_points)
-    return gap < radius + 1e-3
+    """False only where two motions surely stay `radius` apart: each stays within its `reach` of its
+    start, so they are never closer than the starts' distance less both reaches (1e-3 kept for rounding)."""
+    d = a_points[0] - b_points[0]
+    far = radius + reach(a_points) + reach(b_points) + 1e-3
+    return jnp.sum(d * d) < far * far
 
 
 def batch_collides(a_times: jax.Array, a_points: jax.Array, times: jax.Array, points: jax.Array, radius: jax.Array,

@@ -157,6 +157,28 @@ def test_batched_collision_skips_only_pairs_that_cannot_touch():
     assert 8 < int(np.sum(every)) < int(np.sum(near)) < 0.5 * near.size  # hits; near misses; most pairs skipped
 
 
+def test_batched_advance_bounces_only_discs_that_may_meet_a_wall():
+    """`batch_advance` runs `bounce` only for discs `glide` cannot vouch for (near a blocked centre cell,
+    or 1 cell/step or faster on an axis), a few at a time: the same positions, velocities and knots as
+    bouncing every disc, on a cluttered random map with speeds up to 1.5. Two compiled programs of the
+    same operations: floats to 1e-6 (measured equal)."""
+    blocked = mapgen.scattered(24, 24, 7, target=0.2, r_min=1.0, r_max=2.5)
+    ok = obstacles.centre_grid(wall_distance(blocked), 1.0)
+    grid = padded(~ok)
+    rng = np.random.default_rng(4)
+    cells = np.argwhere(ok)[rng.integers(0, ok.sum(), (32, 8))]
+    pos = jnp.asarray(cells + rng.uniform(0.05, 0.95, (32, 8, 2)), jnp.float32)
+    vel = jnp.asarray(rng.uniform(-1.5, 1.5, (32, 8, 2)), jnp.float32)
+    o = obstacles.Obstacles(pos=pos, vel=vel, prev=pos)
+    every = jax.vmap(obstacles.advance, (None, 0))(grid, o)
+    some = jax.jit(lambda o: obstacles.batch_advance(grid, o, 8))(o)
+    for x, y in zip(jax.tree_util.tree_leaves(some), jax.tree_util.tree_leaves(every)):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-6)
+    free = np.asarray(jax.vmap(obstacles.glide, (None, 0, 0))(grid, pos.reshape(-1, 2), vel.reshape(-1, 2))[1])
+    bounced = np.any(np.asarray(every[0].vel) != np.asarray(vel), axis=-1).reshape(-1)
+    assert 0.2 < free.mean() < 0.8 and bounced.any() and not (free & bounced).any()
+
+
 def test_patch_shows_the_disc_now_and_one_step_earlier():
     m = build_map(OPEN, name="open", min_goal_dist=4.0)
     params = env.make_params(m, n_obstacles=1)
