@@ -35,6 +35,8 @@ from jaxnav import geodesic, obstacles, physics, sparse
 from jaxnav.maps import PATCH_SIZE, MapData
 
 GUIDANCE = ("euclidean", "geodesic")
+SPARSE_PAIRS = 32
+SPARSE_RESETS = 128
 
 
 @struct.dataclass
@@ -361,22 +363,32 @@ def vector_reset(key: jax.Array, params: EnvParams, n: int):
     return jax.vmap(reset, in_axes=(0, None))(jax.random.split(key, n), params)
 
 
+def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams):
+    """`step_env` for a batch of environments (leading axis of `state` and `action`).
+
+    With moving obstacles the costly parts are computed only where needed (`sparse.update_where`): the
+    bounce for the discs that may meet a wall this step and the exact collision test for the
+    agent-obstacle pairs close enough to touch; the results are the same.
+    """
+    if not params.n_obstacles:
+        return jax.vmap(step_env, (0, 0, None))(state, action, params)
+    size = max(1, action.shape[0] * params.n_obstacles // SPARSE_PAIRS)
+    advanced = obstacles.batch_advance(params.obstacle_grid, state.obstacles, size)
+    mo = jax.vmap(motion, (0, 0, None, 0))(state, action, params, advanced)
+    collision = obstacles.batch_collides(mo.times, mo.points, mo.o_times, mo.o_points, params.obstacle_radius, size)
+    return jax.vmap(outcome, (0, 0, 0, None))(state, mo, collision, params)
+
+
 def vector_step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     """Step a batch of environments (leading axis of `state` and `action`) at once: `step` for each.
 
-    With moving obstacles the costly parts are computed only where needed (`sparse.update_where`): the
-    bounce for the discs that may meet a wall this step, the exact collision test for the agent-obstacle
-    pairs close enough to touch, and the reset (drawing K obstacles) for the environments whose episode
-    ended; the results are the same.
+    With moving obstacles it is `vector_step_env`, and the reset (drawing K obstacles) is computed only
+    for the environments whose episode ended (`reset_where`); the results are the same.
     """
     n = action.shape[0]
     keys = jax.random.split(key, n)
     if not params.n_obstacles:
         return jax.vmap(step, in_axes=(0, 0, 0, None))(keys, state, action, params)
-    size = max(1, n * params.n_obstacles // 32)
-    advanced = obstacles.batch_advance(params.obstacle_grid, state.obstacles, size)
-    mo = jax.vmap(motion, (0, 0, None, 0))(state, action, params, advanced)
-    collision = obstacles.batch_collides(mo.times, mo.points, mo.o_times, mo.o_points, params.obstacle_radius, size)
-    stepped, r, terminated, info = jax.vmap(outcome, (0, 0, 0, None))(state, mo, collision, params)
-    nxt = reset_where(keys, _done(stepped, terminated, params), stepped, params, max(1, n // 32))
+    stepped, r, terminated, info = vector_step_env(state, action, params)
+    nxt = reset_where(keys, _done(stepped, terminated, params), stepped, params, max(1, n // SPARSE_RESETS))
     return jax.vmap(_ended, (0, 0, 0, 0, 0, None))(stepped, r, terminated, info, nxt, params)

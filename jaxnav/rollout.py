@@ -39,7 +39,7 @@ def _advance(c: _Carry, act: Callable, params, env_params: env.EnvParams) -> _Ca
     """One greedy step of every unfinished episode; finished ones stay frozen."""
     obs = jax.vmap(env.observe, (0, None))(c.state, env_params)
     action = act(params, obs, c.state)
-    nxt, r, term, info = jax.vmap(env.step_env, (0, 0, None))(c.state, action, env_params)
+    nxt, r, term, info = env.vector_step_env(c.state, action, env_params)
     live = ~c.done
     keep = lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b)
     state = jax.tree_util.tree_map(keep, nxt, c.state)

@@ -14,6 +14,15 @@ import jax
 import jax.numpy as jnp
 
 
+def first_rows(mask: jax.Array, size: int) -> jax.Array:
+    """int32[size]: the first `size` indices where `mask` is set, in order, then n (= `jnp.nonzero(mask,
+    size=size, fill_value=n)[0]`): the k-th set row is where the running count of set rows first
+    reaches k. The count is a `lax.associative_scan` and the search a binary one: on XLA:CPU about 2x
+    faster than `nonzero` at 32,768 rows."""
+    count = jax.lax.associative_scan(jnp.add, mask.astype(jnp.int32))
+    return jnp.searchsorted(count, jnp.arange(1, size + 1, dtype=jnp.int32), side="left").astype(jnp.int32)
+
+
 def update_where(mask: jax.Array, fn: Callable, out, size: int):
     """`out` (a pytree of leaves [n, ...]) with each row i where `mask[i]` replaced by `fn`'s result
     for it. `fn(rows)` maps row indices int32[size] to leaves [size, ...] like `out`'s; it is called on
@@ -22,7 +31,7 @@ def update_where(mask: jax.Array, fn: Callable, out, size: int):
 
     def some(carry):
         out, left = carry
-        idx = jnp.nonzero(left, size=size, fill_value=n)[0]  # n marks an empty slot
+        idx = first_rows(left, size)  # n marks an empty slot
         new = fn(jnp.minimum(idx, n - 1))
         out = jax.tree_util.tree_map(lambda o, f: o.at[idx].set(f, mode="drop"), out, new)
         return out, left.at[idx].set(False, mode="drop")
