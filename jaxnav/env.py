@@ -35,7 +35,9 @@ from jaxnav import geodesic, obstacles, physics, sparse
 from jaxnav.maps import PATCH_SIZE, MapData
 
 GUIDANCE = ("euclidean", "geodesic")
-SPARSE_PAIRS = 32
+# the batched step with obstacles (`vector_step`) computes its costly parts for at most 1/SPARSE_DISCS of the
+# discs and 1/SPARSE_RESETS of the environments at a time (more rounds when more need them)
+SPARSE_DISCS = 32
 SPARSE_RESETS = 128
 
 
@@ -272,13 +274,17 @@ class Motion:
     o_points: jax.Array  # ... float32[K, 4, 2]: theirs
 
 
-def motion(state: EnvState, action: jax.Array, params: EnvParams, advanced: tuple | None = None) -> Motion:
-    """Move the agent by its (clipped) action and every obstacle by its velocity (`advanced`: the
-    obstacles' `obstacles.advance` result when it is already computed)."""
+def agent_motion(state: EnvState, action: jax.Array, params: EnvParams) -> tuple[jax.Array, ...]:
+    """The agent's move by its (clipped) action: (new position, bend, contact, times [4], points [4, 2])."""
     a = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
-    new_pos, bend, contact, times, points = physics.timed_move(params.occupancy, state.pos, params.max_speed * a)
+    return physics.timed_move(params.occupancy, state.pos, params.max_speed * a)
+
+
+def motion(state: EnvState, action: jax.Array, params: EnvParams) -> Motion:
+    """Move the agent by its (clipped) action and every obstacle by its velocity."""
+    new_pos, bend, contact, times, points = agent_motion(state, action, params)
     if params.n_obstacles:
-        moved, o_times, o_points = advanced or obstacles.advance(params.obstacle_grid, state.obstacles)
+        moved, o_times, o_points = obstacles.advance(params.obstacle_grid, state.obstacles)
     else:
         moved, o_times, o_points = state.obstacles, jnp.zeros((0, 4), jnp.float32), jnp.zeros((0, 4, 2), jnp.float32)
     return Motion(pos=new_pos, bend=bend, contact=contact, times=times, points=points, obstacles=moved,
@@ -366,16 +372,18 @@ def vector_reset(key: jax.Array, params: EnvParams, n: int):
 def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams):
     """`step_env` for a batch of environments (leading axis of `state` and `action`).
 
-    With moving obstacles the costly parts are computed only where needed (`sparse.update_where`): the
-    bounce for the discs that may meet a wall this step and the exact collision test for the
-    agent-obstacle pairs close enough to touch; the results are the same.
+    With moving obstacles the costly parts (bounce, exact collision test) run only for the discs that
+    may meet a wall this step or come close enough to touch the agent (`obstacles.batch_step`); the
+    results are the same.
     """
     if not params.n_obstacles:
         return jax.vmap(step_env, (0, 0, None))(state, action, params)
-    size = max(1, action.shape[0] * params.n_obstacles // SPARSE_PAIRS)
-    advanced = obstacles.batch_advance(params.obstacle_grid, state.obstacles, size)
-    mo = jax.vmap(motion, (0, 0, None, 0))(state, action, params, advanced)
-    collision = obstacles.batch_collides(mo.times, mo.points, mo.o_times, mo.o_points, params.obstacle_radius, size)
+    new_pos, bend, contact, times, points = jax.vmap(agent_motion, (0, 0, None))(state, action, params)
+    size = max(1, action.shape[0] * params.n_obstacles // SPARSE_DISCS)
+    moved, o_times, o_points, collision = obstacles.batch_step(params.obstacle_grid, state.obstacles, times, points,
+                                                               params.obstacle_radius, size)
+    mo = Motion(pos=new_pos, bend=bend, contact=contact, times=times, points=points, obstacles=moved,
+                o_times=o_times, o_points=o_points)
     return jax.vmap(outcome, (0, 0, 0, None))(state, mo, collision, params)
 
 

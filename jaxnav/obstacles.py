@@ -105,18 +105,6 @@ def glide(grid: jax.Array, p: jax.Array, v: jax.Array) -> tuple[tuple, jax.Array
     return (p1, v, times, jnp.stack([p, p1, p1, p1])), jnp.all(speed < 1.0) & ~meets
 
 
-def batch_advance(grid: jax.Array, obs: Obstacles, size: int) -> tuple[Obstacles, jax.Array, jax.Array]:
-    """`advance` for n environments' obstacles (leaves [n, K, 2]): `bounce` runs only for the discs that
-    may meet a wall this step (`glide`), `size` at a time (`sparse.update_where`)."""
-    n, k = obs.pos.shape[:2]
-    p, v = obs.pos.reshape(n * k, 2), obs.vel.reshape(n * k, 2)
-    free_move, free = jax.vmap(glide, (None, 0, 0))(grid, p, v)
-    full = lambda rows: jax.vmap(bounce, (None, 0, 0))(grid, p[rows], v[rows])
-    pos, vel, times, points = sparse.update_where(~free, full, free_move, size)
-    return (Obstacles(pos=pos.reshape(n, k, 2), vel=vel.reshape(n, k, 2), prev=obs.pos),
-            times.reshape(n, k, 4), points.reshape(n, k, 4, 2))
-
-
 def advance(grid: jax.Array, obs: Obstacles) -> tuple[Obstacles, jax.Array, jax.Array]:
     """Every obstacle's step: (next state, times [K, 4], points [K, 4, 2])."""
     pos, vel, times, points = jax.vmap(bounce, (None, 0, 0))(grid, obs.pos, obs.vel)
@@ -168,28 +156,38 @@ def reach(points: jax.Array) -> jax.Array:
     return jnp.sum(jnp.abs(points[1:] - points[:-1]))
 
 
-def may_touch(a_points: jax.Array, b_points: jax.Array, radius: jax.Array) -> jax.Array:
-    """False only where two motions surely stay `radius` apart: each stays within its `reach` of its
-    start, so they are never closer than the starts' distance less both reaches (1e-3 kept for rounding)."""
-    d = a_points[0] - b_points[0]
-    far = radius + reach(a_points) + reach(b_points) + 1e-3
+def may_touch(a_points: jax.Array, centre: jax.Array, vel: jax.Array, radius: jax.Array) -> jax.Array:
+    """False only where the agent's motion (knots `a_points` [4, 2]) surely stays `radius` from a disc
+    that starts at `centre` with velocity `vel`: each stays within its reach of its start (the agent: its
+    path's L1 length; the disc, however it bounces: |vel|'s L1 norm, plus 1e-2 for the two stops' 1e-3
+    placements and rounding), so they are never closer than the starts' distance less both reaches."""
+    d = a_points[0] - centre
+    far = radius + reach(a_points) + jnp.sum(jnp.abs(vel)) + 1e-2
     return jnp.sum(d * d) < far * far
 
 
-def batch_collides(a_times: jax.Array, a_points: jax.Array, times: jax.Array, points: jax.Array, radius: jax.Array,
-                   size: int) -> jax.Array:
-    """`collides` for n agents ([n, 4], [n, 4, 2]) and their K obstacles each ([n, K, 4], [n, K, 4, 2]): the
-    exact test runs only for the pairs that `may_touch`, `size` pairs at a time (`sparse.update_where`)."""
-    n, k = times.shape[:2]
-    near = jax.vmap(jax.vmap(may_touch, (None, 0, None)), (0, 0, None))(a_points, points, radius).reshape(-1)
-    flat_t, flat_p = times.reshape(n * k, 4), points.reshape(n * k, 4, 2)
+def batch_step(grid: jax.Array, obs: Obstacles, a_times: jax.Array, a_points: jax.Array, radius: jax.Array,
+               size: int) -> tuple[Obstacles, jax.Array, jax.Array, jax.Array]:
+    """`advance` and `collides` for n environments (obstacles [n, K, 2], the agents' motions [n, 4] and
+    [n, 4, 2]): (next obstacles, times [n, K, 4], points [n, K, 4, 2], collision bool[n]).
 
-    def hit(rows):
+    `bounce` and the exact collision test run only for the discs that `glide` cannot vouch for or that
+    `may_touch` the agent, `size` at a time (`sparse.update_where`); the others glide and miss."""
+    n, k = obs.pos.shape[:2]
+    p, v = obs.pos.reshape(n * k, 2), obs.vel.reshape(n * k, 2)
+    free_move, free = jax.vmap(glide, (None, 0, 0))(grid, p, v)
+    near = jax.vmap(jax.vmap(may_touch, (None, 0, 0, None)), (0, 0, 0, None))(a_points, obs.pos, obs.vel, radius)
+
+    def exact(rows):
+        pos, vel, times, points = jax.vmap(bounce, (None, 0, 0))(grid, p[rows], v[rows])
         agent = rows // k
-        d2 = jax.vmap(closest_approach_sq)(a_times[agent], a_points[agent], flat_t[rows], flat_p[rows])
-        return d2 < radius * radius
+        d2 = jax.vmap(closest_approach_sq)(a_times[agent], a_points[agent], times, points)
+        return pos, vel, times, points, d2 < radius * radius
 
-    return jnp.any(sparse.update_where(near, hit, jnp.zeros(n * k, bool), size).reshape(n, k), axis=1)
+    pos, vel, times, points, hit = sparse.update_where(~free | near.reshape(-1), exact,
+                                                       (*free_move, jnp.zeros(n * k, bool)), size)
+    return (Obstacles(pos=pos.reshape(n, k, 2), vel=vel.reshape(n, k, 2), prev=obs.pos), times.reshape(n, k, 4),
+            points.reshape(n, k, 4, 2), jnp.any(hit.reshape(n, k), axis=1))
 
 
 def edge_distance(pos: jax.Array, centres: jax.Array, radius: jax.Array) -> jax.Array:

@@ -135,47 +135,32 @@ def test_no_tunnelling_when_both_are_fast():
     assert not bool(obstacles.collides(times, points, o_times[None], o_points[None], 1.0))
 
 
-def test_batched_collision_skips_only_pairs_that_cannot_touch():
-    """`batch_collides` runs the exact test only for pairs that `may_touch` (a few at a time): the same
-    answer as testing every pair, for 64 agents with 8 fast obstacles each on a map with a wall (agent
-    up to sqrt(2) cells a step, obstacles up to 2, so bends and bounces occur), where some pairs are
-    near and most are not. Flags of the same exact test: equal."""
+def test_batched_step_bounces_and_tests_only_the_discs_that_need_it():
+    """`batch_step` runs `bounce` and the exact collision test only for the discs that `glide` cannot
+    vouch for or that `may_touch` the agent, 4 at a time: the same obstacles, knots and collisions as
+    bouncing and testing every disc, for 64 agents with 8 discs each on a map with a wall (agent up to
+    sqrt(2) cells a step, discs up to 1.5, so bends, bounces and fast discs occur). Two compiled programs
+    of the same operations: flags equal, floats to 1e-6 (measured equal)."""
     blocked = np.zeros((20, 20), bool)
     blocked[:, 12:] = True
-    grid = ~obstacles.centre_grid(wall_distance(blocked), 1.0)
+    grid = padded(~obstacles.centre_grid(wall_distance(blocked), 1.0))
     rng = np.random.default_rng(3)
     p = jnp.asarray(rng.uniform([2, 2], [18, 11.9], (64, 2)), jnp.float32)
     c = jnp.asarray(rng.uniform([2.5, 2.5], [17.5, 9.4], (64, 8, 2)), jnp.float32)
     v = jnp.asarray(rng.uniform(-1, 1, (64, 2)), jnp.float32)
-    u = jnp.asarray(rng.uniform(-2, 2, (64, 8, 2)), jnp.float32)
+    u = jnp.asarray(rng.uniform(-1.5, 1.5, (64, 8, 2)), jnp.float32)
     times, points = jax.vmap(lambda p, v: physics.timed_move(padded(blocked), p, v)[3:])(p, v)
-    o_times, o_points = jax.vmap(jax.vmap(lambda c, u: obstacles.bounce(padded(grid), c, u)[2:]))(c, u)
+    o = obstacles.Obstacles(pos=c, vel=u, prev=c)
+    moved, o_times, o_points = jax.vmap(obstacles.advance, (None, 0))(grid, o)
     every = jax.vmap(obstacles.collides, (0, 0, 0, 0, None))(times, points, o_times, o_points, 1.0)
-    some = jax.jit(lambda *a: obstacles.batch_collides(*a, 1.0, 4))(times, points, o_times, o_points)
-    np.testing.assert_array_equal(some, every)
-    near = jax.vmap(jax.vmap(obstacles.may_touch, (None, 0, None)), (0, 0, None))(points, o_points, 1.0)
-    assert 8 < int(np.sum(every)) < int(np.sum(near)) < 0.5 * near.size  # hits; near misses; most pairs skipped
-
-
-def test_batched_advance_bounces_only_discs_that_may_meet_a_wall():
-    """`batch_advance` runs `bounce` only for discs `glide` cannot vouch for (near a blocked centre cell,
-    or 1 cell/step or faster on an axis), a few at a time: the same positions, velocities and knots as
-    bouncing every disc, on a cluttered random map with speeds up to 1.5. Two compiled programs of the
-    same operations: floats to 1e-6 (measured equal)."""
-    blocked = mapgen.scattered(24, 24, 7, target=0.2, r_min=1.0, r_max=2.5)
-    ok = obstacles.centre_grid(wall_distance(blocked), 1.0)
-    grid = padded(~ok)
-    rng = np.random.default_rng(4)
-    cells = np.argwhere(ok)[rng.integers(0, ok.sum(), (32, 8))]
-    pos = jnp.asarray(cells + rng.uniform(0.05, 0.95, (32, 8, 2)), jnp.float32)
-    vel = jnp.asarray(rng.uniform(-1.5, 1.5, (32, 8, 2)), jnp.float32)
-    o = obstacles.Obstacles(pos=pos, vel=vel, prev=pos)
-    every = jax.vmap(obstacles.advance, (None, 0))(grid, o)
-    some = jax.jit(lambda o: obstacles.batch_advance(grid, o, 8))(o)
-    for x, y in zip(jax.tree_util.tree_leaves(some), jax.tree_util.tree_leaves(every)):
+    some = jax.jit(lambda o, t, q: obstacles.batch_step(grid, o, t, q, 1.0, 4))(o, times, points)
+    for x, y in zip(jax.tree_util.tree_leaves(some[:3]), jax.tree_util.tree_leaves((moved, o_times, o_points))):
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-6)
-    free = np.asarray(jax.vmap(obstacles.glide, (None, 0, 0))(grid, pos.reshape(-1, 2), vel.reshape(-1, 2))[1])
-    bounced = np.any(np.asarray(every[0].vel) != np.asarray(vel), axis=-1).reshape(-1)
+    np.testing.assert_array_equal(some[3], every)
+    near = np.asarray(jax.vmap(jax.vmap(obstacles.may_touch, (None, 0, 0, None)), (0, 0, 0, None))(points, c, u, 1.0))
+    free = np.asarray(jax.vmap(jax.vmap(obstacles.glide, (None, 0, 0)), (None, 0, 0))(grid, c, u)[1])
+    bounced = np.any(np.asarray(moved.vel) != np.asarray(u), axis=-1)
+    assert 8 < int(np.sum(every)) < int(np.sum(near)) < 0.5 * near.size  # hits; near misses; most pairs far
     assert 0.2 < free.mean() < 0.8 and bounced.any() and not (free & bounced).any()
 
 
