@@ -91,18 +91,14 @@ def glide(grid: jax.Array, p: jax.Array, v: jax.Array) -> tuple[tuple, jax.Array
     into the cells whose blocking `physics.sweep` would check; where all of them are free, the sweep
     stops nowhere and `bounce` reduces to what is computed here, operation for operation.
     """
-    cell = jnp.floor(p).astype(jnp.int32)
-    step = jnp.sign(v).astype(jnp.int32)
-    speed = jnp.abs(v)
-    dist = jnp.where(v > 0, cell + 1 - p, p - cell)
-    tmax = jnp.where(speed > 0, dist / jnp.where(speed > 0, speed, 1.0), jnp.inf)
+    cell, step, tmax, _ = physics.crossings(p, v)
     cross = (tmax <= 1.0).astype(jnp.int32)  # bool[2] as 0 / 1
     entered = lambda d: physics.is_blocked(grid, cell + d * step)
     meets = (cross[0] * entered(jnp.array([1, 0])) | cross[1] * entered(jnp.array([0, 1]))
              | cross[0] * cross[1] * entered(jnp.array([1, 1]))).astype(bool)
     p1 = physics.settle(p + 1.0 * v, cell + cross * step)
     times = jnp.stack([0.0, 1.0, 1.0, 1.0]).astype(p.dtype)
-    return (p1, v, times, jnp.stack([p, p1, p1, p1])), jnp.all(speed < 1.0) & ~meets
+    return (p1, v, times, jnp.stack([p, p1, p1, p1])), jnp.all(jnp.abs(v) < 1.0) & ~meets
 
 
 def advance(grid: jax.Array, obs: Obstacles) -> tuple[Obstacles, jax.Array, jax.Array]:

@@ -61,13 +61,10 @@ def sample_field(field: jax.Array, pos: jax.Array) -> jax.Array:
     return map_coordinates(field, [pos[0:1] - 0.5, pos[1:2] - 0.5], order=1, mode="nearest")[0]
 
 
-def sweep(occ: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Follow the segment p -> p + v cell by cell until it would enter a blocked cell.
-
-    Returns the stopping time t in [0, 1], the cell reached and which axes were blocked (bool[2]).
-    A crossing exactly through a cell corner counts as entering all three cells beyond it, so the
-    segment can never squeeze between two blocked cells that touch at a corner.
-    """
+def crossings(p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Where the segment p -> p + v meets the grid: (its first cell, the step between cells per axis
+    (int32[2], -1 / 0 / 1), the time of its first boundary crossing per axis, the time between
+    crossings per axis; inf on an axis it does not move along)."""
     cell = jnp.floor(p).astype(jnp.int32)
     step = jnp.sign(v).astype(jnp.int32)
     speed = jnp.abs(v)
@@ -75,6 +72,17 @@ def sweep(occ: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Ar
     dist = jnp.where(v > 0, cell + 1 - p, p - cell)
     tmax = jnp.where(speed > 0, dist / safe, jnp.inf)
     tdelta = jnp.where(speed > 0, 1.0 / safe, jnp.inf)
+    return cell, step, tmax, tdelta
+
+
+def sweep(occ: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Follow the segment p -> p + v cell by cell until it would enter a blocked cell.
+
+    Returns the stopping time t in [0, 1], the cell reached and which axes were blocked (bool[2]).
+    A crossing exactly through a cell corner counts as entering all three cells beyond it, so the
+    segment can never squeeze between two blocked cells that touch at a corner.
+    """
+    cell, step, tmax, tdelta = crossings(p, v)
 
     def cond(c):
         _, tm, hit, n = c
@@ -111,8 +119,8 @@ def timed_move(occ: jax.Array, p: jax.Array, v: jax.Array):
 
     The agent moves at constant velocity: along `v` until the bend at time t1, then sliding along the
     wall until it stops (or the step ends) at time t2; it stands still from t2 to 1. `times` = (0, t1, t2,
-    1) and `points` = (p, bend, new, new) describe that motion piecewise linearly in time (see
-    `path_at`), which is what an exact collision test against another moving body needs.
+    1) and `points` = (p, bend, new, new) describe that motion piecewise linearly in time (knot k is
+    reached at times[k]), which is what an exact collision test against another moving body needs.
     """
     t1, cell1, hit1 = sweep(occ, p, v)
     p1 = settle(p + t1 * v, cell1)
@@ -130,14 +138,6 @@ def move(occ: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Arr
     the axis that was not blocked (a slide along the wall), and stops at the next blocked cell.
     """
     return timed_move(occ, p, v)[:3]
-
-
-def path_at(times: jax.Array, points: jax.Array, t: jax.Array) -> jax.Array:
-    """Position at time(s) `t` [...] of a motion that is linear between knots: `times` [4] (non-decreasing,
-    from 0 to 1) and `points` [4, 2]. A piece of zero duration is a jump at its time."""
-    dur = times[1:] - times[:-1]
-    frac = jnp.clip((t[..., None] - times[:-1]) / jnp.maximum(dur, 1e-9), 0.0, 1.0)  # [..., 3]
-    return points[0] + frac @ (points[1:] - points[:-1])
 
 
 def segment_distance(a: jax.Array, b: jax.Array, q: jax.Array) -> jax.Array:
