@@ -17,8 +17,20 @@ from jaxnav.networks import Actor, Critic
 
 
 @struct.dataclass
+class Schedule:
+    """A learning rate decaying linearly over `steps` updates, lr(t) = end + span * (1 - min(t, steps) / steps),
+    as traced leaves: optax.linear_schedule's arithmetic, with span and end rounded to float32 once."""
+
+    span: jax.Array  # start - end
+    end: jax.Array
+    steps: jax.Array  # int32, at least 1
+
+
+@struct.dataclass
 class Hyper:
-    """The learner's sweepable scalars, traced leaves (vmap over them works)."""
+    """The learner's sweepable scalars, traced leaves (vmap over them works). The optimisers' settings are
+    among them, so a run resumed with another --total-steps (hence another schedule), or a sweep over
+    learning rates, runs the program already compiled."""
 
     gamma: jax.Array
     tau: jax.Array
@@ -27,6 +39,9 @@ class Hyper:
     noise_clip: jax.Array
     reward_scale: jax.Array
     action_reg: jax.Array  # weight of the pre-tanh penalty in the actor loss
+    actor_lr: Schedule
+    critic_lr: Schedule
+    max_grad_norm: jax.Array
 
 
 @struct.dataclass
@@ -56,38 +71,29 @@ class Batch(NamedTuple):
 
 
 class Networks(NamedTuple):
-    """Modules, apply functions and optimisers (static: closed over by the compiled program)."""
+    """Modules and apply functions (static: closed over by the compiled program)."""
 
     actor: Actor
     critic: Critic
     actor_fn: Callable  # (params, patch, goal) -> action [B, 2]
     actor_pre_fn: Callable  # (params, patch, goal) -> (action [B, 2], pre-tanh [B, 2])
     critic_fn: Callable  # (stacked params, patch, goal, action) -> Q [n_critics, B]
-    actor_opt: optax.GradientTransformation
-    critic_opt: optax.GradientTransformation
     n_critics: int
     policy_delay: int
     axis_name: str | None = None  # data parallel: gradients are averaged over this mapped axis
 
 
 def make_networks(cfg: TrainConfig, axis_name: str | None = None) -> Networks:
-    """Networks and optimisers for a config (`axis_name`: the devices' axis of a data-parallel run)."""
+    """Networks for a config (`axis_name`: the devices' axis of a data-parallel run)."""
     actor = Actor(cfg.conv_layers, cfg.hidden_layers, cfg.goal_features)
     critic = Critic(cfg.conv_layers, cfg.hidden_layers, cfg.goal_features)
-
-    updates = cfg.iterations * cfg.updates_per_iter
-
-    def opt(lr):
-        schedule = optax.linear_schedule(lr, lr * cfg.lr_decay, max(updates, 1))
-        return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
-                           optax.inject_hyperparams(optax.adam)(learning_rate=schedule))
 
     def critic_fn(params, patch, goal, action):
         return jax.vmap(critic.apply, in_axes=(0, None, None, None))(params, patch, goal, action)
 
     return Networks(actor=actor, critic=critic, actor_fn=actor.apply,
-                    actor_pre_fn=lambda p, patch, goal: actor.apply(p, patch, goal, pre_tanh=True), critic_fn=critic_fn, actor_opt=opt(cfg.actor_lr),
-                    critic_opt=opt(cfg.critic_lr), n_critics=2 if cfg.td3 else 1,
+                    actor_pre_fn=lambda p, patch, goal: actor.apply(p, patch, goal, pre_tanh=True), critic_fn=critic_fn,
+                    n_critics=2 if cfg.td3 else 1,
                     policy_delay=cfg.policy_delay if cfg.td3 else 1, axis_name=axis_name)
 
 
@@ -97,12 +103,34 @@ def averaged(tree, nets: Networks):
     return tree if nets.axis_name is None else jax.lax.pmean(tree, nets.axis_name)
 
 
+def make_schedule(lr: float, decay: float, steps: int) -> Schedule:
+    """`lr` decaying to `lr * decay` over `steps` updates (span and end computed in double, as optax does)."""
+    end = lr * decay
+    return Schedule(span=jnp.float32(lr - end), end=jnp.float32(end), steps=jnp.int32(max(steps, 1)))
+
+
+def learning_rate(s: Schedule) -> Callable:
+    """The schedule as a function of the update count: optax.linear_schedule's arithmetic as XLA compiles
+    it when the length is a constant (the division by it a product with its float32 reciprocal), so that
+    the traced schedule gives the same learning rates."""
+    return lambda count: s.span * (1 - jnp.clip(count, 0, s.steps) * (1 / s.steps)) + s.end
+
+
+def optimizer(lr: Schedule, max_grad_norm: jax.Array) -> optax.GradientTransformation:
+    """Adam on globally clipped gradients, its learning rate following `lr`."""
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm),
+                       optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate(lr)))
+
+
 def make_hyper(cfg: TrainConfig) -> Hyper:
     """The traced scalars of a config."""
     f = lambda x: jnp.asarray(x, jnp.float32)
+    updates = cfg.iterations * cfg.updates_per_iter
     return Hyper(gamma=f(cfg.gamma), tau=f(cfg.tau), expl_noise=f(cfg.expl_noise),
                  target_noise=f(cfg.target_noise if cfg.td3 else 0.0), noise_clip=f(cfg.noise_clip),
-                 reward_scale=f(cfg.reward_scale), action_reg=f(cfg.action_reg))
+                 reward_scale=f(cfg.reward_scale), action_reg=f(cfg.action_reg),
+                 actor_lr=make_schedule(cfg.actor_lr, cfg.lr_decay, updates),
+                 critic_lr=make_schedule(cfg.critic_lr, cfg.lr_decay, updates), max_grad_norm=f(cfg.max_grad_norm))
 
 
 def patch_template(cfg: TrainConfig, patch_size: int) -> jax.Array:
@@ -117,9 +145,10 @@ def init_learner(key: jax.Array, cfg: TrainConfig, patch_size: int) -> LearnerSt
     k_a, k_c = jax.random.split(key)
     a_params = nets.actor.init(k_a, patch, two)
     c_params = jax.vmap(lambda k: nets.critic.init(k, patch, two, two))(jax.random.split(k_c, nets.n_critics))
+    h = make_hyper(cfg)
     return LearnerState(actor=a_params, critic=c_params, actor_target=a_params, critic_target=c_params,
-                        actor_opt=nets.actor_opt.init(a_params), critic_opt=nets.critic_opt.init(c_params),
-                        updates=jnp.int32(0), hyper=make_hyper(cfg))
+                        actor_opt=optimizer(h.actor_lr, h.max_grad_norm).init(a_params),
+                        critic_opt=optimizer(h.critic_lr, h.max_grad_norm).init(c_params), updates=jnp.int32(0), hyper=h)
 
 
 POLICY_FIELDS = {"target": "actor_target", "online": "actor"}  # --policy -> LearnerState field
@@ -145,13 +174,13 @@ def update(ls: LearnerState, batch: Batch, key: jax.Array, nets: Networks) -> tu
     (c_loss, q_mean), c_grad = jax.value_and_grad(losses.critic_loss, has_aux=True)(
         ls.critic, nets.critic_fn, batch.patch, batch.goal, batch.action, y)
     c_grad = averaged(c_grad, nets)
-    c_upd, c_opt = nets.critic_opt.update(c_grad, ls.critic_opt, ls.critic)
+    c_upd, c_opt = optimizer(h.critic_lr, h.max_grad_norm).update(c_grad, ls.critic_opt, ls.critic)
     critic = optax.apply_updates(ls.critic, c_upd)
 
     a_loss, a_grad = jax.value_and_grad(losses.actor_loss)(
         ls.actor, nets.actor_pre_fn, critic, nets.critic_fn, batch.patch, batch.goal, h.action_reg)
     a_grad = averaged(a_grad, nets)
-    a_upd, a_opt = nets.actor_opt.update(a_grad, ls.actor_opt, ls.actor)
+    a_upd, a_opt = optimizer(h.actor_lr, h.max_grad_norm).update(a_grad, ls.actor_opt, ls.actor)
     actor = optax.apply_updates(ls.actor, a_upd)
     new = ls.replace(actor=actor, critic=critic, actor_opt=a_opt, critic_opt=c_opt,
                      actor_target=polyak(ls.actor_target, actor, h.tau),

@@ -20,6 +20,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import serialization
 
 from jax.sharding import PartitionSpec as P
 
@@ -218,7 +219,7 @@ def nonfinite(m: trainer.IterMetrics, ts: trainer.TrainState, cfg: TrainConfig, 
             s, it = np.argwhere(bad)[0]
             return f"non-finite {name} at env step {start_steps + (it + 1) * cfg.num_envs:,} (seed {s})"
     for name, tree in (("actor parameters", ts.learner.actor), ("critic parameters", ts.learner.critic)):
-        if not all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(tree)):
+        if not all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(tree)):  # host arrays
             return f"non-finite {name} after env step {int(np.max(np.asarray(ts.env_steps))):,}"
     return None
 
@@ -268,6 +269,14 @@ class Stop:
             signal.signal(sig, h)
 
 
+def with_hyper_of(fresh: trainer.TrainState, state: dict) -> dict:
+    """A stored state dict with the learner's hyperparameters of `fresh` (the resumed config's): a run may
+    go on with another --total-steps, hence another learning-rate schedule, and checkpoints from before
+    the optimisers' settings were traced do not hold them."""
+    learner = {**state["learner"], "hyper": serialization.to_state_dict(fresh.learner.hyper)}
+    return {**state, "learner": learner}
+
+
 def seed_keys(cfg: TrainConfig) -> jax.Array:
     """One key per seed: seed i of the run uses cfg.seed + i."""
     return jnp.stack([jax.random.PRNGKey(cfg.seed + i) for i in range(cfg.num_seeds)])
@@ -299,7 +308,8 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
     rows, timing, first = [], [], 0
     if resumed is not None:
         state = parallel.replicas_for(resumed.state, cfg, layout.replicas) if cfg.num_seeds == 1 else resumed.state
-        ts = parallel.put(checkpoint.restore_into(parallel.gather(ts), state, ckpt_path), layout)
+        fresh = parallel.gather(ts)
+        ts = parallel.put(checkpoint.restore_into(fresh, with_hyper_of(fresh, state), ckpt_path), layout)
         rows, timing, first = resumed.extra["rows"], resumed.extra["timing"], resumed.extra["chunks"]
     offset = timing[-1]["elapsed_s"] if timing else 0.0  # wall time of the earlier processes of this run
     fields = setup.params.fields.shape[0] if cfg.guidance == "geodesic" else 0
