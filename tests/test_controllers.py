@@ -4,6 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import reset
 from jaxnav import controllers, env, geodesic, mapgen, obstacles, rollout
 from jaxnav.maps import build_map
 
@@ -58,7 +59,7 @@ def test_replan_leaves_a_u_trap_that_straight_line_following_cannot():
 def test_replan_without_obstacles_plans_once_on_the_static_map():
     m = build_map(mapgen.utrap_map(24), name="utrap", min_goal_dist=4.0, min_clearance=1.0)
     params = env.make_params(m, max_steps=100)
-    starts = env.vector_reset(jax.random.PRNGKey(0), params, 32)[1]
+    starts = reset(jax.random.PRNGKey(0), params, 32)[1]
     ctrl = controllers.replan(params, m.blocked, starts.goal)
     cells = np.unique(np.floor(np.asarray(starts.goal)).astype(int), axis=0)
     assert ctrl.params.static_fields.shape[0] == len(cells)  # one field per distinct goal cell

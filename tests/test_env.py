@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from helpers import reset
 from jaxnav import env, physics
 from jaxnav.maps import components
 
@@ -90,7 +91,7 @@ def test_start_goal_table_is_valid(train_map):
 
 def test_reset_samples_valid_points(train_map):
     params = env.make_params(train_map)
-    _, state = env.vector_reset(jax.random.PRNGKey(3), params, 2000)
+    _, state = reset(jax.random.PRNGKey(3), params, 2000)
     pos, goal = np.asarray(state.pos), np.asarray(state.goal)
     for q in (pos, goal):
         cell = np.floor(q).astype(int)
@@ -115,7 +116,7 @@ def rollout(train_map):
 
 
 def run(params, step, key, n, steps):
-    obs, state = env.vector_reset(key, params, n)
+    obs, state = reset(key, params, n)
     out = []
     for k in jax.random.split(key, steps):
         a = env.random_actions(jax.random.fold_in(k, 1), n)
@@ -134,7 +135,7 @@ def test_vmap_shapes_and_dtypes(rollout):
     assert te.dtype == jnp.bool_ and tr.dtype == jnp.bool_ and info["contact"].dtype == jnp.bool_
     assert info["final_obs"].patch.shape == (512, 11, 11)
     # reset and step give identical pytrees (structure, shapes, dtypes)
-    _, fresh = env.vector_reset(jax.random.PRNGKey(1), params, 512)
+    _, fresh = reset(jax.random.PRNGKey(1), params, 512)
     spec = lambda t: jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), t)
     assert spec(fresh) == spec(state)
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from helpers import reset
 from jaxnav import compiler, controllers, ddpg, env, evaluate, mapgen, obstacles, physics, rollout, run, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import build_map, wall_distance
@@ -202,7 +203,7 @@ def test_batched_step_resets_only_the_ended_episodes_and_equals_stepping_each(ro
     integers and flags equal, floats to 1e-6 (the same operations on the same values; measured equal)."""
     params = env.make_params(room_map, n_obstacles=8, max_steps=4, obstacle_speed=1.0, goal_radius=3.0)
     n = 32
-    _, s0 = env.vector_reset(jax.random.PRNGKey(5), params, n)
+    _, s0 = reset(jax.random.PRNGKey(5), params, n)
     batched = jax.jit(lambda k, s, a: env.vector_step(k, s, a, params))
     each = jax.jit(lambda k, s, a: jax.vmap(env.step, (0, 0, 0, None))(jax.random.split(k, n), s, a, params))
     sa = sb = s0
@@ -227,8 +228,8 @@ def test_far_still_obstacles_change_nothing(room_map):
     static = env.make_params(room_map, max_steps=30)
     moving = env.make_params(room_map, n_obstacles=2, max_steps=30)
     key = jax.random.PRNGKey(3)
-    _, s0 = env.vector_reset(key, static, 64)
-    _, s1 = env.vector_reset(key, moving, 64)
+    _, s0 = reset(key, static, 64)
+    _, s1 = reset(key, moving, 64)
     np.testing.assert_array_equal(s0.pos, s1.pos)
     np.testing.assert_array_equal(s0.goal, s1.goal)
     far = jnp.full((64, 2, 2), 1000.0)
@@ -284,7 +285,7 @@ def test_learned_agent_collides_less_than_the_follower():
     keys = jnp.stack([jax.random.PRNGKey(s) for s in range(3)])
     ts, _ = compiler.jit(jax.vmap(trainer.make_train(OBSTACLE_LEARN, params)))(keys)
     ev = env.make_params(m, n_obstacles=4, max_steps=100)
-    starts = env.vector_reset(jax.random.PRNGKey(7), ev, 256)[1]
+    starts = reset(jax.random.PRNGKey(7), ev, 256)[1]
     act = trainer.policy(ddpg.make_networks(OBSTACLE_LEARN))
     one = lambda p: rollout.run_greedy(act, p, ev, jax.random.PRNGKey(0), 256, starts=starts).collided
     learned = np.asarray(compiler.jit(jax.vmap(one))(ts.learner.actor_target)).mean(axis=1)

@@ -18,7 +18,8 @@ def saved(tmp_path, **changes) -> str:
     """A checkpoint of a freshly initialised run (the Policy does not care whether it was trained)."""
     cfg = dataclasses.replace(SMALL, **changes)
     maps = run.bank_for(cfg)
-    ts = jax.vmap(lambda k: trainer.init_state(k, run.env_params_for(maps, cfg), cfg))(jnp.stack([jax.random.PRNGKey(1)]))
+    params = run.env_params_for(maps, cfg)
+    ts = jax.jit(jax.vmap(lambda k: trainer.init_state(k, params, cfg)))(jnp.stack([jax.random.PRNGKey(1)]))
     path = str(tmp_path / "checkpoint.ckpt")
     checkpoint.save(path, cfg, [(m.name, m.blocked) for m in maps], jax.device_get(ts), {"chunks": 0, "rows": [],
                                                                                          "timing": []})
