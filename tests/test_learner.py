@@ -115,3 +115,32 @@ def test_trunk_first_dense_is_one_layer_on_the_concatenation():
     big = JoinDense(512).init(jax.random.PRNGKey(3), jnp.zeros((1, 400)), jnp.zeros((1, 100)))["params"]
     for name in ("kernel_x", "kernel_g"):
         assert np.std(big[name]) == pytest.approx(np.sqrt(1 / 500), rel=0.03)
+
+
+def test_learning_rate_schedule_is_optax_linear_schedule_and_traced():
+    """The traced schedule gives optax.linear_schedule's rates (to a float32 rounding: each is compiled
+    in its own context), and a run that differs only in length, learning rates or clip lowers to the
+    same program, so a resume with another --total-steps compiles nothing new."""
+    import dataclasses
+
+    import optax
+
+    from jaxnav import compiler, env, trainer
+    from jaxnav.config import TrainConfig
+    from jaxnav.maps import build_map
+    s = ddpg.make_schedule(1e-3, 0.1, 400)
+    counts = jnp.arange(0, 410, dtype=jnp.int32)
+    got = np.asarray(compiler.jit(jax.vmap(ddpg.learning_rate(s)))(counts))
+    want = np.asarray(jax.vmap(optax.linear_schedule(1e-3, 1e-4, 400))(counts))
+    np.testing.assert_allclose(got, want, rtol=1e-6)  # measured: within 1 ulp
+    np.testing.assert_allclose(got[[0, 200, 400, 409]], [1e-3, 5.5e-4, 1e-4, 1e-4], rtol=1e-6)  # flat after the end
+    small = TrainConfig(num_envs=4, batch_size=8, buffer_size=64, conv="4x3x2", hidden="16", goal_features=4, chunk_iters=2)
+    other = dataclasses.replace(small, total_steps=small.total_steps * 3, actor_lr=1e-2, critic_lr=2e-2, max_grad_norm=3.0)
+    params = env.make_params(build_map(np.zeros((16, 16), bool), name="open", min_goal_dist=4.0))
+    hlo = []
+    for cfg in (small, other):
+        ts = jax.eval_shape(lambda k: trainer.init_state(k, params, cfg), jax.random.PRNGKey(0))
+        hlo.append(trainer.make_trainer(cfg).run_chunk.lower(ts, params).as_text())
+    assert hlo[0] == hlo[1]
+    h0, h1 = ddpg.make_hyper(small), ddpg.make_hyper(other)
+    assert int(h1.actor_lr.steps) == 3 * int(h0.actor_lr.steps) and float(h1.max_grad_norm) == 3.0
