@@ -28,6 +28,11 @@ from jaxnav.maps import load_map, resolve_map_path
 from jaxnav.numpy_env import NumpyNavEnv
 
 
+# reset and network init compiled (eagerly each would compile a hundred one-operation programs)
+reset = jax.jit(env.vector_reset, static_argnums=2)
+init_learner = jax.jit(ddpg.init_learner, static_argnums=(1, 2))
+
+
 def timed(fn, *args, repeats: int = 3) -> float:
     """Best wall time of `fn(*args)` over `repeats` calls (after one warm-up call)."""
     jax.block_until_ready(fn(*args))
@@ -62,7 +67,7 @@ def env_throughput(params: env.EnvParams, sizes: list[int], steps: int) -> list[
                 return s, jnp.sum(r) + jnp.sum(obs.patch[:, 5, 5])
             return jax.lax.scan(body, state, jax.random.split(key, steps))
 
-        state = env.vector_reset(jax.random.PRNGKey(0), params, n)[1]
+        state = reset(jax.random.PRNGKey(0), params, n)[1]
         t = time.perf_counter()
         fn = compiler.jit(roll).lower(jax.random.PRNGKey(1), state).compile()
         compile_s = time.perf_counter() - t
@@ -128,16 +133,16 @@ def obstacle_cost(m, static: list[dict], k: int, steps: int) -> list[dict]:
     return out
 
 
-def controller_cost(name: str, n: int, k: int, window: int) -> dict:
+def controller_cost(name: str, n: int, k: int, window: int, network: dict | None = None) -> dict:
     """Milliseconds of one decision for n agents (observation included) with k obstacles: the policy (the
-    default network; its cost does not depend on training), the follower and the replanner (whole map
-    and a window)."""
+    default network, or `network`'s fields; its cost does not depend on training), the follower and the
+    replanner (whole map and a window)."""
     m = load_map(resolve_map_path(name))
     params = env.make_params(m, n_obstacles=k)
-    states = env.vector_reset(jax.random.PRNGKey(0), params, n)[1]
-    cfg = TrainConfig(obstacles=k)
+    states = reset(jax.random.PRNGKey(0), params, n)[1]
+    cfg = TrainConfig(obstacles=k, **(network or {}))
     nets = ddpg.make_networks(cfg)
-    actor = ddpg.init_learner(jax.random.PRNGKey(0), cfg, params.patch_size).actor
+    actor = init_learner(jax.random.PRNGKey(0), cfg, params.patch_size).actor
     ctrls = {"policy": controllers.policy(trainer.policy(nets), actor), "follow": controllers.follow(),
              "replan": controllers.replan(params, m.blocked, states.goal),
              f"replan_window_{window}": controllers.replan(params, m.blocked, states.goal, window)}
@@ -156,7 +161,7 @@ def update_flops(cfg: TrainConfig, params: env.EnvParams, repeats: bool = True, 
     """XLA's FLOP count of one gradient step, and its achieved GFLOP/s: inside a scan of 20 updates as in
     training (or, with `repeats=False`, one jitted update: a rougher figure that compiles faster)."""
     nets = ddpg.make_networks(cfg)
-    ls = ddpg.init_learner(jax.random.PRNGKey(0), cfg, params.patch_size)
+    ls = init_learner(jax.random.PRNGKey(0), cfg, params.patch_size)
     b = cfg.batch_size
     batch = ddpg.Batch(patch=jnp.zeros((b, 11, 11)), goal=jnp.zeros((b, 2)), action=jnp.zeros((b, 2)),
                        reward=jnp.zeros(b), terminated=jnp.zeros(b), next_patch=jnp.zeros((b, 11, 11)),
@@ -228,7 +233,7 @@ def run(quick: bool) -> dict:
     res["obstacles"] = obstacle_cost(m, [r for r in res["env"] if r["num_envs"] in (64, 512, 4096)][-2:], 8,
                                      20 if quick else 200)
     res["controllers"] = controller_cost("room16.png" if quick else "heldout/clutter.png", 16 if quick else 1000, 8,
-                                         4 if quick else 12)
+                                         4 if quick else 12, QUICK_NETWORK if quick else None)
     side = 512 if quick else 2048  # the peak: the faster of XLA's defaults and the project's options
     res["compiler_options"] = compiler.options()
     res["matmul_gflops"] = {"xla_defaults": matmul_peak(side, jax.jit), "project": matmul_peak(side)}
@@ -247,7 +252,7 @@ def run(quick: bool) -> dict:
     tcfg = small if quick else cfg
     res["trainer"] = [trainer_throughput(dataclasses.replace(tcfg, num_envs=n, buffer_size=50_000), params,
                                          5 if quick else 50) for n in ([64] if quick else [64, 512, 4096])]
-    res["memory"] = training_memory(5120 if quick else 256_000, as_flags(QUICK_NETWORK) if quick else [])
+    res["memory"] = training_memory(5120 if quick else 256_000, as_flags({**QUICK_NETWORK, "chunk_iters": 5}) if quick else [])
     return res
 
 
@@ -256,17 +261,18 @@ def controller_line(c: dict) -> str:
             + ", ".join(f"{k} {v:.3g} ms" for k, v in c["decision_ms"].items()))
 
 
-def devices_here(n: int, quick: bool) -> dict:
+def devices_here(n: int, quick: bool, configs: dict[str, TrainConfig] | None = None) -> dict:
     """The trainer on n devices of this process: one agent data-parallel (env steps/s, updates/s of the
-    global batch) and a sweep of 4 seeds spread over them (wall time of one chunk of every seed)."""
+    global batch) and a sweep of 4 seeds spread over them (wall time of one chunk of every seed); or the
+    runs `configs` names ({"data": ..., "seeds": ...}, each with its own maps and devices)."""
     from jaxnav import run
-    maps = run.bank_for(TrainConfig())
     base = TrainConfig(devices=n, buffer_size=51_200, warmup_steps=0, chunk_iters=5 if quick else 50, eval_episodes=10,
                        **(QUICK_NETWORK if quick else {}))
+    configs = configs or {"data": dataclasses.replace(base, num_envs=64 if quick else 512),
+                          "seeds": dataclasses.replace(base, num_envs=16 if quick else 128, num_seeds=4)}
     out = {"devices": n}
-    for mode, cfg in (("data", dataclasses.replace(base, num_envs=64 if quick else 512)),
-                      ("seeds", dataclasses.replace(base, num_envs=16 if quick else 128, num_seeds=4))):
-        setup = run.make_setup(cfg, maps)
+    for mode, cfg in configs.items():
+        setup = run.make_setup(cfg, run.bank_for(cfg))
         ts = setup.init(run.seed_keys(cfg))
         chunk = setup.run_chunk.lower(ts, setup.params).compile()
         ts, _ = chunk(ts, setup.params)  # warm-up

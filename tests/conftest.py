@@ -37,3 +37,16 @@ def pytest_configure(config):
 def pytest_unconfigure(config):
     if getattr(config, "jaxnav_cache_owner", False):
         shutil.rmtree(os.environ.pop("JAXNAV_TEST_CACHE"), ignore_errors=True)
+
+
+# The test files by the time they take (worker-seconds on a 2-core Intel Xeon, the heaviest first): the two
+# workers take whole files in this order, so the longest start first and neither waits alone at the end
+# (longest-processing-time-first). Files not named here follow in their usual order.
+HEAVIEST_FIRST = ["test_parallel.py", "test_obstacles.py", "test_cli.py", "test_bench.py", "test_bank.py",
+                  "test_trainer.py", "test_cli_bank.py", "test_controllers.py", "test_policy.py", "test_env.py",
+                  "test_hosts.py", "test_adapters.py", "test_learner.py"]
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVIEST_FIRST)}
+    items.sort(key=lambda item: rank.get(os.path.basename(str(item.fspath)), len(rank)))  # stable: order kept within files

@@ -73,8 +73,9 @@ def main(out: str) -> None:
         res[f"{name}_resume_{devices}_rc"] = train_cli.main(["--resume", path, "--total-steps", "800", "--devices", devices])
         res[f"{name}_resume_{devices}_rows"] = rows(path).shape[0]
     res["update"] = update_on_shards(2)
-    from jaxnav import bench
-    res["bench"] = bench.devices_here(2, quick=True)
+    from jaxnav import bench  # on the configs trained above: their programs are in the compilation cache
+    configs = {mode: checkpoint.load(os.path.join(out, name)).config for mode, name in (("data", "data_2"), ("seeds", "seeds_2"))}
+    res["bench"] = bench.devices_here(2, quick=True, configs=configs)
     print(json.dumps(res))
 
 

@@ -52,4 +52,4 @@ def test_data_parallel_update_equals_one_device_update(checks):
 def test_device_benchmark_on_two_devices(checks):
     b = checks["bench"]
     assert b["devices"] == 2 and b["data"]["env_steps_per_s"] > 0 and b["data"]["updates_per_s"] > 0
-    assert b["seeds"]["num_seeds"] == 4 and b["seeds"]["chunk_s"] > 0
+    assert b["seeds"]["num_seeds"] == 2 and b["seeds"]["chunk_s"] > 0

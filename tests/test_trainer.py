@@ -16,10 +16,19 @@ TINY = TrainConfig(map="room16.png", num_envs=16, total_steps=16 * 20, batch_siz
 
 @pytest.fixture(scope="module")
 def tiny(room_map):
+    """The whole run of two seeds vmapped in one program, and the host-side chunk functions of one seed."""
     params = env.make_params(room_map)
-    train = compiler.jit(trainer.make_train(TINY, params))
+    train = compiler.jit(jax.vmap(trainer.make_train(TINY, params)))
     tr = trainer.make_trainer(TINY)
     return params, train, tr
+
+
+def keys(*seeds):
+    return jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+
+
+def seed(tree, i):
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
 def leaves_equal(a, b):
@@ -33,35 +42,28 @@ def close(a, b):
 
 def test_same_seed_same_run_and_chunks_equal_whole(tiny):
     params, train, tr = tiny
-    ts_a, m_a = train(jax.random.PRNGKey(0))
-    ts_b, m_b = train(jax.random.PRNGKey(0))
+    ts_a, m_a = train(keys(0, 1))
+    ts_b, m_b = train(keys(0, 1))
     assert leaves_equal(m_a, m_b) and leaves_equal(ts_a.learner, ts_b.learner)  # bit-identical
-    # the same run in two host-side chunks of 10 iterations: another compiled program, so XLA may round
-    # differently in the last bit (bit-exact resume of one program is tested in test_cli); counts are exact
+    assert m_a.critic_loss.shape == (2, 20) and not np.array_equal(m_a.critic_loss[0], m_a.critic_loss[1])
+    # seed 0 alone, in two host-side chunks of 10 iterations: another compiled program (not vmapped, not
+    # one scan), so XLA may round differently in the last bit (bit-exact resume of one program is tested
+    # in test_cli); counts are exact
     ts = tr.init(jax.random.PRNGKey(0), params)
     ts, m1 = tr.run_chunk(ts, params)
     ts, m2 = tr.run_chunk(ts, params)
     chunked = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), m1, m2)
-    close(chunked, m_a)
-    np.testing.assert_array_equal(chunked.episodes, m_a.episodes)
-    np.testing.assert_array_equal(chunked.successes, m_a.successes)
-    close(ts.learner, ts_a.learner)
+    whole = seed(m_a, 0)
+    close(chunked, whole)
+    np.testing.assert_array_equal(chunked.episodes, whole.episodes)
+    np.testing.assert_array_equal(chunked.successes, whole.successes)
+    close(ts.learner, seed(ts_a.learner, 0))
     assert int(ts.env_steps) == 16 * 20 and int(ts.buffer.size) == 256  # the buffer wrapped around
-
-
-def test_vmap_over_seeds(tiny):
-    params, train, _ = tiny
-    ts, m = compiler.jit(jax.vmap(trainer.make_train(TINY, params)))(jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)]))
-    assert m.critic_loss.shape == (2, 20)
-    assert not np.array_equal(m.critic_loss[0], m.critic_loss[1])
-    # seed 0 of the vmapped program is the single-seed run
-    _, m0 = train(jax.random.PRNGKey(0))
-    np.testing.assert_allclose(m.critic_loss[0], m0.critic_loss, rtol=1e-5, atol=1e-6)
 
 
 def test_metrics_are_finite_and_warmup_is_random(tiny):
     params, train, _ = tiny
-    _, m = train(jax.random.PRNGKey(3))
+    _, m = train(keys(3, 4))
     for name in ("critic_loss", "actor_loss", "q_mean", "reward"):
         assert np.all(np.isfinite(getattr(m, name))), name
     assert np.all((m.saturation >= 0) & (m.saturation <= 1))
