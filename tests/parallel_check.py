@@ -33,13 +33,14 @@ def update_on_shards(n: int) -> dict:
     gradients are averaged (the data-parallel update). Largest parameter and loss differences."""
     cfg = TrainConfig(conv="4x3x2", hidden="32", goal_features=8, batch_size=64)
     nets = ddpg.make_networks(cfg)
-    ls = ddpg.init_learner(jax.random.PRNGKey(0), cfg, 11)
+    ls = jax.jit(ddpg.init_learner, static_argnums=(1, 2))(jax.random.PRNGKey(0), cfg, 11)  # jitted: fewer compiles
     k = jax.random.split(jax.random.PRNGKey(1), 7)
     b = 64
-    batch = ddpg.Batch(patch=jax.random.uniform(k[0], (b, 11, 11)), goal=jax.random.uniform(k[1], (b, 2), minval=-0.5),
-                       action=jax.random.uniform(k[2], (b, 2), minval=-1.0), reward=jax.random.normal(k[3], (b,)),
-                       terminated=jnp.zeros(b), next_patch=jax.random.uniform(k[4], (b, 11, 11)),
-                       next_goal=jax.random.uniform(k[5], (b, 2), minval=-0.5))
+    batch = jax.jit(lambda k: ddpg.Batch(
+        patch=jax.random.uniform(k[0], (b, 11, 11)), goal=jax.random.uniform(k[1], (b, 2), minval=-0.5),
+        action=jax.random.uniform(k[2], (b, 2), minval=-1.0), reward=jax.random.normal(k[3], (b,)),
+        terminated=jnp.zeros(b), next_patch=jax.random.uniform(k[4], (b, 11, 11)),
+        next_goal=jax.random.uniform(k[5], (b, 2), minval=-0.5)))(k)
     one, m_one = jax.jit(lambda ls, batch: ddpg.update(ls, batch, k[6], nets))(ls, batch)
     sharded_nets = ddpg.make_networks(cfg, axis_name=parallel.AXIS)
     layout = parallel.Layout("data", tuple(jax.devices()[:n]), n)
@@ -48,12 +49,9 @@ def update_on_shards(n: int) -> dict:
                         in_specs=(jax.sharding.PartitionSpec(), spec), out_specs=jax.sharding.PartitionSpec(),
                         check_vma=False)
     many, m_many = jax.jit(run)(ls, batch)
-    diff = max(float(jnp.max(jnp.abs(a - c))) for a, c in zip(jax.tree_util.tree_leaves(one.actor) +
-                                                               jax.tree_util.tree_leaves(one.critic),
-                                                               jax.tree_util.tree_leaves(many.actor) +
-                                                               jax.tree_util.tree_leaves(many.critic)))
-    moved = max(float(jnp.max(jnp.abs(a - c))) for a, c in zip(jax.tree_util.tree_leaves(one.critic),
-                                                                jax.tree_util.tree_leaves(ls.critic)))
+    leaves = lambda *trees: [np.asarray(x) for t in trees for x in jax.tree_util.tree_leaves(t)]  # compared on the host
+    diff = max(float(np.max(np.abs(a - c))) for a, c in zip(leaves(one.actor, one.critic), leaves(many.actor, many.critic)))
+    moved = max(float(np.max(np.abs(a - c))) for a, c in zip(leaves(one.critic), leaves(ls.critic)))
     return {"param_diff": diff, "param_step": moved, "critic_loss": [float(m_one["critic_loss"]),
                                                                       float(m_many["critic_loss"])]}
 

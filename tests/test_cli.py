@@ -32,16 +32,9 @@ def test_train_writes_a_complete_run(tiny_run):
     assert Image.open(os.path.join(out, "curves.png")).size[0] > 100
 
 
-def test_same_seed_gives_identical_metrics(tiny_run, tmp_path):
-    out, _ = tiny_run
-    proc = cli("train.py", *TINY, "--out", str(tmp_path / "b"))
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert open(os.path.join(out, "metrics.csv"), "rb").read() == open(tmp_path / "b" / "metrics.csv", "rb").read()
-
-
 def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
     """A run killed after two chunks and resumed writes the same metrics.csv bytes as the uninterrupted
-    run of the same seed."""
+    run of the same seed (so two runs of one seed and config agree byte for byte, killed or not)."""
     out, _ = tiny_run
     run = str(tmp_path / "killed")
     env = cli_env()
