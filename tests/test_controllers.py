@@ -30,7 +30,9 @@ def episodes(blocked, start, goal, centres, guidance="euclidean", max_steps=60):
 
 
 def run(ctrl, params, state):
-    return rollout.run_greedy(ctrl.act, ctrl.params, params, jax.random.PRNGKey(0), 1, starts=state)
+    """One greedy episode, as one compiled program (eagerly its set-up would compile op by op)."""
+    go = jax.jit(lambda cp, p, s: rollout.run_greedy(ctrl.act, cp, p, jax.random.PRNGKey(0), 1, starts=s))
+    return go(ctrl.params, params, state)
 
 
 def test_follow_hits_a_standing_obstacle_that_replanning_goes_round():
