@@ -290,6 +290,7 @@ def test_learned_agent_collides_less_than_the_follower():
     one = lambda p: rollout.run_greedy(act, p, ev, jax.random.PRNGKey(0), 256, starts=starts).collided
     learned = np.asarray(compiler.jit(jax.vmap(one))(ts.learner.actor_target)).mean(axis=1)
     follow = controllers.follow()
-    followed = float(np.mean(rollout.run_greedy(follow.act, None, ev, jax.random.PRNGKey(0), 256, starts=starts).collided))
+    follow_one = lambda p, s: rollout.run_greedy(follow.act, None, p, jax.random.PRNGKey(0), 256, starts=s).collided
+    followed = float(np.mean(jax.jit(follow_one)(ev, starts)))  # compiled whole (measured: as eager, 13.3%)
     assert followed >= 0.05, f"the follower collided in only {followed:.1%}: the test map is too easy"
     assert np.all(learned < followed), f"learned collision rates {np.round(learned, 3)}, follower {followed:.3f}"
