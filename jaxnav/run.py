@@ -269,12 +269,12 @@ class Stop:
             signal.signal(sig, h)
 
 
-def with_hyper_of(fresh: trainer.TrainState, state: dict) -> dict:
-    """A stored state dict with the learner's hyperparameters of `fresh` (the resumed config's): a run may
-    go on with another --total-steps, hence another learning-rate schedule, and checkpoints from before
-    the optimisers' settings were traced do not hold them."""
-    learner = {**state["learner"], "hyper": serialization.to_state_dict(fresh.learner.hyper)}
-    return {**state, "learner": learner}
+def config_hyper(cfg: TrainConfig, n: int) -> dict:
+    """The learner's hyperparameters of a config as a state dict with n rows (seeds or replicas). A resumed
+    run takes them from its config: it may go on with another --total-steps, hence another learning-rate
+    schedule, and checkpoints from before the optimisers' settings were traced do not hold them."""
+    rows = lambda x: np.repeat(np.asarray(x)[None], n, axis=0)
+    return serialization.to_state_dict(jax.tree_util.tree_map(rows, ddpg.make_hyper(cfg)))
 
 
 def seed_keys(cfg: TrainConfig) -> jax.Array:
@@ -303,13 +303,16 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
     layout = setup.layout
     writer = jax.process_index() == 0  # across hosts only process 0 prints and writes
     log = log if writer else open(os.devnull, "w")
-    ts = setup.init(seed_keys(cfg))
     ckpt_path = os.path.join(out_dir, checkpoint.FILENAME)
     rows, timing, first = [], [], 0
-    if resumed is not None:
+    if resumed is None:
+        ts = setup.init(seed_keys(cfg))
+    else:
+        template = jax.eval_shape(setup.init, seed_keys(cfg))  # shapes only: no program to compile
         state = parallel.replicas_for(resumed.state, cfg, layout.replicas) if cfg.num_seeds == 1 else resumed.state
-        fresh = parallel.gather(ts)
-        ts = parallel.put(checkpoint.restore_into(fresh, with_hyper_of(fresh, state), ckpt_path), layout)
+        hyper = config_hyper(cfg, template.env_steps.shape[0])
+        state = {**state, "learner": {**state["learner"], "hyper": hyper}}
+        ts = parallel.put(checkpoint.restore_into(template, state, ckpt_path), layout)
         rows, timing, first = resumed.extra["rows"], resumed.extra["timing"], resumed.extra["chunks"]
     offset = timing[-1]["elapsed_s"] if timing else 0.0  # wall time of the earlier processes of this run
     fields = setup.params.fields.shape[0] if cfg.guidance == "geodesic" else 0
