@@ -13,7 +13,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 from helpers import TINY  # noqa: E402
 
-from jaxnav import checkpoint, ddpg, parallel, train_cli  # noqa: E402
+from jaxnav import bench, checkpoint, ddpg, parallel, train_cli  # noqa: E402
 from jaxnav.config import TrainConfig  # noqa: E402
 
 FLAGS = [*TINY, "--total-steps", "640"]
@@ -33,7 +33,7 @@ def update_on_shards(n: int) -> dict:
     gradients are averaged (the data-parallel update). Largest parameter and loss differences."""
     cfg = TrainConfig(conv="4x3x2", hidden="32", goal_features=8, batch_size=64)
     nets = ddpg.make_networks(cfg)
-    ls = jax.jit(ddpg.init_learner, static_argnums=(1, 2))(jax.random.PRNGKey(0), cfg, 11)  # jitted: fewer compiles
+    ls = bench.init_learner(jax.random.PRNGKey(0), cfg, 11)  # jitted: one program, not one per operation
     k = jax.random.split(jax.random.PRNGKey(1), 7)
     b = 64
     batch = jax.jit(lambda k: ddpg.Batch(
@@ -71,7 +71,7 @@ def main(out: str) -> None:
         res[f"{name}_resume_{devices}_rc"] = train_cli.main(["--resume", path, "--total-steps", "800", "--devices", devices])
         res[f"{name}_resume_{devices}_rows"] = rows(path).shape[0]
     res["update"] = update_on_shards(2)
-    from jaxnav import bench  # on the configs trained above: their programs are in the compilation cache
+    # the device benchmark on the configs trained above: their programs are in the compilation cache
     configs = {mode: checkpoint.load(os.path.join(out, name)).config for mode, name in (("data", "data_2"), ("seeds", "seeds_2"))}
     res["bench"] = bench.devices_here(2, quick=True, configs=configs)
     print(json.dumps(res))

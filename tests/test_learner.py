@@ -1,10 +1,15 @@
-"""Losses (one hand-computed case each), the replay buffer, Polyak averaging."""
+"""Losses (one hand-computed case each), the replay buffer, Polyak averaging, the learning-rate schedule."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
-from jaxnav import buffer, ddpg, losses
+from jaxnav import buffer, compiler, ddpg, env, losses, trainer
+from jaxnav.config import TrainConfig
+from jaxnav.maps import build_map
 
 
 def test_td_target_bootstraps_only_without_termination():
@@ -121,13 +126,6 @@ def test_learning_rate_schedule_is_optax_linear_schedule_and_traced():
     """The traced schedule gives optax.linear_schedule's rates (to a float32 rounding: each is compiled
     in its own context), and a run that differs only in length, learning rates or clip lowers to the
     same program, so a resume with another --total-steps compiles nothing new."""
-    import dataclasses
-
-    import optax
-
-    from jaxnav import compiler, env, trainer
-    from jaxnav.config import TrainConfig
-    from jaxnav.maps import build_map
     s = ddpg.make_schedule(1e-3, 0.1, 400)
     counts = jnp.arange(0, 410, dtype=jnp.int32)
     got = np.asarray(compiler.jit(jax.vmap(ddpg.learning_rate(s)))(counts))

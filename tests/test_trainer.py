@@ -84,8 +84,7 @@ def test_learns_the_tiny_room(room_map):
     JAXNAV_XLA_DEFAULTS=1): 31 of the 32 runs reach >= 82% (27 of them >= 93%), one 65%. So a seed falls
     below 80% with probability about 1/32 and two of three do with probability 0.003."""
     params = env.make_params(room_map, max_steps=100)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(3)])
-    ts, m = compiler.jit(jax.vmap(trainer.make_train(LEARN, params)))(keys)
+    ts, m = compiler.jit(jax.vmap(trainer.make_train(LEARN, params)))(keys(0, 1, 2))
     act = trainer.policy(ddpg.make_networks(LEARN))
     run_one = lambda p: rollout.run_greedy(act, p, params, jax.random.PRNGKey(99), 500).success
     rates = np.asarray(compiler.jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
