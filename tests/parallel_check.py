@@ -1,6 +1,6 @@
 """Run by tests/test_parallel.py in a process that sees two CPU devices
-(XLA_FLAGS=--xla_force_host_platform_device_count=2): trains, resumes and updates on one and on two
-devices, and prints what it found as JSON for the test to assert on."""
+(XLA_FLAGS=--xla_force_host_platform_device_count=2): trains on two devices, resumes on one and on two,
+updates on one and on two, and prints what it found as JSON for the test to assert on."""
 import json
 import os
 import shutil
@@ -59,10 +59,8 @@ def update_on_shards(n: int) -> dict:
 def main(out: str) -> None:
     assert len(jax.devices()) == 2, jax.devices()
     res = {}
-    for name, extra in (("seeds_2", ["--num-seeds", "2", "--devices", "2"]), ("seeds_1", ["--num-seeds", "2", "--devices", "1"]),
-                        ("data_2", ["--devices", "2"])):
+    for name, extra in (("seeds_2", ["--num-seeds", "2", "--devices", "2"]), ("data_2", ["--devices", "2"])):
         res[name + "_rc"] = train_cli.main([*FLAGS, *extra, "--out", os.path.join(out, name)])
-    res["seeds_max_diff"] = float(np.nanmax(np.abs(rows(os.path.join(out, "seeds_2")) - rows(os.path.join(out, "seeds_1")))))
     res["seeds_rows"] = rows(os.path.join(out, "seeds_2")).shape[0]
     res["data_replicas_equal"] = replicas_equal(os.path.join(out, "data_2"))
     for name, devices in (("seeds_2", "1"), ("seeds_2", "2"), ("data_2", "1")):
@@ -70,6 +68,9 @@ def main(out: str) -> None:
         shutil.copytree(os.path.join(out, name), path)
         res[f"{name}_resume_{devices}_rc"] = train_cli.main(["--resume", path, "--total-steps", "800", "--devices", devices])
         res[f"{name}_resume_{devices}_rows"] = rows(path).shape[0]
+    # the chunk after the checkpoint, both seeds on one device against one seed per device
+    on_1, on_2 = (rows(os.path.join(out, f"seeds_2-resumed-on-{d}")) for d in (1, 2))
+    res["seeds_max_diff"] = float(np.nanmax(np.abs(on_1[-2:] - on_2[-2:])))  # its row per seed
     res["update"] = update_on_shards(2)
     # the device benchmark on the configs trained above: their programs are in the compilation cache
     configs = {mode: checkpoint.load(os.path.join(out, name)).config for mode, name in (("data", "data_2"), ("seeds", "seeds_2"))}

@@ -13,7 +13,7 @@ from helpers import TINY, assert_clean_error, cli, inproc, room, write_unusual_m
 def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     """Every unusual format in one bank (a glob and repeated --map), plus a generated map, trained with
     geodesic guidance and moving obstacles, then resumed; eval.py needs --map for a bank, evaluates with
-    the checkpoint's guidance and obstacles, runs the baselines on the same episodes and writes a GIF."""
+    the checkpoint's guidance and obstacles, runs the planner on the same episodes and writes a GIF."""
     from jaxnav.maps import read_blocked, resolve_map_path
     folder = tmp_path / "maps"
     for path in write_unusual_maps(str(folder)):  # each format reads back as the same room (eval.py's reader)
@@ -44,9 +44,8 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     assert s["success"]["mean"] + s["collision"]["mean"] + s["timeout"]["mean"] == pytest.approx(1.0)
     gif = Image.open(tmp_path / "a.gif")
     assert gif.n_frames > 1 and gif.size[0] > 1.5 * gif.size[1] > 0  # two episodes side by side, animated
-    for controller in ("follow", "replan"):
-        proc = inproc("eval.py", *common, "--controller", controller)
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        res = json.load(open(tmp_path / "ev" / f"m-{controller}.json"))
-        assert res["controller"] == controller and res["obstacles"] == 2 and res["decision_ms"] > 0
-        assert f"controller {controller}" in proc.stdout
+    proc = inproc("eval.py", *common, "--controller", "replan")  # (the follower: test_cli.py, without a checkpoint)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.load(open(tmp_path / "ev" / "m-replan.json"))
+    assert res["controller"] == "replan" and res["obstacles"] == 2 and res["decision_ms"] > 0
+    assert "controller replan" in proc.stdout

@@ -232,7 +232,7 @@ def test_far_still_obstacles_change_nothing(room_map):
     _, s1 = reset(key, moving, 64)
     np.testing.assert_array_equal(s0.pos, s1.pos)
     np.testing.assert_array_equal(s0.goal, s1.goal)
-    far = jnp.full((64, 2, 2), 1000.0)
+    far = jnp.full((64, 2, 2), 1000.0, jnp.float32)  # not weakly typed: as the steps return it (one program)
     s1 = s1.replace(obstacles=obstacles.Obstacles(pos=far, vel=jnp.zeros((64, 2, 2)), prev=far))
     step0 = jax.jit(lambda k, s, a: env.vector_step(k, s, a, static))
     step1 = jax.jit(lambda k, s, a: env.vector_step(k, s, a, moving))

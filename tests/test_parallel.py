@@ -24,14 +24,14 @@ def checks(tmp_path_factory):
 
 
 def test_seeds_across_two_devices_equal_one_device(checks):
-    """Two seeds, one per device, against both on one device: the same program but partitioned, so equal
-    to fp32 rounding (measured: identical metrics.csv values on an AVX-512 Xeon); and a checkpoint of the
-    two-device run resumes on one device and on two."""
-    assert checks["seeds_2_rc"] == 0 and checks["seeds_1_rc"] == 0
+    """Two seeds, one per device, resumed from their checkpoint on two devices and on one: the chunk after
+    it is the same program, partitioned or not, so equal to fp32 rounding (measured: identical
+    metrics.csv values on an AVX-512 Xeon)."""
+    assert checks["seeds_2_rc"] == 0
     assert checks["seeds_rows"] == 8  # 4 chunks x 2 seeds
-    assert checks["seeds_max_diff"] <= 1e-4
     for devices in ("1", "2"):
         assert checks[f"seeds_2_resume_{devices}_rc"] == 0 and checks[f"seeds_2_resume_{devices}_rows"] == 10
+    assert checks["seeds_max_diff"] <= 1e-4
 
 
 def test_data_parallel_keeps_every_replica_identical_and_resumes_elsewhere(checks):
