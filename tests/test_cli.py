@@ -167,7 +167,7 @@ def test_bad_flags(tmp_path, flags, needle):
 
 
 def test_unknown_flag_and_unwritable_out(tmp_path):
-    proc = cli("train.py", "--num-envz", "4")
+    proc = inproc("train.py", "--num-envz", "4")  # argparse's own message and exit code
     assert proc.returncode == 2 and "unrecognized arguments" in proc.stderr
     blocker = tmp_path / "file"
     blocker.write_text("x")

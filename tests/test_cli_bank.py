@@ -28,7 +28,7 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     assert "map bank: 7 map(s) of 24x24, 28 distance fields" in proc.stderr
     header = open(os.path.join(out, "metrics.csv")).readline().strip()
     assert header.endswith("q_mean,greedy_collision,collision_rate")
-    proc = cli("train.py", "--resume", out, "--total-steps", "1600")  # a process: it finds the compiled program cached
+    proc = inproc("train.py", "--resume", out, "--total-steps", "1600")  # the program from the compilation cache
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert len(open(os.path.join(out, "metrics.csv")).read().splitlines()) == 1 + 10
     assert_clean_error(inproc("eval.py", "--checkpoint", out), "bank of 7 maps", "--map")
