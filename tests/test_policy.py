@@ -15,11 +15,15 @@ SMALL = TrainConfig(map="room16.png", num_envs=4, buffer_size=16, conv="4x3x2", 
 
 
 def saved(tmp_path, **changes) -> str:
-    """A checkpoint of a freshly initialised run (the Policy does not care whether it was trained)."""
+    """A checkpoint of a freshly initialised run (the Policy does not care whether it was trained, and
+    reads only the learner: the rest of the state is zeros of its shapes, compiled for nothing)."""
     cfg = dataclasses.replace(SMALL, **changes)
     maps = run.bank_for(cfg)
     params = run.env_params_for(maps, cfg)
-    ts = jax.jit(jax.vmap(lambda k: trainer.init_state(k, params, cfg)))(jnp.stack([jax.random.PRNGKey(1)]))
+    keys = jnp.stack([jax.random.PRNGKey(1)])
+    shapes = jax.eval_shape(jax.vmap(lambda k: trainer.init_state(k, params, cfg)), keys)
+    learner = jax.jit(jax.vmap(lambda k: ddpg.init_learner(k, cfg, params.patch_size)))(keys)
+    ts = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), shapes).replace(learner=learner)
     path = str(tmp_path / "checkpoint.ckpt")
     checkpoint.save(path, cfg, [(m.name, m.blocked) for m in maps], jax.device_get(ts), {"chunks": 0, "rows": [],
                                                                                          "timing": []})
