@@ -32,9 +32,6 @@ def pytest_configure(config):
         os.environ["JAXNAV_TEST_CACHE"] = tempfile.mkdtemp(prefix="jaxnav-test-xla-cache-")
         config.jaxnav_cache_owner = True
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.environ["JAXNAV_TEST_CACHE"])
-    # every program, however quick to compile (JAX caches only those over a second by default): each CLI
-    # subprocess's set-up compiles the same few hundred small programs that the ones before it did
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 
 def pytest_unconfigure(config):
