@@ -42,9 +42,9 @@ def pytest_unconfigure(config):
 # The test files by the time they take (worker-seconds on a 2-core Intel Xeon, the heaviest first): the two
 # workers take whole files in this order, so the longest start first and neither waits alone at the end
 # (longest-processing-time-first). Files not named here follow in their usual order.
-HEAVIEST_FIRST = ["test_parallel.py", "test_obstacles.py", "test_cli.py", "test_bench.py", "test_bank.py",
-                  "test_trainer.py", "test_cli_bank.py", "test_controllers.py", "test_policy.py", "test_env.py",
-                  "test_hosts.py", "test_adapters.py", "test_learner.py"]
+HEAVIEST_FIRST = ["test_obstacles.py", "test_parallel.py", "test_bank.py", "test_cli_bank.py", "test_cli.py",
+                  "test_bench.py", "test_trainer.py", "test_hosts.py", "test_controllers.py", "test_policy.py",
+                  "test_env.py", "test_adapters.py", "test_learner.py"]  # 117, 86, 84, 80, 80, 75, 68, 43, 41, 22, 23, 21, 19 s
 
 
 def pytest_collection_modifyitems(config, items):

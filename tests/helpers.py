@@ -7,11 +7,12 @@ import subprocess
 import sys
 import tempfile
 
-import jax
 import numpy as np
 from PIL import Image
 
-from jaxnav import env
+# the benchmark's compiled reset, shared by every test: one program per params shape and env count (an
+# eager reset compiles each of its operations on first use, about a hundred small programs)
+from jaxnav.bench import reset  # noqa: F401
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = ["--map", "room16.png", "--num-envs", "16", "--total-steps", "4800", "--batch-size", "32",
@@ -23,11 +24,6 @@ TINY = ["--map", "room16.png", "--num-envs", "16", "--total-steps", "4800", "--b
 # The session's persistent compilation cache (conftest.py makes and removes it): runs of the same config
 # (repeated, killed, resumed, interrupted) compile their program once.
 CACHE = os.environ.get("JAXNAV_TEST_CACHE") or os.path.join(tempfile.gettempdir(), f"jaxnav-test-xla-cache-{os.getpid()}")
-
-
-# one compiled reset per params shape and env count, shared by every test (an eager reset compiles each of
-# its operations on first use, about a hundred small programs)
-reset = jax.jit(env.vector_reset, static_argnums=2)
 
 
 def cli_env():
