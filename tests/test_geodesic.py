@@ -11,7 +11,7 @@ field = jax.jit(geodesic.distance_field)
 
 
 def random_case(seed: int, fn):
-    """A random 9x11 map (30% blocked), a free goal cell, `fn`'s field and the exact NumPy reference;
+    """A random 9x11 map (30% blocked), a free goal cell on it, `fn`'s field and the exact NumPy reference;
     None when the map has no free cell."""
     rng = np.random.default_rng(seed)
     blocked = rng.random((9, 11)) < 0.3
@@ -20,7 +20,7 @@ def random_case(seed: int, fn):
         return None
     goal = free[rng.integers(len(free))]
     got = np.asarray(fn(jnp.asarray(blocked), jnp.asarray(goal, jnp.int32)))
-    return got, shortest.distance_field(blocked, tuple(goal))
+    return blocked, goal, got, shortest.distance_field(blocked, tuple(goal))
 
 
 @settings(max_examples=25, deadline=None)
@@ -29,7 +29,7 @@ def test_matches_numpy_reference(seed):
     case = random_case(seed, field)
     if case is None:
         return
-    got, want = case
+    _, _, got, want = case
     np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
     np.testing.assert_allclose(got[np.isfinite(want)], want[np.isfinite(want)], rtol=1e-5)
 
@@ -69,19 +69,40 @@ def test_vmap_over_goals():
 eikonal = jax.jit(geodesic.eikonal_field)
 
 
+def four_connected_steps(blocked: np.ndarray, goal) -> np.ndarray:
+    """Breadth-first search: the number of 4-connected steps from every cell to `goal`, inf if none."""
+    d = np.full(blocked.shape, np.inf)
+    d[tuple(goal)] = 0
+    frontier = [tuple(goal)]
+    while frontier:
+        nxt = []
+        for i, j in frontier:
+            for a, b in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
+                if 0 <= a < blocked.shape[0] and 0 <= b < blocked.shape[1] and not blocked[a, b] and d[a, b] == np.inf:
+                    d[a, b] = d[i, j] + 1
+                    nxt.append((a, b))
+        frontier = nxt
+    return d
+
+
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10**6))
 def test_eikonal_against_the_exact_search(seed):
     """Same reachable set as the exact search (4-connected free space), and a distance within the bounds
-    an any-angle path allows: at least the 8-connected length / 1.0824, at most that length plus a little."""
+    an any-angle path allows: at least the 8-connected length / 1.0824, and at most the 4-connected step
+    count (every update is at most the best neighbour + 1). A tighter upper bound does not hold: along a
+    one-cell staircase only one neighbour is ever upwind, so the scheme counts 4-connected steps there
+    (measured over 3,000 random maps: up to 1.21x the 8-connected length, and 8-connected x 1.1 + 0.5
+    broken by one of them). Accuracy in the open is the next test's."""
     case = random_case(seed, eikonal)
     if case is None:
         return
-    got, want = case
+    blocked, goal, got, want = case
     np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
     ok = np.isfinite(want)
+    steps = four_connected_steps(blocked, goal)
     assert np.all(got[ok] >= want[ok] / 1.0824 - 1e-4)
-    assert np.all(got[ok] <= want[ok] * 1.1 + 0.5)
+    assert np.all(got[ok] <= steps[ok] + 1e-4)
 
 
 def test_eikonal_open_grid_close_to_straight_line_distance():
