@@ -1,6 +1,7 @@
 """Run by tests/test_parallel.py in a process that sees two CPU devices
-(XLA_FLAGS=--xla_force_host_platform_device_count=2): trains on two devices, resumes on one and on two,
-updates on one and on two, and prints what it found as JSON for the test to assert on."""
+(XLA_FLAGS=--xla_force_host_platform_device_count=2): trains on two devices, resumes the seeds' run on one
+and on two, updates on one and on two, and prints what it found as JSON for the test to assert on (the
+data-parallel run is resumed on one device by test_parallel.py itself, in a one-device process)."""
 import json
 import os
 import shutil
@@ -28,24 +29,26 @@ def replicas_equal(path):
     return all(np.array_equal(np.asarray(x)[0], np.asarray(x)[r]) for x in leaves for r in range(np.shape(x)[0]))
 
 
-def update_on_shards(n: int) -> dict:
-    """One gradient step on a fixed global batch of 64: on one device, and as n shards of 64 / n whose
-    gradients are averaged (the data-parallel update). Largest parameter and loss differences."""
+def update_on_shards(n: int, learner) -> dict:
+    """One gradient step of `learner` (a checkpoint's, on the host) on a fixed global batch of 64: on one
+    device, and as n shards of 64 / n whose gradients are averaged (the data-parallel update). Largest
+    parameter and loss differences."""
     cfg = TrainConfig(conv="4x3x2", hidden="32", goal_features=8, batch_size=64)
     nets = ddpg.make_networks(cfg)
-    ls = bench.init_learner(jax.random.PRNGKey(0), cfg, 11)  # jitted: one program, not one per operation
-    k = jax.random.split(jax.random.PRNGKey(1), 7)
+    template = jax.eval_shape(lambda: ddpg.init_learner(jax.random.PRNGKey(0), cfg, 11))  # shapes: nothing compiled
+    ls = jax.tree_util.tree_map(jnp.asarray, checkpoint.restore_into(template, learner, "data_2"))
+    rng = np.random.default_rng(1)  # drawn on the host: no program to compile for the batch
     b = 64
-    batch = jax.jit(lambda k: ddpg.Batch(
-        patch=jax.random.uniform(k[0], (b, 11, 11)), goal=jax.random.uniform(k[1], (b, 2), minval=-0.5),
-        action=jax.random.uniform(k[2], (b, 2), minval=-1.0), reward=jax.random.normal(k[3], (b,)),
-        terminated=jnp.zeros(b), next_patch=jax.random.uniform(k[4], (b, 11, 11)),
-        next_goal=jax.random.uniform(k[5], (b, 2), minval=-0.5)))(k)
-    one, m_one = jax.jit(lambda ls, batch: ddpg.update(ls, batch, k[6], nets))(ls, batch)
+    batch = ddpg.Batch(patch=rng.uniform(size=(b, 11, 11)), goal=rng.uniform(-0.5, 1.0, (b, 2)),
+                       action=rng.uniform(-1.0, 1.0, (b, 2)), reward=rng.normal(size=b), terminated=np.zeros(b),
+                       next_patch=rng.uniform(size=(b, 11, 11)), next_goal=rng.uniform(-0.5, 1.0, (b, 2)))
+    batch = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), batch)
+    key = jax.random.PRNGKey(1)
+    one, m_one = jax.jit(lambda ls, batch: ddpg.update(ls, batch, key, nets))(ls, batch)
     sharded_nets = ddpg.make_networks(cfg, axis_name=parallel.AXIS)
     layout = parallel.Layout("data", tuple(jax.devices()[:n]), n)
     spec = jax.sharding.PartitionSpec(parallel.AXIS)
-    run = jax.shard_map(lambda ls, batch: ddpg.update(ls, batch, k[6], sharded_nets), mesh=layout.mesh,
+    run = jax.shard_map(lambda ls, batch: ddpg.update(ls, batch, key, sharded_nets), mesh=layout.mesh,
                         in_specs=(jax.sharding.PartitionSpec(), spec), out_specs=jax.sharding.PartitionSpec(),
                         check_vma=False)
     many, m_many = jax.jit(run)(ls, batch)
@@ -63,7 +66,7 @@ def main(out: str) -> None:
         res[name + "_rc"] = train_cli.main([*FLAGS, *extra, "--out", os.path.join(out, name)])
     res["seeds_rows"] = rows(os.path.join(out, "seeds_2")).shape[0]
     res["data_replicas_equal"] = replicas_equal(os.path.join(out, "data_2"))
-    for name, devices in (("seeds_2", "1"), ("seeds_2", "2"), ("data_2", "1")):
+    for name, devices in (("seeds_2", "1"), ("seeds_2", "2")):
         path = os.path.join(out, f"{name}-resumed-on-{devices}")
         shutil.copytree(os.path.join(out, name), path)
         res[f"{name}_resume_{devices}_rc"] = train_cli.main(["--resume", path, "--total-steps", "800", "--devices", devices])
@@ -71,7 +74,7 @@ def main(out: str) -> None:
     # the chunk after the checkpoint, both seeds on one device against one seed per device
     on_1, on_2 = (rows(os.path.join(out, f"seeds_2-resumed-on-{d}")) for d in (1, 2))
     res["seeds_max_diff"] = float(np.nanmax(np.abs(on_1[-2:] - on_2[-2:])))  # its row per seed
-    res["update"] = update_on_shards(2)
+    res["update"] = update_on_shards(2, jax.tree_util.tree_map(lambda x: x[0], checkpoint.load(os.path.join(out, "data_2")).state["learner"]))
     # the device benchmark on the configs trained above: their programs are in the compilation cache
     configs = {mode: checkpoint.load(os.path.join(out, name)).config for mode, name in (("data", "data_2"), ("seeds", "seeds_2"))}
     res["bench"] = bench.devices_here(2, quick=True, configs=configs)

@@ -185,9 +185,9 @@ def test_patch_shows_the_disc_now_and_one_step_earlier():
 
 def test_reset_keeps_obstacles_off_walls_and_clear_of_start_and_goal(train_map):
     params = env.make_params(train_map, n_obstacles=8)
-    _, state = jax.jit(lambda k: env.vector_reset(k, params, 512))(jax.random.PRNGKey(0))
-    pos = np.asarray(state.obstacles.pos)  # [512, 8, 2]
-    assert pos.shape == (512, 8, 2)
+    _, state = reset(jax.random.PRNGKey(0), params, 64)  # the benchmark's program (the session cache shares it)
+    pos = np.asarray(state.obstacles.pos)  # [64, 8, 2]: 512 discs
+    assert pos.shape == (64, 8, 2)
     for end in (state.pos, state.goal):
         assert np.linalg.norm(pos - np.asarray(end)[:, None], axis=-1).min() >= float(params.obstacle_clear)
     assert evaluate.clearance(train_map.blocked, pos.reshape(-1, 2)).min() >= 1.0

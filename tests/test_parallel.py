@@ -2,12 +2,14 @@
 Several hosts are in test_hosts.py."""
 import json
 import os
+import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
-from helpers import ROOT, cli_env
+from helpers import ROOT, cli_env, inproc
 
 
 def two_devices_env() -> dict:
@@ -20,7 +22,14 @@ def checks(tmp_path_factory):
     proc = subprocess.run([sys.executable, os.path.join(ROOT, "tests", "parallel_check.py"), out], cwd=ROOT,
                           env=two_devices_env(), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    # the two devices' data-parallel run resumed here, on this process's one device: the one-device program
+    # of the CLI tests' tiny config (test_cli.py), so compiled once in the session's cache for both
+    path = os.path.join(out, "data_2-resumed-on-1")
+    shutil.copytree(os.path.join(out, "data_2"), path)
+    res["data_2_resume_1_rc"] = inproc("train.py", "--resume", path, "--total-steps", "800", "--devices", "1").returncode
+    res["data_2_resume_1_rows"] = np.loadtxt(os.path.join(path, "metrics.csv"), delimiter=",", skiprows=1).shape[0]
+    return res
 
 
 def test_seeds_across_two_devices_equal_one_device(checks):
