@@ -2,6 +2,7 @@
 (XLA_FLAGS=--xla_force_host_platform_device_count=2): trains on two devices, resumes the seeds' run on one
 and on two, updates on one and on two, and prints what it found as JSON for the test to assert on (the
 data-parallel run is resumed on one device by test_parallel.py itself, in a one-device process)."""
+import dataclasses
 import json
 import os
 import shutil
@@ -15,7 +16,6 @@ sys.path.insert(0, os.path.dirname(__file__))
 from helpers import TINY  # noqa: E402
 
 from jaxnav import bench, checkpoint, ddpg, parallel, train_cli  # noqa: E402
-from jaxnav.config import TrainConfig  # noqa: E402
 
 FLAGS = [*TINY, "--total-steps", "640"]
 
@@ -29,14 +29,15 @@ def replicas_equal(path):
     return all(np.array_equal(np.asarray(x)[0], np.asarray(x)[r]) for x in leaves for r in range(np.shape(x)[0]))
 
 
-def update_on_shards(n: int, learner) -> dict:
-    """One gradient step of `learner` (a checkpoint's, on the host) on a fixed global batch of 64: on one
-    device, and as n shards of 64 / n whose gradients are averaged (the data-parallel update). Largest
-    parameter and loss differences."""
-    cfg = TrainConfig(conv="4x3x2", hidden="32", goal_features=8, batch_size=64)
+def update_on_shards(n: int, ld: checkpoint.Loaded) -> dict:
+    """One gradient step of a data-parallel checkpoint's learner (its replica 0) on a fixed global batch of
+    64: on one device, and as n shards of 64 / n whose gradients are averaged (the data-parallel update).
+    Largest parameter and loss differences."""
+    cfg = dataclasses.replace(ld.config, batch_size=64)
     nets = ddpg.make_networks(cfg)
     template = jax.eval_shape(lambda: ddpg.init_learner(jax.random.PRNGKey(0), cfg, 11))  # shapes: nothing compiled
-    ls = jax.tree_util.tree_map(jnp.asarray, checkpoint.restore_into(template, learner, "data_2"))
+    replica = jax.tree_util.tree_map(lambda x: x[0], ld.state["learner"])
+    ls = jax.tree_util.tree_map(jnp.asarray, checkpoint.restore_into(template, replica, "data_2"))
     rng = np.random.default_rng(1)  # drawn on the host: no program to compile for the batch
     b = 64
     batch = ddpg.Batch(patch=rng.uniform(size=(b, 11, 11)), goal=rng.uniform(-0.5, 1.0, (b, 2)),
@@ -74,9 +75,10 @@ def main(out: str) -> None:
     # the chunk after the checkpoint, both seeds on one device against one seed per device
     on_1, on_2 = (rows(os.path.join(out, f"seeds_2-resumed-on-{d}")) for d in (1, 2))
     res["seeds_max_diff"] = float(np.nanmax(np.abs(on_1[-2:] - on_2[-2:])))  # its row per seed
-    res["update"] = update_on_shards(2, jax.tree_util.tree_map(lambda x: x[0], checkpoint.load(os.path.join(out, "data_2")).state["learner"]))
+    data = checkpoint.load(os.path.join(out, "data_2"))
+    res["update"] = update_on_shards(2, data)
     # the device benchmark on the configs trained above: their programs are in the compilation cache
-    configs = {mode: checkpoint.load(os.path.join(out, name)).config for mode, name in (("data", "data_2"), ("seeds", "seeds_2"))}
+    configs = {"data": data.config, "seeds": checkpoint.load(os.path.join(out, "seeds_2")).config}
     res["bench"] = bench.devices_here(2, quick=True, configs=configs)
     print(json.dumps(res))
 

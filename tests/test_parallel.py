@@ -6,10 +6,10 @@ import shutil
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from helpers import ROOT, cli_env, inproc
+from parallel_check import rows
 
 
 def two_devices_env() -> dict:
@@ -28,7 +28,7 @@ def checks(tmp_path_factory):
     path = os.path.join(out, "data_2-resumed-on-1")
     shutil.copytree(os.path.join(out, "data_2"), path)
     res["data_2_resume_1_rc"] = inproc("train.py", "--resume", path, "--total-steps", "800", "--devices", "1").returncode
-    res["data_2_resume_1_rows"] = np.loadtxt(os.path.join(path, "metrics.csv"), delimiter=",", skiprows=1).shape[0]
+    res["data_2_resume_1_rows"] = rows(path).shape[0]
     return res
 
 
