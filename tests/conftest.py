@@ -1,8 +1,10 @@
 """Shared fixtures: maps and compiled functions are built once per module."""
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
+import warnings
 
 import pytest
 
@@ -24,13 +26,41 @@ def room_map():
     return load_map(os.path.join(MAPS, "room16.png"), min_goal_dist=4.0)
 
 
+# XLA:CPU compiles the suite's programs in half the time with LLVM at -O1 and the older fusion emitters
+# (measured on the 2-core Intel Xeon, the tiny room's learning program: 12.1 s -> 5.7 s to compile, 13.7 s
+# -> 14.0 s to run; the suite: 446-508 s -> about 300 s). They compute the same functions, rounded
+# differently, as another CPU would: the tests are written to hold across that (see README, "Tests and what
+# is promised"). `JAXNAV_TEST_XLA_FLAGS= pytest` (empty) compiles as a user's run does.
+FAST_COMPILE = "--xla_backend_optimization_level=1 --xla_cpu_use_fusion_emitters=false"
+
+
+def accepted(xla_flags: str) -> bool:
+    """Whether this XLA knows the flags (an unknown one in XLA_FLAGS aborts the process, so ask a child)."""
+    env = {**os.environ, "XLA_FLAGS": xla_flags, "JAX_PLATFORMS": "cpu"}
+    probe = "import jax; jax.jit(lambda x: x + 1)(1)"
+    return subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True).returncode == 0
+
+
+def suite_xla_flags() -> str:
+    """The XLA_FLAGS the suite runs under: the user's own plus the fast-compile ones (if this XLA knows
+    them, else the user's alone, with a warning)."""
+    extra = os.environ.get("JAXNAV_TEST_XLA_FLAGS", FAST_COMPILE).strip()
+    flags = f"{os.environ.get('XLA_FLAGS', '')} {extra}".strip()
+    if extra and not accepted(flags):
+        warnings.warn(f"this XLA does not accept {extra!r}: the tests compile with its defaults")
+        return os.environ.get("XLA_FLAGS", "")
+    return flags
+
+
 def pytest_configure(config):
     """One persistent compilation cache for the whole test session, shared by both workers, their
     subprocesses and the tests in them: a program compiled twice (the same HLO from two tests, or a run
-    and its resume) is compiled once. Made by the first process (the controller) and removed by it."""
+    and its resume) is compiled once. Made by the first process (the controller) and removed by it, which
+    also sets XLA_FLAGS for all of them (before any of them starts JAX)."""
     if "JAXNAV_TEST_CACHE" not in os.environ:
         os.environ["JAXNAV_TEST_CACHE"] = tempfile.mkdtemp(prefix="jaxnav-test-xla-cache-")
         config.jaxnav_cache_owner = True
+        os.environ["XLA_FLAGS"] = suite_xla_flags()
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.environ["JAXNAV_TEST_CACHE"])
 
 
@@ -42,9 +72,9 @@ def pytest_unconfigure(config):
 # The test files by the time they take (worker-seconds on a 2-core Intel Xeon, the heaviest first): the two
 # workers take whole files in this order, so the longest start first and neither waits alone at the end
 # (longest-processing-time-first). Files not named here follow in their usual order.
-HEAVIEST_FIRST = ["test_obstacles.py", "test_parallel.py", "test_bank.py", "test_cli_bank.py", "test_cli.py",
-                  "test_bench.py", "test_trainer.py", "test_hosts.py", "test_controllers.py", "test_policy.py",
-                  "test_env.py", "test_adapters.py", "test_learner.py"]  # 117, 86, 84, 80, 80, 75, 68, 43, 41, 22, 23, 21, 19 s
+HEAVIEST_FIRST = ["test_obstacles.py", "test_bank.py", "test_cli_bank.py", "test_parallel.py", "test_cli.py",
+                  "test_bench.py", "test_trainer.py", "test_hosts.py", "test_controllers.py", "test_env.py",
+                  "test_adapters.py", "test_learner.py", "test_policy.py"]  # 91, 85, 67, 66, 65, 61, 56, 32, 27, 25, 18, 13, 11 s
 
 
 def pytest_collection_modifyitems(config, items):

@@ -145,18 +145,22 @@ def trap_success(guidance: str, n_seeds: int) -> np.ndarray:
 
 
 def test_u_trap_learning_with_geodesic_guidance():
-    """Trained 32,000 steps per seed on a 24x24 map with one U-trap, geodesic guidance gets out of the trap.
+    """Trained 32,000 steps per seed on a 24x24 map with one U-trap, geodesic guidance gets out of the trap:
+    at least 2 of 6 seeds reach the goal from inside the U in at least half the episodes.
 
-    Measured (seeds 0-15 on an Intel Xeon with AVX-512, under the project's compiler options and under
-    JAXNAV_XLA_DEFAULTS=1): 27 of the 32 runs reach >= 98%, the others 72%, 59%, 59%, 0%, 0% (seed 11
-    fails under both). So a seed falls below 80% with probability about 0.16, and at most 3 of 5 do with
-    probability 0.997; seeds 0-4 gave 100% x 5 and 100% x 4 + 59%."""
-    rates = trap_success("geodesic", 5)
-    assert np.sum(rates >= 0.8) >= 2, f"geodesic guidance: trap success per seed {np.round(rates, 3)}"
+    Measured with `tests/learning_margins.py` (seeds 0-15 on an Intel Xeon with AVX-512, under the project's
+    compiler options and under JAXNAV_XLA_DEFAULTS=1). As the suite compiles: 23 of the 32 runs reach
+    >= 98%, the others 59%, 56%, 56%, 55%, 28%, 16%, 0%, 0%, 0% (seed 11 fails under both settings). As a
+    user's run compiles (JAXNAV_TEST_XLA_FLAGS=): 27 of 32 >= 98%, the others 72%, 59%, 59%, 0%, 0%. So a
+    seed stays below 50% with probability about 0.16 (5 of 32; 7 of all 64), and 5 or 6 of 6 do with
+    probability about 0.0005; seeds 0-5 gave 4 x 100%, 56%, 16% and 4 x 100%, 59%, 0% as the suite compiles."""
+    rates = trap_success("geodesic", 6)
+    assert np.sum(rates >= 0.5) >= 2, f"geodesic guidance: trap success per seed {np.round(rates, 3)}"
 
 
 def test_u_trap_defeats_straight_line_guidance():
-    """The paper's straight-line guidance, trained the same way, stays in the trap: measured 0% in all 32
-    runs above (seeds 0-15, both compiler settings)."""
-    rates = trap_success("euclidean", 3)
+    """The paper's straight-line guidance, trained the same way, stays in the trap: two seeds, both below
+    30%; measured 0% in all 64 runs above (seeds 0-15, both compiler settings, as the suite and as a
+    user's run compile)."""
+    rates = trap_success("euclidean", 2)
     assert np.all(rates <= 0.3), f"euclidean guidance escaped the trap: success per seed {np.round(rates, 3)}"

@@ -271,18 +271,13 @@ OBSTACLE_LEARN = TrainConfig(num_envs=64, total_steps=64 * 500, batch_size=128, 
                              max_steps=100, min_goal_dist=8.0, min_clearance=2.0, obstacles=4)
 
 
-def test_learned_agent_collides_less_than_the_follower():
-    """Three seeds trained 32,000 steps each (vmapped) on an open 24x24 map with 4 moving obstacles; on the
-    same 256 episodes every seed's target actor ends fewer of them on an obstacle than the no-learning
-    follower (full speed along the goal vector).
-
-    Measured (seeds 0-15 on an Intel Xeon with AVX-512, under the project's compiler options and under
-    JAXNAV_XLA_DEFAULTS=1; re-measured after the collision test moved to piece overlaps): the follower
-    collides in 13.3% of the episodes; the learned seeds in 0-8.2% (median 1.0%) with the project's
-    options and 0-6.6% (median 1.2%) with XLA's defaults, all 32 runs below the follower."""
+def obstacle_collisions(seeds) -> tuple[np.ndarray, float]:
+    """Per seed (trained vmapped in one program, 32,000 steps each, on an open 24x24 map with 4 moving
+    obstacles): the fraction of 256 fixed episodes its target actor ends on an obstacle; and the same
+    fraction for the no-learning follower (full speed along the goal vector) on the same episodes."""
     m = build_map(np.zeros((24, 24), bool), name="open", min_goal_dist=8.0, min_clearance=2.0)
     params = run.env_params_for([m], OBSTACLE_LEARN)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(3)])
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     ts, _ = compiler.jit(jax.vmap(trainer.make_train(OBSTACLE_LEARN, params)))(keys)
     ev = env.make_params(m, n_obstacles=4, max_steps=100)
     starts = reset(jax.random.PRNGKey(7), ev, 256)[1]
@@ -292,5 +287,20 @@ def test_learned_agent_collides_less_than_the_follower():
     follow = controllers.follow()
     follow_one = lambda p, s: rollout.run_greedy(follow.act, None, p, jax.random.PRNGKey(0), 256, starts=s).collided
     followed = float(np.mean(jax.jit(follow_one)(ev, starts)))  # compiled whole (measured: as eager, 13.3%)
+    return learned, followed
+
+
+def test_learned_agent_collides_less_than_the_follower():
+    """Three seeds trained 32,000 steps each (vmapped) on an open 24x24 map with 4 moving obstacles; on the
+    same 256 episodes every seed's target actor ends fewer of them on an obstacle than the no-learning
+    follower (full speed along the goal vector).
+
+    Measured with `tests/learning_margins.py` (seeds 0-15 on an Intel Xeon with AVX-512, under the project's
+    compiler options and under JAXNAV_XLA_DEFAULTS=1): the follower collides in 13.3% of the episodes; the
+    learned seeds, as the suite compiles, in 0-3.1% (median 0.8%) with the project's options and 0-5.9%
+    (median 1.4%) with XLA's defaults; as a user's run compiles (JAXNAV_TEST_XLA_FLAGS=; measured after the
+    collision test moved to piece overlaps), 0-8.2% (median 1.0%) and 0-6.6% (median 1.2%). All 64 runs
+    below the follower."""
+    learned, followed = obstacle_collisions((0, 1, 2))
     assert followed >= 0.05, f"the follower collided in only {followed:.1%}: the test map is too easy"
     assert np.all(learned < followed), f"learned collision rates {np.round(learned, 3)}, follower {followed:.3f}"

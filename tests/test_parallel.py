@@ -13,7 +13,8 @@ from parallel_check import rows
 
 
 def two_devices_env() -> dict:
-    return {**cli_env(), "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    env = cli_env()
+    return {**env, "XLA_FLAGS": f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()}
 
 
 @pytest.fixture(scope="module")

@@ -76,19 +76,27 @@ LEARN = dataclasses.replace(TINY, total_steps=64 * 800, num_envs=64, batch_size=
                             hidden="64,64", goal_features=16, max_steps=100)
 
 
-def test_learns_the_tiny_room(room_map):
-    """A real learning test: three seeds trained vmapped (51,200 steps each), the median seed's target actor
-    reaches >= 80% greedy success on 500 fresh pairs.
-
-    Measured (seeds 0-15 on an Intel Xeon with AVX-512, under the project's compiler options and under
-    JAXNAV_XLA_DEFAULTS=1): 31 of the 32 runs reach >= 82% (27 of them >= 93%), one 65%. So a seed falls
-    below 80% with probability about 1/32 and two of three do with probability 0.003."""
+def room_success(room_map, seeds) -> np.ndarray:
+    """Per seed (trained vmapped in one program, 51,200 steps each): the target actor's greedy success rate
+    on 500 fresh pairs of the room."""
     params = env.make_params(room_map, max_steps=100)
-    ts, m = compiler.jit(jax.vmap(trainer.make_train(LEARN, params)))(keys(0, 1, 2))
+    ts, _ = compiler.jit(jax.vmap(trainer.make_train(LEARN, params)))(keys(*seeds))
     act = trainer.policy(ddpg.make_networks(LEARN))
     run_one = lambda p: rollout.run_greedy(act, p, params, jax.random.PRNGKey(99), 500).success
-    rates = np.asarray(compiler.jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
-    assert np.median(rates) >= 0.8, f"greedy success per seed {np.round(rates, 3)} after training"
+    return np.asarray(compiler.jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
+
+
+def test_learns_the_tiny_room(room_map):
+    """A real learning test: three seeds trained vmapped, the median seed's target actor reaches >= 70%
+    greedy success.
+
+    Measured with `tests/learning_margins.py` (seeds 0-15 on an Intel Xeon with AVX-512, under the project's
+    compiler options and under JAXNAV_XLA_DEFAULTS=1). As the suite compiles: 30 of the 32 runs reach
+    >= 81% (24 of them >= 97%), two 78% and 73% (both under XLA's defaults). As a user's run compiles
+    (JAXNAV_TEST_XLA_FLAGS=): 31 of 32 >= 82%, one 65%. So a seed falls below 70% with probability about
+    1/64, and two of three do with probability about 0.001."""
+    rates = room_success(room_map, (0, 1, 2))
+    assert np.median(rates) >= 0.7, f"greedy success per seed {np.round(rates, 3)} after training"
 
 
 def test_nonfinite_names_quantity_and_step():
