@@ -24,7 +24,7 @@ import numpy as np
 
 from jaxnav import buffer, compiler, controllers, ddpg, env, geodesic, physics, plot, trainer
 from jaxnav.config import TrainConfig
-from jaxnav.maps import load_map, resolve_map_path
+from jaxnav.maps import load_map, resolve_map_path, unique_cells
 from jaxnav.numpy_env import NumpyNavEnv
 
 
@@ -107,7 +107,7 @@ def geodesic_cost(name: str, n_goals: int, n_envs: int, steps: int) -> dict:
     precomputed per goal cell, a reset is one table index) and the env step with it, against euclidean."""
     m = load_map(resolve_map_path(name))
     rng = np.random.default_rng(0)
-    goals = np.unique(m.pairs[:, 2:], axis=0)
+    goals = unique_cells(m.pairs[:, 2:])
     goals = goals[rng.permutation(len(goals))[:n_goals]]
     build = lambda: geodesic.field_table(m.blocked, goals)
     table_s = timed(build)

@@ -246,6 +246,17 @@ def load_map(path: str, unknown_free: bool = False, **kwargs) -> MapData:
     return build_map(read_blocked(path, unknown_free), name=path, **kwargs)
 
 
+def unique_cells(cells: np.ndarray) -> np.ndarray:
+    """The distinct rows of an array of (row, col) cells, sorted: `np.unique(cells, axis=0)`, computed on
+    one integer per cell (about 20x faster on a full start/goal table)."""
+    cells = np.asarray(cells)
+    if len(cells) == 0:
+        return cells.reshape(0, 2)
+    width = int(cells[:, 1].max()) + 1
+    key = np.unique(cells[:, 0].astype(np.int64) * width + cells[:, 1])
+    return np.stack([key // width, key % width], 1).astype(cells.dtype)
+
+
 def goal_pairs(m: MapData, n_goals: int, per_goal: int, seed: int, min_goal_dist: float = 10.0) -> np.ndarray:
     """A start/goal table with at most `n_goals` distinct goal cells, `per_goal` starts each (int32[G * per_goal, 4]).
 
@@ -254,9 +265,9 @@ def goal_pairs(m: MapData, n_goals: int, per_goal: int, seed: int, min_goal_dist
     distance field per goal, which is why a training table keeps the goals few.
     """
     rng = np.random.default_rng(seed)
-    goals = np.unique(m.pairs[:, 2:], axis=0)
+    goals = unique_cells(m.pairs[:, 2:])
     goals = goals[rng.permutation(len(goals))]
-    starts = np.unique(m.pairs[:, :2], axis=0)
+    starts = unique_cells(m.pairs[:, :2])
     s_label = m.labels[starts[:, 0], starts[:, 1]]
     out = []
     for g in goals:

@@ -6,7 +6,7 @@ import pytest
 from PIL import Image
 
 from jaxnav.mapgen import MAPS
-from jaxnav.maps import MapError, build_map, components, load_map, read_blocked
+from jaxnav.maps import MapError, build_map, components, load_map, read_blocked, resolve_map_path, unique_cells
 
 # a 16x16 reference: a blocked square in the middle and one blocked cell in a corner
 REF = np.zeros((16, 16), dtype=bool)
@@ -90,6 +90,19 @@ def err(tmp_path, name, data: bytes | None = None, img=None):
         load_map(path)
     assert path in str(e.value)
     return str(e.value)
+
+
+def test_unique_cells_is_numpy_unique_of_rows():
+    """The fast distinct-cells helper gives np.unique(axis=0)'s rows in its order and dtype: on random
+    cells with repeats, on a real map's start/goal table, and on none."""
+    rng = np.random.default_rng(0)
+    m = load_map(resolve_map_path("train.png"))
+    for cells in (rng.integers(0, 40, (5000, 2)).astype(np.int32), m.pairs[:, 2:], m.pairs[:, :2],
+                  np.array([[3, 0]], np.int32), np.zeros((0, 2), np.int32)):
+        want = np.unique(cells, axis=0).reshape(-1, 2)
+        got = unique_cells(cells)
+        assert got.dtype == cells.dtype
+        np.testing.assert_array_equal(got, want)
 
 
 def test_errors_name_file_and_reason(tmp_path):
