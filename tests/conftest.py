@@ -28,9 +28,10 @@ def room_map():
 
 # XLA:CPU compiles the suite's programs in half the time with LLVM at -O1 and the older fusion emitters
 # (measured on the 2-core Intel Xeon, the tiny room's learning program: 12.1 s -> 5.7 s to compile, 13.7 s
-# -> 14.0 s to run; the suite: 446-508 s -> about 300 s). They compute the same functions, rounded
-# differently, as another CPU would: the tests are written to hold across that (see README, "Tests and what
-# is promised"). `JAXNAV_TEST_XLA_FLAGS= pytest` (empty) compiles as a user's run does.
+# -> 14.0 s to run; the suite: 446-508 s -> 303 s; -O0 compiles faster still but runs 3.5x slower). They
+# compute the same functions, rounded differently, as another CPU would: the tests are written to hold
+# across that (see README, "Tests and what is promised"). `JAXNAV_TEST_XLA_FLAGS= pytest` (empty)
+# compiles as a user's run does.
 FAST_COMPILE = "--xla_backend_optimization_level=1 --xla_cpu_use_fusion_emitters=false"
 
 
