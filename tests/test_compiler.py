@@ -1,7 +1,11 @@
-"""The project's jit: same results as jax.jit, without YNNPACK fusions on CPU, and an escape hatch."""
+"""The project's jit: same results as jax.jit, without YNNPACK fusions on CPU, and an escape hatch; the
+suite's own compile flags."""
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxnav import compiler
 
@@ -47,3 +51,17 @@ def test_defaults_kept_when_asked(monkeypatch):
         np.testing.assert_allclose(compiler.jit(_mlp)(w, w), jax.jit(_mlp)(w, w))
     finally:
         compiler.options.cache_clear()
+
+
+def test_the_suite_and_its_children_compile_with_its_flags():
+    """conftest.py's compile flags reach this worker and the environments its subprocesses get, the
+    two-device child's included (its device flag added, not put in their place)."""
+    from conftest import FAST_COMPILE, accepted
+    from helpers import cli_env
+    from test_parallel import two_devices_env
+    want = os.environ.get("JAXNAV_TEST_XLA_FLAGS", FAST_COMPILE).split()
+    if want and not accepted(" ".join(want)):
+        pytest.skip("this XLA does not know the flags: conftest.py warned and kept XLA's defaults")
+    for flags in (os.environ["XLA_FLAGS"], cli_env()["XLA_FLAGS"], two_devices_env()["XLA_FLAGS"]):
+        assert set(want) <= set(flags.split()), flags
+    assert "--xla_force_host_platform_device_count=2" in two_devices_env()["XLA_FLAGS"].split()
