@@ -50,8 +50,9 @@ def shortest_length(blocked: np.ndarray, start: tuple[int, int], goal: tuple[int
     return math.inf
 
 
-def distance_field(blocked: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
-    """Shortest 8-connected (no corner cutting) distance from every cell to `goal`, by relaxation.
+def distance_field(blocked: np.ndarray, goal: tuple[int, int], moves=MOVES) -> np.ndarray:
+    """Shortest 8-connected (no corner cutting) distance from every cell to `goal`, by relaxation
+    (`moves=MOVES[:4]`: the 4-connected step count).
 
     A plain Bellman-Ford sweep in NumPy: slow but simple, and written independently of the A* above,
     so each checks the other in the tests. inf where unreachable or blocked.
@@ -64,7 +65,7 @@ def distance_field(blocked: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
     inner = (slice(1, h + 1), slice(1, w + 1))
     while True:
         old = d.copy()
-        for di, dj, cost in MOVES:
+        for di, dj, cost in moves:
             src = d[1 + di: h + 1 + di, 1 + dj: w + 1 + dj]
             ok = fp[1 + di: h + 1 + di, 1 + dj: w + 1 + dj] & free
             if di and dj:

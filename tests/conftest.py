@@ -42,26 +42,27 @@ def accepted(xla_flags: str) -> bool:
     return subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True).returncode == 0
 
 
-def suite_xla_flags() -> str:
-    """The XLA_FLAGS the suite runs under: the user's own plus the fast-compile ones (if this XLA knows
-    them, else the user's alone, with a warning)."""
+def suite_xla_flags() -> tuple[str, str]:
+    """The XLA_FLAGS the suite runs under (the user's own plus the fast-compile ones) and the fast-compile
+    ones it added: none, with a warning, if this XLA does not know them."""
     extra = os.environ.get("JAXNAV_TEST_XLA_FLAGS", FAST_COMPILE).strip()
     flags = f"{os.environ.get('XLA_FLAGS', '')} {extra}".strip()
     if extra and not accepted(flags):
         warnings.warn(f"this XLA does not accept {extra!r}: the tests compile with its defaults")
-        return os.environ.get("XLA_FLAGS", "")
-    return flags
+        return os.environ.get("XLA_FLAGS", ""), ""
+    return flags, extra
 
 
 def pytest_configure(config):
     """One persistent compilation cache for the whole test session, shared by both workers, their
     subprocesses and the tests in them: a program compiled twice (the same HLO from two tests, or a run
     and its resume) is compiled once. Made by the first process (the controller) and removed by it, which
-    also sets XLA_FLAGS for all of them (before any of them starts JAX)."""
+    also sets XLA_FLAGS for all of them (before any of them starts JAX), and JAXNAV_TEST_XLA_FLAGS to the
+    flags it added."""
     if "JAXNAV_TEST_CACHE" not in os.environ:
         os.environ["JAXNAV_TEST_CACHE"] = tempfile.mkdtemp(prefix="jaxnav-test-xla-cache-")
         config.jaxnav_cache_owner = True
-        os.environ["XLA_FLAGS"] = suite_xla_flags()
+        os.environ["XLA_FLAGS"], os.environ["JAXNAV_TEST_XLA_FLAGS"] = suite_xla_flags()
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.environ["JAXNAV_TEST_CACHE"])
 
 

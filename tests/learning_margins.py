@@ -14,7 +14,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from conftest import MAPS, suite_xla_flags  # noqa: E402
 
-os.environ["XLA_FLAGS"] = suite_xla_flags()  # before JAX starts
+os.environ["XLA_FLAGS"] = suite_xla_flags()[0]  # before JAX starts
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import numpy as np  # noqa: E402
@@ -31,7 +31,7 @@ def room(seeds):
 
 
 def trap(seeds, guidance="geodesic"):
-    rates = test_bank.trap_success(guidance, len(seeds))
+    rates = test_bank.trap_success(guidance, seeds)
     return f"{guidance}: trap success per seed {np.round(rates, 3)}; >= 0.8: {np.sum(rates >= 0.8)} of {len(rates)}"
 
 

@@ -127,13 +127,13 @@ def trap_episodes(size: int, n: int) -> np.ndarray:
     return np.concatenate([starts, goals], 1).astype(np.int32)
 
 
-def trap_success(guidance: str, n_seeds: int) -> np.ndarray:
-    """Per seed (0 .. n_seeds - 1, trained vmapped in one program): the target actor's success rate on 64
-    episodes that start inside the U with the goal behind its closed top."""
+def trap_success(guidance: str, seeds) -> np.ndarray:
+    """Per seed (trained vmapped in one program): the target actor's success rate on 64 episodes that start
+    inside the U with the goal behind its closed top."""
     m = build_map(mapgen.utrap_map(24), name="utrap", min_goal_dist=4.0, min_clearance=2.0)
     cfg = dataclasses.replace(UTRAP_LEARN, guidance=guidance)
     params = run.env_params_for([m], cfg)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in range(n_seeds)])
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     ts, _ = compiler.jit(jax.vmap(trainer.make_train(cfg, params)))(keys)
     trap = trap_episodes(24, 64)
     ev = env.make_bank_params([m], [trap], guidance=guidance, max_steps=150)
@@ -154,7 +154,7 @@ def test_u_trap_learning_with_geodesic_guidance():
     user's run compiles (JAXNAV_TEST_XLA_FLAGS=): 27 of 32 >= 98%, the others 72%, 59%, 59%, 0%, 0%. So a
     seed stays below 50% with probability about 0.16 (5 of 32; 7 of all 64), and 5 or 6 of 6 do with
     probability about 0.0005; seeds 0-5 gave 4 x 100%, 56%, 16% and 4 x 100%, 59%, 0% as the suite compiles."""
-    rates = trap_success("geodesic", 6)
+    rates = trap_success("geodesic", range(6))
     assert np.sum(rates >= 0.5) >= 2, f"geodesic guidance: trap success per seed {np.round(rates, 3)}"
 
 
@@ -162,5 +162,5 @@ def test_u_trap_defeats_straight_line_guidance():
     """The paper's straight-line guidance, trained the same way, stays in the trap: two seeds, both below
     30%; measured 0% in all 64 runs above (seeds 0-15, both compiler settings, as the suite and as a
     user's run compile)."""
-    rates = trap_success("euclidean", 2)
+    rates = trap_success("euclidean", range(2))
     assert np.all(rates <= 0.3), f"euclidean guidance escaped the trap: success per seed {np.round(rates, 3)}"

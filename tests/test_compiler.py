@@ -56,12 +56,11 @@ def test_defaults_kept_when_asked(monkeypatch):
 def test_the_suite_and_its_children_compile_with_its_flags():
     """conftest.py's compile flags reach this worker and the environments its subprocesses get, the
     two-device child's included (its device flag added, not put in their place)."""
-    from conftest import FAST_COMPILE, accepted
     from helpers import cli_env
     from test_parallel import two_devices_env
-    want = os.environ.get("JAXNAV_TEST_XLA_FLAGS", FAST_COMPILE).split()
-    if want and not accepted(" ".join(want)):
-        pytest.skip("this XLA does not know the flags: conftest.py warned and kept XLA's defaults")
+    assert "--xla_force_host_platform_device_count=2" in two_devices_env()["XLA_FLAGS"].split()
+    want = os.environ["JAXNAV_TEST_XLA_FLAGS"].split()  # what conftest.py added (FAST_COMPILE unless told)
+    if not want:
+        pytest.skip("the suite compiles with XLA's defaults here (JAXNAV_TEST_XLA_FLAGS empty, or unknown flags)")
     for flags in (os.environ["XLA_FLAGS"], cli_env()["XLA_FLAGS"], two_devices_env()["XLA_FLAGS"]):
         assert set(want) <= set(flags.split()), flags
-    assert "--xla_force_host_platform_device_count=2" in two_devices_env()["XLA_FLAGS"].split()

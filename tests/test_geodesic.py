@@ -69,22 +69,6 @@ def test_vmap_over_goals():
 eikonal = jax.jit(geodesic.eikonal_field)
 
 
-def four_connected_steps(blocked: np.ndarray, goal) -> np.ndarray:
-    """Breadth-first search: the number of 4-connected steps from every cell to `goal`, inf if none."""
-    d = np.full(blocked.shape, np.inf)
-    d[tuple(goal)] = 0
-    frontier = [tuple(goal)]
-    while frontier:
-        nxt = []
-        for i, j in frontier:
-            for a, b in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
-                if 0 <= a < blocked.shape[0] and 0 <= b < blocked.shape[1] and not blocked[a, b] and d[a, b] == np.inf:
-                    d[a, b] = d[i, j] + 1
-                    nxt.append((a, b))
-        frontier = nxt
-    return d
-
-
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10**6))
 def test_eikonal_against_the_exact_search(seed):
@@ -100,7 +84,7 @@ def test_eikonal_against_the_exact_search(seed):
     blocked, goal, got, want = case
     np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
     ok = np.isfinite(want)
-    steps = four_connected_steps(blocked, goal)
+    steps = shortest.distance_field(blocked, tuple(goal), moves=shortest.MOVES[:4])
     assert np.all(got[ok] >= want[ok] / 1.0824 - 1e-4)
     assert np.all(got[ok] <= steps[ok] + 1e-4)
 
