@@ -58,12 +58,18 @@ def pytest_configure(config):
     subprocesses and the tests in them: a program compiled twice (the same HLO from two tests, or a run
     and its resume) is compiled once. Made by the first process (the controller) and removed by it, which
     also sets XLA_FLAGS for all of them (before any of them starts JAX), and JAXNAV_TEST_XLA_FLAGS to the
-    flags it added."""
+    flags it added.
+
+    Every program goes in the cache, not only those that took a second to compile (JAX's default): each
+    process of the session (two workers, the CLI tests' train.py runs, the two-device child) otherwise
+    compiles again the hundreds of small programs of loading a map and building its params (measured on
+    the 2-core Intel Xeon, the CLI, bank, two-device and two-host files: 191-210 s of CPU against 215-223 s)."""
     if "JAXNAV_TEST_CACHE" not in os.environ:
         os.environ["JAXNAV_TEST_CACHE"] = tempfile.mkdtemp(prefix="jaxnav-test-xla-cache-")
         config.jaxnav_cache_owner = True
         os.environ["XLA_FLAGS"], os.environ["JAXNAV_TEST_XLA_FLAGS"] = suite_xla_flags()
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.environ["JAXNAV_TEST_CACHE"])
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 
 
 def pytest_unconfigure(config):

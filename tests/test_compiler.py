@@ -64,3 +64,12 @@ def test_the_suite_and_its_children_compile_with_its_flags():
         pytest.skip("the suite compiles with XLA's defaults here (JAXNAV_TEST_XLA_FLAGS empty, or unknown flags)")
     for flags in (os.environ["XLA_FLAGS"], cli_env()["XLA_FLAGS"], two_devices_env()["XLA_FLAGS"]):
         assert set(want) <= set(flags.split()), flags
+
+
+def test_the_suite_caches_every_program():
+    """conftest.py's cache setting reached this worker's JAX and its subprocesses' environments: every
+    program goes in the session's compilation cache, however fast it compiled."""
+    from helpers import cli_env
+    assert jax.config.jax_persistent_cache_min_compile_time_secs == 0
+    assert jax.config.jax_compilation_cache_dir == os.environ["JAXNAV_TEST_CACHE"]
+    assert cli_env()["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] == "0"
