@@ -68,7 +68,7 @@ def pytest_configure(config):
         os.environ["JAXNAV_TEST_CACHE"] = tempfile.mkdtemp(prefix="jaxnav-test-xla-cache-")
         config.jaxnav_cache_owner = True
         os.environ["XLA_FLAGS"], os.environ["JAXNAV_TEST_XLA_FLAGS"] = suite_xla_flags()
-    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.environ["JAXNAV_TEST_CACHE"])
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ["JAXNAV_TEST_CACHE"]  # as helpers.cli_env gives the children
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 
 

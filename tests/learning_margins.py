@@ -32,7 +32,8 @@ def room(seeds):
 
 def trap(seeds, guidance="geodesic"):
     rates = test_bank.trap_success(guidance, seeds)
-    return f"{guidance}: trap success per seed {np.round(rates, 3)}; >= 0.8: {np.sum(rates >= 0.8)} of {len(rates)}"
+    escaped = f"{np.sum(rates >= test_bank.ESCAPED)} of {len(rates)}"
+    return f"{guidance}: trap success per seed {np.round(rates, 3)}; >= {test_bank.ESCAPED}: {escaped}"
 
 
 def obstacles(seeds):

@@ -144,6 +144,9 @@ def trap_success(guidance: str, seeds) -> np.ndarray:
     return np.asarray(compiler.jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
 
 
+ESCAPED = 0.5  # a seed that reaches the goal from inside the U in at least this share of episodes
+
+
 def test_u_trap_learning_with_geodesic_guidance():
     """Trained 32,000 steps per seed on a 24x24 map with one U-trap, geodesic guidance gets out of the trap:
     at least 2 of 6 seeds reach the goal from inside the U in at least half the episodes.
@@ -155,7 +158,7 @@ def test_u_trap_learning_with_geodesic_guidance():
     seed stays below 50% with probability about 0.16 (5 of 32; 7 of all 64), and 5 or 6 of 6 do with
     probability about 0.0005; seeds 0-5 gave 4 x 100%, 56%, 16% and 4 x 100%, 59%, 0% as the suite compiles."""
     rates = trap_success("geodesic", range(6))
-    assert np.sum(rates >= 0.5) >= 2, f"geodesic guidance: trap success per seed {np.round(rates, 3)}"
+    assert np.sum(rates >= ESCAPED) >= 2, f"geodesic guidance: trap success per seed {np.round(rates, 3)}"
 
 
 def test_u_trap_defeats_straight_line_guidance():
