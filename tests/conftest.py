@@ -26,13 +26,16 @@ def room_map():
     return load_map(os.path.join(MAPS, "room16.png"), min_goal_dist=4.0)
 
 
-# XLA:CPU compiles the suite's programs in half the time with LLVM at -O1 and the older fusion emitters
-# (measured on the 2-core Intel Xeon, the tiny room's learning program: 12.1 s -> 5.7 s to compile, 13.7 s
-# -> 14.0 s to run; the suite: 446-508 s -> 303 s; -O0 compiles faster still but runs 3.5x slower). They
+# XLA:CPU compiles the suite's programs fastest with LLVM at -O0 and the older fusion emitters, and most
+# of the suite's time is compiling (measured on the 2-core Intel Xeon, the tiny room's learning program:
+# 13.6 s to compile with XLA's defaults, 5.3 s at -O1, 3.6 s at -O0). But -O0 code runs 3x slower (that
+# program: 10.4, 10.6 and 31.9 s to run), so the learning tests' programs, which run for minutes of the
+# suite, compile at -O1 (`helpers.learning_jit`; their margins were measured that way). Either way they
 # compute the same functions, rounded differently, as another CPU would: the tests are written to hold
 # across that (see README, "Tests and what is promised"). `JAXNAV_TEST_XLA_FLAGS= pytest` (empty)
 # compiles as a user's run does.
-FAST_COMPILE = "--xla_backend_optimization_level=1 --xla_cpu_use_fusion_emitters=false"
+FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+LEARNING_LEVEL = "1"  # the learning programs' LLVM level under FAST_COMPILE
 
 
 def accepted(xla_flags: str) -> bool:
@@ -53,12 +56,19 @@ def suite_xla_flags() -> tuple[str, str]:
     return flags, extra
 
 
+def set_suite_xla_flags() -> None:
+    """Set XLA_FLAGS for this process and its children (before JAX starts), JAXNAV_TEST_XLA_FLAGS to the
+    flags it added, and JAXNAV_TEST_LEARNING_LEVEL to the LLVM level of the learning programs: -O1 under
+    FAST_COMPILE, else empty (they compile as everything else does)."""
+    os.environ["XLA_FLAGS"], os.environ["JAXNAV_TEST_XLA_FLAGS"] = suite_xla_flags()
+    os.environ["JAXNAV_TEST_LEARNING_LEVEL"] = LEARNING_LEVEL if os.environ["JAXNAV_TEST_XLA_FLAGS"] == FAST_COMPILE else ""
+
+
 def pytest_configure(config):
     """One persistent compilation cache for the whole test session, shared by both workers, their
     subprocesses and the tests in them: a program compiled twice (the same HLO from two tests, or a run
     and its resume) is compiled once. Made by the first process (the controller) and removed by it, which
-    also sets XLA_FLAGS for all of them (before any of them starts JAX), and JAXNAV_TEST_XLA_FLAGS to the
-    flags it added.
+    also sets the compile flags for all of them (`set_suite_xla_flags`).
 
     Every program goes in the cache, not only those that took a second to compile (JAX's default): each
     process of the session (two workers, the CLI tests' train.py runs, the two-device child) otherwise
@@ -67,7 +77,7 @@ def pytest_configure(config):
     if "JAXNAV_TEST_CACHE" not in os.environ:
         os.environ["JAXNAV_TEST_CACHE"] = tempfile.mkdtemp(prefix="jaxnav-test-xla-cache-")
         config.jaxnav_cache_owner = True
-        os.environ["XLA_FLAGS"], os.environ["JAXNAV_TEST_XLA_FLAGS"] = suite_xla_flags()
+        set_suite_xla_flags()
     os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ["JAXNAV_TEST_CACHE"]  # as helpers.cli_env gives the children
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import tempfile
+from typing import Callable
 
 import numpy as np
 from PIL import Image
@@ -24,6 +25,24 @@ TINY = ["--map", "room16.png", "--num-envs", "16", "--total-steps", "4800", "--b
 # The session's persistent compilation cache (conftest.py makes and removes it): runs of the same config
 # (repeated, killed, resumed, interrupted) compile their program once.
 CACHE = os.environ.get("JAXNAV_TEST_CACHE") or os.path.join(tempfile.gettempdir(), f"jaxnav-test-xla-cache-{os.getpid()}")
+
+
+def learning_options(project_options: bool = True) -> dict:
+    """The compiler options of a learning test's programs: the project's (`compiler.options()`, unless
+    `project_options=False`) and the LLVM level conftest.py gives them (-O1 when the rest of the suite
+    compiles at -O0: their programs run long). A per-program option: the same program as with that level
+    in XLA_FLAGS (measured: bit-identical parameters after the room's learning run)."""
+    from jaxnav import compiler
+    level = os.environ.get("JAXNAV_TEST_LEARNING_LEVEL", "")
+    return {**(compiler.options() if project_options else {}),
+            **({"xla_backend_optimization_level": int(level)} if level else {})}
+
+
+def learning_jit(fn: Callable, project_options: bool = True) -> Callable:
+    """`jax.jit(fn)` with `learning_options()`: for a learning test's training and its evaluations."""
+    import jax
+    options = learning_options(project_options)
+    return jax.jit(fn, compiler_options=options) if options else jax.jit(fn)
 
 
 def cli_env():

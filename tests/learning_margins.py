@@ -12,9 +12,9 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from conftest import MAPS, suite_xla_flags  # noqa: E402
+from conftest import MAPS, set_suite_xla_flags  # noqa: E402
 
-os.environ["XLA_FLAGS"] = suite_xla_flags()[0]  # before JAX starts
+set_suite_xla_flags()  # before JAX starts
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import numpy as np  # noqa: E402
@@ -50,7 +50,7 @@ def main():
     ap.add_argument("--seeds", type=int, default=16, help="seeds 0 .. N-1, trained vmapped in one program")
     ap.add_argument("--only", choices=sorted(MEASURES), action="append", help="one test (repeatable)")
     args = ap.parse_args()
-    settings = f"XLA_FLAGS={os.environ['XLA_FLAGS']!r} JAXNAV_XLA_DEFAULTS={os.environ.get('JAXNAV_XLA_DEFAULTS', '')!r}"
+    settings = f"XLA_FLAGS={os.environ['XLA_FLAGS']!r} JAXNAV_TEST_LEARNING_LEVEL={os.environ['JAXNAV_TEST_LEARNING_LEVEL']!r} JAXNAV_XLA_DEFAULTS={os.environ.get('JAXNAV_XLA_DEFAULTS', '')!r}"
     print(settings, flush=True)
     for name in args.only or list(MEASURES):
         t = time.perf_counter()

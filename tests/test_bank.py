@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav import compiler, ddpg, env, geodesic, mapgen, obstacles, physics, rollout, run, trainer
+from helpers import learning_jit
+from jaxnav import ddpg, env, geodesic, mapgen, obstacles, physics, rollout, run, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import build_map, goal_pairs
 
@@ -134,14 +135,14 @@ def trap_success(guidance: str, seeds) -> np.ndarray:
     cfg = dataclasses.replace(UTRAP_LEARN, guidance=guidance)
     params = run.env_params_for([m], cfg)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    ts, _ = compiler.jit(jax.vmap(trainer.make_train(cfg, params)))(keys)
+    ts, _ = learning_jit(jax.vmap(trainer.make_train(cfg, params)))(keys)
     trap = trap_episodes(24, 64)
     ev = env.make_bank_params([m], [trap], guidance=guidance, max_steps=150)
     centres = jnp.asarray(trap + 0.5, jnp.float32)
     starts = env.states_at(jax.random.PRNGKey(0), centres[:, :2], centres[:, 2:], ev, slot=ev.pair_slot)
     act = trainer.policy(ddpg.make_networks(cfg))
     run_one = lambda p: rollout.run_greedy(act, p, ev, jax.random.PRNGKey(0), 64, starts=starts).success
-    return np.asarray(compiler.jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
+    return np.asarray(learning_jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
 
 
 ESCAPED = 0.5  # a seed that reaches the goal from inside the U in at least this share of episodes

@@ -73,3 +73,15 @@ def test_the_suite_caches_every_program():
     assert jax.config.jax_persistent_cache_min_compile_time_secs == 0
     assert jax.config.jax_compilation_cache_dir == os.environ["JAXNAV_TEST_CACHE"]
     assert cli_env()["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] == "0"
+
+
+def test_the_learning_programs_compile_at_their_own_level():
+    """Under conftest.py's fast-compile flags (LLVM -O0) the learning tests' programs compile at -O1, as
+    their margins were measured, with the project's options (or none, for the follower's); under any
+    other flags, as everything else."""
+    from conftest import FAST_COMPILE
+    from helpers import learning_options
+    fast = os.environ["JAXNAV_TEST_XLA_FLAGS"] == FAST_COMPILE
+    level = {"xla_backend_optimization_level": 1} if fast else {}
+    assert learning_options() == {**compiler.options(), **level}
+    assert learning_options(project_options=False) == level

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from helpers import reset
-from jaxnav import compiler, controllers, ddpg, env, evaluate, mapgen, obstacles, physics, rollout, run, trainer
+from helpers import learning_jit, reset
+from jaxnav import controllers, ddpg, env, evaluate, mapgen, obstacles, physics, rollout, run, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import build_map, wall_distance
 
@@ -278,15 +278,15 @@ def obstacle_collisions(seeds) -> tuple[np.ndarray, float]:
     m = build_map(np.zeros((24, 24), bool), name="open", min_goal_dist=8.0, min_clearance=2.0)
     params = run.env_params_for([m], OBSTACLE_LEARN)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    ts, _ = compiler.jit(jax.vmap(trainer.make_train(OBSTACLE_LEARN, params)))(keys)
+    ts, _ = learning_jit(jax.vmap(trainer.make_train(OBSTACLE_LEARN, params)))(keys)
     ev = env.make_params(m, n_obstacles=4, max_steps=100)
     starts = reset(jax.random.PRNGKey(7), ev, 256)[1]
     act = trainer.policy(ddpg.make_networks(OBSTACLE_LEARN))
     one = lambda p: rollout.run_greedy(act, p, ev, jax.random.PRNGKey(0), 256, starts=starts).collided
-    learned = np.asarray(compiler.jit(jax.vmap(one))(ts.learner.actor_target)).mean(axis=1)
+    learned = np.asarray(learning_jit(jax.vmap(one))(ts.learner.actor_target)).mean(axis=1)
     follow = controllers.follow()
     follow_one = lambda p, s: rollout.run_greedy(follow.act, None, p, jax.random.PRNGKey(0), 256, starts=s).collided
-    followed = float(np.mean(jax.jit(follow_one)(ev, starts)))  # compiled whole (measured: as eager, 13.3%)
+    followed = float(np.mean(learning_jit(follow_one, project_options=False)(ev, starts)))  # compiled whole (measured: as eager, 13.3%)
     return learned, followed
 
 

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import learning_jit
 from jaxnav import compiler, ddpg, env, rollout, trainer
 from jaxnav.config import TrainConfig
 
@@ -80,10 +81,10 @@ def room_success(room_map, seeds) -> np.ndarray:
     """Per seed (trained vmapped in one program, 51,200 steps each): the target actor's greedy success rate
     on 500 fresh pairs of the room."""
     params = env.make_params(room_map, max_steps=100)
-    ts, _ = compiler.jit(jax.vmap(trainer.make_train(LEARN, params)))(keys(*seeds))
+    ts, _ = learning_jit(jax.vmap(trainer.make_train(LEARN, params)))(keys(*seeds))
     act = trainer.policy(ddpg.make_networks(LEARN))
     run_one = lambda p: rollout.run_greedy(act, p, params, jax.random.PRNGKey(99), 500).success
-    return np.asarray(compiler.jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
+    return np.asarray(learning_jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
 
 
 def test_learns_the_tiny_room(room_map):
