@@ -87,9 +87,11 @@ def pytest_unconfigure(config):
         shutil.rmtree(os.environ.pop("JAXNAV_TEST_CACHE"), ignore_errors=True)
 
 
-# The test files by the time they take (worker-seconds on a 2-core Intel Xeon, the heaviest first): the two
-# workers take whole files in this order, so the longest start first and neither waits alone at the end
-# (longest-processing-time-first). Files not named here follow in their usual order.
+# The test files, the heaviest first: the two workers take whole files in this order, so the longest start
+# first and neither waits alone at the end (longest-processing-time-first). Files not named here follow in
+# their usual order. The figures are worker-seconds on a 2-core Intel Xeon when the order was set (since the
+# suite compiles at -O0: 78, 75, 40, 42, 45, 30, 47, 25, 20, 11, 11, 10, 7 s; this order measured 236-238 s,
+# the new figures' order 245 s).
 HEAVIEST_FIRST = ["test_obstacles.py", "test_bank.py", "test_cli_bank.py", "test_parallel.py", "test_cli.py",
                   "test_bench.py", "test_trainer.py", "test_hosts.py", "test_controllers.py", "test_env.py",
                   "test_adapters.py", "test_learner.py", "test_policy.py"]  # 91, 85, 67, 66, 65, 61, 56, 32, 27, 25, 18, 13, 11 s
