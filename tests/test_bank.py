@@ -157,7 +157,9 @@ def test_u_trap_learning_with_geodesic_guidance():
     >= 98%, the others 59%, 56%, 56%, 55%, 28%, 16%, 0%, 0%, 0% (seed 11 fails under both settings). As a
     user's run compiles (JAXNAV_TEST_XLA_FLAGS=): 27 of 32 >= 98%, the others 72%, 59%, 59%, 0%, 0%. So a
     seed stays below 50% with probability about 0.16 (5 of 32; 7 of all 64), and 5 or 6 of 6 do with
-    probability about 0.0005; seeds 0-5 gave 4 x 100%, 56%, 16% and 4 x 100%, 59%, 0% as the suite compiles."""
+    probability about 0.0005. This test's own program (seeds 0-5, six at a time; another program than the
+    16 at a time above, so other roundings) gives 4 x 100%, 56%, 73% with the project's options and 5 x 100%,
+    0% with XLA's defaults, as the suite compiles (`learning_margins.py --only trap --seeds 6`)."""
     rates = trap_success("geodesic", range(6))
     assert np.sum(rates >= ESCAPED) >= 2, f"geodesic guidance: trap success per seed {np.round(rates, 3)}"
 
