@@ -52,11 +52,12 @@ def test_bank_resets_and_steps_stay_in_their_map(bank):
                 a = np.floor(pos[e] - [k[e] * pitch, 0]).astype(int)
                 b = np.floor(goal[e] - [k[e] * pitch, 0]).astype(int)
                 assert not m.blocked[tuple(a)] and m.labels[tuple(a)] == m.labels[tuple(b)]
-    # a bank env's patch is the single map's patch at the local position
+    # a bank env's patch is the single map's patch at the local position (two programs: bilinear weights of
+    # values in [0, 1], to a few units in fp32's last place; measured equal)
     e = int(np.nonzero(k == 1)[0][0])
     single = env.make_params(maps[1])
     local = state.pos[e] - jnp.array([pitch, 0.0])
-    np.testing.assert_array_equal(obs.patch[e], physics.patch_slice(single.occupancy, local, 11))
+    np.testing.assert_allclose(obs.patch[e], physics.patch_slice(single.occupancy, local, 11), rtol=0, atol=1e-6)
 
 
 def test_geodesic_sample_at_cell_centres_equals_the_field(bank):

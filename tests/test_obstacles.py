@@ -58,6 +58,14 @@ def test_bounce_reflects_off_a_wall():
     np.testing.assert_allclose(p, [5.5, 10.0 - 0.2], atol=2e-3)
 
 
+def same_floats(x, y, atol=1e-6):
+    """Two compiled programs of the same operations on the same values: equal up to a few units in the last
+    place, which a different fusion can change (one program fusing a multiply-add the other rounds twice).
+    fp32's unit is 1.2e-7 of the value (1.9e-6 at the largest values here, positions and a -25 penalty
+    near 16-32): rtol 1e-6 allows 8 of them, atol 1e-6 the values near 0. Measured equal on the Intel Xeon."""
+    np.testing.assert_allclose(x, y, rtol=1e-6, atol=atol)
+
+
 def timed_agent(blocked, p, v):
     _, _, _, times, points = physics.timed_move(padded(blocked), jnp.asarray(p, jnp.float32), jnp.asarray(v, jnp.float32))
     return times, points
@@ -141,7 +149,7 @@ def test_batched_step_bounces_and_tests_only_the_discs_that_need_it():
     vouch for or that `may_touch` the agent, 4 at a time: the same obstacles, knots and collisions as
     bouncing and testing every disc, for 64 agents with 8 discs each on a map with a wall (agent up to
     sqrt(2) cells a step, discs up to 1.5, so bends, bounces and fast discs occur). Two compiled programs
-    of the same operations: flags equal, floats to 1e-6 (measured equal)."""
+    of the same operations: flags equal, floats to a few units in the last place (`same_floats`)."""
     blocked = np.zeros((20, 20), bool)
     blocked[:, 12:] = True
     grid = padded(~obstacles.centre_grid(wall_distance(blocked), 1.0))
@@ -156,7 +164,7 @@ def test_batched_step_bounces_and_tests_only_the_discs_that_need_it():
     every = jax.vmap(obstacles.collides, (0, 0, 0, 0, None))(times, points, o_times, o_points, 1.0)
     some = jax.jit(lambda o, t, q: obstacles.batch_step(grid, o, t, q, 1.0, 4))(o, times, points)
     for x, y in zip(jax.tree_util.tree_leaves(some[:3]), jax.tree_util.tree_leaves((moved, o_times, o_points))):
-        np.testing.assert_allclose(x, y, rtol=0, atol=1e-6)
+        same_floats(x, y)
     np.testing.assert_array_equal(some[3], every)
     near = np.asarray(jax.vmap(jax.vmap(obstacles.may_touch, (None, 0, 0, None)), (0, 0, 0, None))(points, c, u, 1.0))
     free = np.asarray(jax.vmap(jax.vmap(obstacles.glide, (None, 0, 0)), (None, 0, 0))(grid, c, u)[1])
@@ -200,7 +208,7 @@ def test_batched_step_resets_only_the_ended_episodes_and_equals_stepping_each(ro
     """`vector_step` with obstacles resets only the environments whose episode ended, n // 16 at a time;
     it gives what `step` gives each environment on its own (whose reset is computed and then kept or not),
     also on the steps where almost every episode ends at once (about 30 resets in rounds of 2). Two compiled programs:
-    integers and flags equal, floats to 1e-6 (the same operations on the same values; measured equal)."""
+    integers and flags equal, floats to a few units in the last place (`same_floats`)."""
     params = env.make_params(room_map, n_obstacles=8, max_steps=4, obstacle_speed=1.0, goal_radius=3.0)
     n = 32
     _, s0 = reset(jax.random.PRNGKey(5), params, n)
@@ -213,7 +221,7 @@ def test_batched_step_resets_only_the_ended_episodes_and_equals_stepping_each(ro
         out_a, out_b = batched(jax.random.PRNGKey(t), sa, a), each(jax.random.PRNGKey(t), sb, a)
         for x, y in zip(jax.tree_util.tree_leaves(out_a), jax.tree_util.tree_leaves(out_b)):
             if np.issubdtype(np.asarray(x).dtype, np.floating):
-                np.testing.assert_allclose(x, y, rtol=0, atol=1e-6)
+                same_floats(x, y)
             else:
                 np.testing.assert_array_equal(x, y)
         sa, sb = out_a[1], out_b[1]
@@ -224,14 +232,16 @@ def test_batched_step_resets_only_the_ended_episodes_and_equals_stepping_each(ro
 def test_far_still_obstacles_change_nothing(room_map):
     """Obstacles that never come near the agent leave the environment as it is without them: the same
     positions, rewards, terminations, and the same wall patch in both channels. And reset draws the same
-    starts and goals with or without obstacles."""
+    starts and goals with or without obstacles. Two programs (with and without obstacles): positions,
+    rewards and patches to 1e-4 over 30 steps of a few units in the last place each (`same_floats`), ten
+    times below the 1e-3 by which a stop at a wall stays inside its cell (measured equal)."""
     static = env.make_params(room_map, max_steps=30)
     moving = env.make_params(room_map, n_obstacles=2, max_steps=30)
     key = jax.random.PRNGKey(3)
     _, s0 = reset(key, static, 64)
     _, s1 = reset(key, moving, 64)
-    np.testing.assert_array_equal(s0.pos, s1.pos)
-    np.testing.assert_array_equal(s0.goal, s1.goal)
+    same_floats(s0.pos, s1.pos)
+    same_floats(s0.goal, s1.goal)
     far = jnp.full((64, 2, 2), 1000.0, jnp.float32)  # not weakly typed: as the steps return it (one program)
     s1 = s1.replace(obstacles=obstacles.Obstacles(pos=far, vel=jnp.zeros((64, 2, 2)), prev=far))
     step0 = jax.jit(lambda k, s, a: env.vector_step(k, s, a, static))
@@ -242,13 +252,13 @@ def test_far_still_obstacles_change_nothing(room_map):
         o1, s1, r1, te1, tr1, i1 = step1(jax.random.PRNGKey(t), s1, a)
         far_again = jnp.where(te1 | tr1, 1000.0, 0.0)[:, None, None]  # new episodes spawn new obstacles: move them away
         s1 = s1.replace(obstacles=s1.obstacles.replace(pos=s1.obstacles.pos + far_again, prev=s1.obstacles.prev + far_again))
-        np.testing.assert_array_equal(s0.pos, s1.pos)
-        np.testing.assert_allclose(r0, r1, rtol=1e-6)
+        same_floats(s0.pos, s1.pos, atol=1e-4)
+        same_floats(r0, r1, atol=1e-4)
         np.testing.assert_array_equal(te0, te1)
         assert not np.any(i1["collision"])
     kept = ~np.asarray(te1 | tr1)  # episodes that did not just restart (with obstacles not yet moved away)
     for channel in (0, 1):
-        np.testing.assert_array_equal(o1.patch[..., channel][kept], o0.patch[kept])
+        same_floats(o1.patch[..., channel][kept], o0.patch[kept], atol=1e-4)
 
 
 def test_collision_ends_the_episode_with_its_penalty(room_map):
