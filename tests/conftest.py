@@ -35,7 +35,7 @@ def room_map():
 # across that (see README, "Tests and what is promised"). `JAXNAV_TEST_XLA_FLAGS= pytest` (empty)
 # compiles as a user's run does.
 FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
-LEARNING_LEVEL = "1"  # the learning programs' LLVM level under FAST_COMPILE
+LEARNING_LEVEL = 1  # the learning programs' LLVM level under FAST_COMPILE (`helpers.learning_options`)
 
 
 def accepted(xla_flags: str) -> bool:
@@ -57,11 +57,9 @@ def suite_xla_flags() -> tuple[str, str]:
 
 
 def set_suite_xla_flags() -> None:
-    """Set XLA_FLAGS for this process and its children (before JAX starts), JAXNAV_TEST_XLA_FLAGS to the
-    flags it added, and JAXNAV_TEST_LEARNING_LEVEL to the LLVM level of the learning programs: -O1 under
-    FAST_COMPILE, else empty (they compile as everything else does)."""
+    """Set XLA_FLAGS for this process and its children (before JAX starts) and JAXNAV_TEST_XLA_FLAGS to the
+    flags it added."""
     os.environ["XLA_FLAGS"], os.environ["JAXNAV_TEST_XLA_FLAGS"] = suite_xla_flags()
-    os.environ["JAXNAV_TEST_LEARNING_LEVEL"] = LEARNING_LEVEL if os.environ["JAXNAV_TEST_XLA_FLAGS"] == FAST_COMPILE else ""
 
 
 def pytest_configure(config):
@@ -89,12 +87,11 @@ def pytest_unconfigure(config):
 
 # The test files, the heaviest first: the two workers take whole files in this order, so the longest start
 # first and neither waits alone at the end (longest-processing-time-first). Files not named here follow in
-# their usual order. The figures are worker-seconds on a 2-core Intel Xeon when the order was set (since the
-# suite compiles at -O0: 78, 75, 40, 42, 45, 30, 47, 25, 20, 11, 11, 10, 7 s; this order measured 236-238 s,
-# the new figures' order 245 s).
+# their usual order. Worker-seconds on a 2-core Intel Xeon, as the suite compiles at -O0, beside each; the
+# order was set by earlier figures, and sorting by these measured slower (245 s against 236-238 s).
 HEAVIEST_FIRST = ["test_obstacles.py", "test_bank.py", "test_cli_bank.py", "test_parallel.py", "test_cli.py",
                   "test_bench.py", "test_trainer.py", "test_hosts.py", "test_controllers.py", "test_env.py",
-                  "test_adapters.py", "test_learner.py", "test_policy.py"]  # 91, 85, 67, 66, 65, 61, 56, 32, 27, 25, 18, 13, 11 s
+                  "test_adapters.py", "test_learner.py", "test_policy.py"]  # 78, 75, 40, 42, 45, 30, 47, 25, 20, 11, 11, 10, 7 s
 
 
 def pytest_collection_modifyitems(config, items):

@@ -29,13 +29,14 @@ CACHE = os.environ.get("JAXNAV_TEST_CACHE") or os.path.join(tempfile.gettempdir(
 
 def learning_options(project_options: bool = True) -> dict:
     """The compiler options of a learning test's programs: the project's (`compiler.options()`, unless
-    `project_options=False`) and the LLVM level conftest.py gives them (-O1 when the rest of the suite
-    compiles at -O0: their programs run long). A per-program option: the same program as with that level
-    in XLA_FLAGS (measured: bit-identical parameters after the room's learning run)."""
+    `project_options=False`) and, when the suite compiles with conftest.py's FAST_COMPILE (LLVM -O0), its
+    LEARNING_LEVEL (-O1: their programs run long). A per-program option: the same program as with that
+    level in XLA_FLAGS (measured: bit-identical parameters after the room's learning run)."""
+    from conftest import FAST_COMPILE, LEARNING_LEVEL
     from jaxnav import compiler
-    level = os.environ.get("JAXNAV_TEST_LEARNING_LEVEL", "")
+    fast = os.environ.get("JAXNAV_TEST_XLA_FLAGS") == FAST_COMPILE
     return {**(compiler.options() if project_options else {}),
-            **({"xla_backend_optimization_level": int(level)} if level else {})}
+            **({"xla_backend_optimization_level": LEARNING_LEVEL} if fast else {})}
 
 
 def learning_jit(fn: Callable, project_options: bool = True) -> Callable:

@@ -50,7 +50,9 @@ def main():
     ap.add_argument("--seeds", type=int, default=16, help="seeds 0 .. N-1, trained vmapped in one program")
     ap.add_argument("--only", choices=sorted(MEASURES), action="append", help="one test (repeatable)")
     args = ap.parse_args()
-    settings = f"XLA_FLAGS={os.environ['XLA_FLAGS']!r} JAXNAV_TEST_LEARNING_LEVEL={os.environ['JAXNAV_TEST_LEARNING_LEVEL']!r} JAXNAV_XLA_DEFAULTS={os.environ.get('JAXNAV_XLA_DEFAULTS', '')!r}"
+    from helpers import learning_options
+    settings = (f"XLA_FLAGS={os.environ['XLA_FLAGS']!r} JAXNAV_XLA_DEFAULTS={os.environ.get('JAXNAV_XLA_DEFAULTS', '')!r}"
+                f" learning programs' options {learning_options()}")
     print(settings, flush=True)
     for name in args.only or list(MEASURES):
         t = time.perf_counter()

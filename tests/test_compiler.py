@@ -75,13 +75,16 @@ def test_the_suite_caches_every_program():
     assert cli_env()["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] == "0"
 
 
-def test_the_learning_programs_compile_at_their_own_level():
+def test_the_learning_programs_compile_at_their_own_level(monkeypatch):
     """Under conftest.py's fast-compile flags (LLVM -O0) the learning tests' programs compile at -O1, as
     their margins were measured, with the project's options (or none, for the follower's); under any
-    other flags, as everything else."""
+    other flags (a user's compile, or flags of one's own), as everything else."""
     from conftest import FAST_COMPILE
     from helpers import learning_options
-    fast = os.environ["JAXNAV_TEST_XLA_FLAGS"] == FAST_COMPILE
-    level = {"xla_backend_optimization_level": 1} if fast else {}
+    level = {"xla_backend_optimization_level": 1}
+    monkeypatch.setenv("JAXNAV_TEST_XLA_FLAGS", FAST_COMPILE)
     assert learning_options() == {**compiler.options(), **level}
     assert learning_options(project_options=False) == level
+    for other in ("", "--xla_backend_optimization_level=1"):
+        monkeypatch.setenv("JAXNAV_TEST_XLA_FLAGS", other)
+        assert learning_options() == compiler.options() and learning_options(project_options=False) == {}
