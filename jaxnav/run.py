@@ -290,13 +290,15 @@ def progress_line(steps: int, total: int, rate: float, row: dict, width: int = 2
             f"  train {row['success_rate']:6.1%}  return {row['ep_return']:8.2f}")
 
 
-def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = None, log=sys.stderr,
+def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = None, log=None,
           maps: list[MapData] | None = None) -> dict:
     """Run (or continue) training into `out_dir`; returns the summary. Raises RunError on a NaN stop.
 
-    The maps are `maps` when given, else the resumed checkpoint's, else those the config names.
+    The maps are `maps` when given, else the resumed checkpoint's, else those the config names. Progress
+    goes to `log`, by default the `sys.stderr` of the call (so a redirected stderr gets it).
     """
     t_start = time.time()
+    log = sys.stderr if log is None else log
     if maps is None:
         maps = bank_for(cfg, resumed.bank if resumed is not None else None)
     setup = make_setup(cfg, maps)

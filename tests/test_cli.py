@@ -51,7 +51,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
     assert p.returncode == -signal.SIGKILL, "the run ended before it could be killed"
     done = len(open(metrics).read().splitlines()) - 1
     assert 2 <= done < 30
-    proc = cli("train.py", "--resume", run)
+    proc = inproc("train.py", "--resume", run)  # the same program (the session's compilation cache), no new interpreter
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert open(os.path.join(out, "metrics.csv"), "rb").read() == open(metrics, "rb").read()
 
@@ -258,10 +258,11 @@ def test_sigint_saves_and_says_how_to_resume(tmp_path):
 
 def test_nan_guard_keeps_last_good_checkpoint(tiny_run, tmp_path):
     """Resume a good run with an exploding critic learning rate: the run stops naming the quantity and
-    the step, exit code 3, and the checkpoint on disk is the last good one, byte for byte."""
+    the step, exit code 3, and the checkpoint on disk is the last good one, byte for byte. The progress
+    lines reach the stderr of this call, though the training module was imported before it."""
     import dataclasses
     import shutil
-    from jaxnav import checkpoint
+    from jaxnav import checkpoint, run as _  # noqa: F401
     out, _ = tiny_run
     run = tmp_path / "nan"
     shutil.copytree(out, run)
@@ -273,6 +274,7 @@ def test_nan_guard_keeps_last_good_checkpoint(tiny_run, tmp_path):
     assert proc.returncode == 3, proc.stderr[-2000:]
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("error: non-finite") and "env step" in last and "last good checkpoint" in last
+    assert "replay buffer: 512 transitions" in proc.stderr
     assert (run / "checkpoint.ckpt").read_bytes() == before
 
 
