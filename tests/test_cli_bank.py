@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from helpers import TINY, assert_clean_error, cli, inproc, room, write_unusual_maps
+from helpers import TINY, assert_clean_error, inproc, room, write_unusual_maps
 
 
 def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
@@ -23,7 +23,7 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
                                      str(folder / "m.map"), "--procedural", "1", "--procedural-size", "24",
                                      "--guidance", "geodesic", "--goals-per-map", "4", "--total-steps", "800",
                                      "--obstacles", "2"]
-    proc = cli("train.py", *flags, "--out", out)
+    proc = inproc("train.py", *flags, "--out", out)  # train.py's main() here (test_cli.py runs it as a process)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "map bank: 7 map(s) of 24x24, 28 distance fields" in proc.stderr
     header = open(os.path.join(out, "metrics.csv")).readline().strip()
