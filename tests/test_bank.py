@@ -151,18 +151,20 @@ ESCAPED = 0.5  # a seed that reaches the goal from inside the U in at least this
 
 def test_u_trap_learning_with_geodesic_guidance():
     """Trained 32,000 steps per seed on a 24x24 map with one U-trap, geodesic guidance gets out of the trap:
-    at least 2 of 6 seeds reach the goal from inside the U in at least half the episodes.
+    at least one of 4 seeds reaches the goal from inside the U in at least half the episodes (straight-line
+    guidance, below, never does).
 
     Measured with `tests/learning_margins.py` (seeds 0-15 on an Intel Xeon with AVX-512, under the project's
-    compiler options and under JAXNAV_XLA_DEFAULTS=1). As the suite compiles: 23 of the 32 runs reach
-    >= 98%, the others 59%, 56%, 56%, 55%, 28%, 16%, 0%, 0%, 0% (seed 11 fails under both settings). As a
+    compiler options and under JAXNAV_XLA_DEFAULTS=1). As the suite compiles: 23 of the 32 runs reach >=
+    98%, the others 59%, 56%, 56%, 55%, 28%, 16%, 0%, 0%, 0% (seed 11 fails under both settings). As a
     user's run compiles (JAXNAV_TEST_XLA_FLAGS=): 27 of 32 >= 98%, the others 72%, 59%, 59%, 0%, 0%. So a
-    seed stays below 50% with probability about 0.16 (5 of 32; 7 of all 64), and 5 or 6 of 6 do with
-    probability about 0.0005. This test's own program (seeds 0-5, six at a time; another program than the
-    16 at a time above, so other roundings) gives 4 x 100%, 56%, 73% with the project's options and 5 x 100%,
-    0% with XLA's defaults, as the suite compiles (`learning_margins.py --only trap --seeds 6`)."""
-    rates = trap_success("geodesic", range(6))
-    assert np.sum(rates >= ESCAPED) >= 2, f"geodesic guidance: trap success per seed {np.round(rates, 3)}"
+    seed stays below 50% with probability about 0.16 (5 of 32; 7 of all 64), and all 4 do with probability
+    about 0.0007 (at least 2 of 6 seeds would fail with about 0.0005, for half as much training again). This
+    test's own program (seeds 0-3, four at a time; another program than the 16 at a time above, so other
+    roundings) gives 4 x 100% with the project's options and with XLA's defaults, as the suite compiles
+    (`learning_margins.py --only trap --seeds 4`)."""
+    rates = trap_success("geodesic", range(4))
+    assert np.sum(rates >= ESCAPED) >= 1, f"geodesic guidance: trap success per seed {np.round(rates, 3)}"
 
 
 def test_u_trap_defeats_straight_line_guidance():
