@@ -72,13 +72,13 @@ def test_metrics_are_finite_and_warmup_is_random(tiny):
 
 # constant learning rates, a longer warm-up and the pre-tanh penalty keep this short run from collapsing
 # early (with the defaults' settings 2 of 8 seeds ended at 19% and 73%)
-LEARN = dataclasses.replace(TINY, total_steps=64 * 800, num_envs=64, batch_size=128, updates_per_iter=4,
+LEARN = dataclasses.replace(TINY, total_steps=64 * 500, num_envs=64, batch_size=128, updates_per_iter=4,
                             buffer_size=20_000, warmup_steps=6400, lr_decay=1.0, action_reg=0.01, conv="8x3x2",
                             hidden="64,64", goal_features=16, max_steps=100)
 
 
 def room_success(room_map, seeds) -> np.ndarray:
-    """Per seed (trained vmapped in one program, 51,200 steps each): the target actor's greedy success rate
+    """Per seed (trained vmapped in one program, 32,000 steps each): the target actor's greedy success rate
     on 500 fresh pairs of the room."""
     params = env.make_params(room_map, max_steps=100)
     ts, _ = learning_jit(jax.vmap(trainer.make_train(LEARN, params)))(keys(*seeds))
@@ -92,10 +92,12 @@ def test_learns_the_tiny_room(room_map):
     greedy success.
 
     Measured with `tests/learning_margins.py` (seeds 0-15 on an Intel Xeon with AVX-512, under the project's
-    compiler options and under JAXNAV_XLA_DEFAULTS=1). As the suite compiles: 30 of the 32 runs reach
-    >= 81% (24 of them >= 97%), two 78% and 73% (both under XLA's defaults). As a user's run compiles
-    (JAXNAV_TEST_XLA_FLAGS=): 31 of 32 >= 82%, one 65%. So a seed falls below 70% with probability about
-    1/64, and two of three do with probability about 0.001."""
+    compiler options and under JAXNAV_XLA_DEFAULTS=1). As the suite compiles: all 32 runs reach >= 84%
+    (84.8% the lowest, with the project's options; 89.6% with XLA's defaults), 25 of them >= 95%. As a
+    user's run compiles (JAXNAV_TEST_XLA_FLAGS=): all 32 >= 90%. None of the 64 falls below 70%, so a seed
+    does with probability under about 1/64, and two of three with under about 0.001. This test's own program
+    (seeds 0-2) gives 99.6%, 100%, 100% with the project's options and 98.6%, 99.6%, 100% with XLA's
+    defaults, as the suite compiles (`learning_margins.py --only room --seeds 3`)."""
     rates = room_success(room_map, (0, 1, 2))
     assert np.median(rates) >= 0.7, f"greedy success per seed {np.round(rates, 3)} after training"
 
