@@ -25,6 +25,8 @@ static one, operation for operation (the patch stays [P, P]).
 """
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -367,6 +369,20 @@ def random_actions(key: jax.Array, n: int) -> jax.Array:
 def vector_reset(key: jax.Array, params: EnvParams, n: int):
     """Reset `n` environments at once."""
     return jax.vmap(reset, in_axes=(0, None))(jax.random.split(key, n), params)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def fresh_states(key: jax.Array, params: EnvParams, n: int) -> EnvState:
+    """The states of `vector_reset(key, params, n)`, `n` fresh episode starts, as one compiled program (per
+    params shape and n). Called eagerly, every operation of a reset would be a program of its own, about a
+    hundred on first use."""
+    return vector_reset(key, params, n)[1]
+
+
+@jax.jit
+def given_states(key: jax.Array, pos: jax.Array, goal: jax.Array, params: EnvParams) -> EnvState:
+    """`states_at` as one compiled program."""
+    return states_at(key, pos, goal, params)
 
 
 def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams):

@@ -141,9 +141,9 @@ def episode_starts(m: MapData, pairs: np.ndarray | None, n: int, key: jax.Array,
     """Start states: scenario cells (centres) or n fresh draws from the map's start/goal table; their
     obstacles drawn from the same key."""
     if pairs is None:
-        return env.vector_reset(key, params, n)[1]
-    pts = jnp.asarray(pairs, jnp.float32) + 0.5
-    return env.states_at(key, pts[:, :2], pts[:, 2:], params)
+        return env.fresh_states(key, params, n)
+    pts = np.asarray(pairs, np.float32) + 0.5
+    return env.given_states(key, pts[:, :2], pts[:, 2:], params)
 
 
 def guided(m: MapData, starts: env.EnvState, params: env.EnvParams, guidance: str):
@@ -192,7 +192,8 @@ def make_controllers(name: str, loaded: checkpoint.Loaded | None, cfg: TrainConf
     actor = checked_actor(loaded, nets, params.patch_size)
     act = trainer.policy(nets)
     n_seeds = jax.tree_util.tree_leaves(actor)[0].shape[0]
-    return [controllers.policy(act, jax.tree_util.tree_map(lambda x: jnp.asarray(x[s]), actor)) for s in range(n_seeds)]
+    return [controllers.policy(act, jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[s]), actor))
+            for s in range(n_seeds)]
 
 
 def evaluate(loaded: checkpoint.Loaded | None, map_path: str, episodes: int, max_steps: int, seed: int,

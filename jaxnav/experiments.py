@@ -156,7 +156,7 @@ def training_baselines(seeds: int, docs: str) -> dict:
         params = run.eval_params_for(maps, cfg)
         last = -(-cfg.iterations // cfg.chunk_iters) - 1
         key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000 + last)
-        starts = env.vector_reset(key, params, cfg.eval_episodes)[1]
+        starts = env.fresh_states(key, params, cfg.eval_episodes)
         for ctrl in (controllers.follow(), controllers.replan(params, maps[0].blocked, starts.goal)):
             ep = rollout.run_greedy(ctrl.act, ctrl.params, params, key, cfg.eval_episodes, starts=starts)
             out.setdefault(ctrl.name, []).append(float(ep.success.mean()))

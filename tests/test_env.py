@@ -102,6 +102,22 @@ def test_reset_samples_valid_points(train_map):
     assert np.all(train_map.labels[ci[:, 0], ci[:, 1]] == train_map.labels[cg[:, 0], cg[:, 1]])
 
 
+
+def test_fresh_states_are_the_reset_states(train_map):
+    """Evaluation's compiled starts are `vector_reset`'s states (another program, which also computes the
+    observations: its floats may round differently, its cells and counts are exact); so are `given_states`
+    those of `states_at`."""
+    params = env.make_params(train_map, n_obstacles=3)
+    key = jax.random.PRNGKey(5)
+    ours, theirs = env.fresh_states(key, params, 64), reset(key, params, 64)[1]
+    for a, b in zip(jax.tree_util.tree_leaves(ours), jax.tree_util.tree_leaves(theirs)):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(np.floor(ours.pos), np.floor(theirs.pos))
+    given = env.given_states(key, theirs.pos, theirs.goal, params)
+    np.testing.assert_array_equal(given.pos, theirs.pos)
+    assert given.obstacles.pos.shape == (64, 3, 2) and np.all(given.time == 0)
+
 @pytest.fixture(scope="module")
 def rollout(train_map):
     params = env.make_params(train_map)
