@@ -68,7 +68,7 @@ def test_geodesic_sample_at_cell_centres_equals_the_field(bank):
     field = np.asarray(params.fields[slot])[pad:-pad, pad:-pad]
     cells = np.argwhere(field < geodesic.BIG / 2)
     assert len(cells) > 50 and not m.blocked[cells[:, 0], cells[:, 1]].any()  # reachable cells are free in map 1
-    got = jax.vmap(lambda c: geodesic.sample(params.fields, slot, c + 0.5)[0])(jnp.asarray(cells, jnp.float32))
+    got = jax.jit(jax.vmap(lambda c: geodesic.sample(params.fields, slot, c + 0.5)[0]))(jnp.asarray(cells, jnp.float32))
     np.testing.assert_allclose(np.asarray(got), field[cells[:, 0], cells[:, 1]], rtol=1e-6)
 
 

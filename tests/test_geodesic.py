@@ -100,7 +100,7 @@ def test_eikonal_open_grid_close_to_straight_line_distance():
 def test_guidance_direction_in_the_open_is_close_to_the_true_heading():
     fields = geodesic.field_table(np.zeros((60, 60), bool), np.array([[30, 30]]))
     pts = np.random.default_rng(0).uniform(2, 58, (1000, 2)).astype(np.float32)
-    _, g = jax.vmap(lambda p: geodesic.sample(fields, 0, p))(jnp.asarray(pts))
+    _, g = jax.jit(jax.vmap(lambda p: geodesic.sample(fields, 0, p)))(jnp.asarray(pts))
     true = np.array([30.5, 30.5]) - pts
     far = np.linalg.norm(true, axis=1) > 3
     cos = np.sum(-np.asarray(g) * true, 1) / np.linalg.norm(g, axis=1) / np.linalg.norm(true, axis=1)

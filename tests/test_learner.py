@@ -93,10 +93,10 @@ def test_patch_conv_equals_lax_conv():
     x = jax.random.normal(jax.random.PRNGKey(0), (3, 11, 11, 2))
     for k, s in ((3, 1), (3, 2), (4, 2), (2, 2), (4, 1)):  # (4, 1) then (2, 2): the default network's
         mod = PatchConv(5, k, s)
-        p = mod.init(jax.random.PRNGKey(1), x)
+        p = jax.jit(mod.init)(jax.random.PRNGKey(1), x)
         w = p["params"]["Dense_0"]["kernel"].reshape(k, k, 2, 5)  # (di, dj, channel) order of extract_patches
         ref = jax.lax.conv_general_dilated(x, w, (s, s), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
-        np.testing.assert_allclose(mod.apply(p, x), ref + p["params"]["Dense_0"]["bias"], atol=1e-5)
+        np.testing.assert_allclose(jax.jit(mod.apply)(p, x), ref + p["params"]["Dense_0"]["bias"], atol=1e-5)
 
 
 def test_trunk_first_dense_is_one_layer_on_the_concatenation():
@@ -104,18 +104,21 @@ def test_trunk_first_dense_is_one_layer_on_the_concatenation():
     from jaxnav.networks import JoinDense, Trunk, expand_goal
     trunk = Trunk(((4, 4, 1), (6, 2, 2)), (16, 8), 5)
     patch, goal = jax.random.normal(jax.random.PRNGKey(0), (3, 11, 11)), jax.random.normal(jax.random.PRNGKey(1), (3, 2))
-    p = trunk.init(jax.random.PRNGKey(2), patch, goal)
-    q = p["params"]
+    p = jax.jit(trunk.init)(jax.random.PRNGKey(2), patch, goal)
     relu = jax.nn.relu
-    conv = lambda name, v, k, s: relu(jax.lax.conv_general_dilated(
-        v, q[name]["Dense_0"]["kernel"].reshape(k, k, v.shape[-1], -1), (s, s), "VALID",
-        dimension_numbers=("NHWC", "HWIO", "NHWC")) + q[name]["Dense_0"]["bias"])
-    x = conv("PatchConv_1", conv("PatchConv_0", patch[..., None], 4, 1), 2, 2).reshape(3, -1)
-    g = relu(expand_goal(goal) @ q["Dense_0"]["kernel"] + q["Dense_0"]["bias"])
-    w = jnp.concatenate([q["Dense_1"]["kernel_x"], q["Dense_1"]["kernel_g"]], axis=0)
-    h = relu(jnp.concatenate([x, g], -1) @ w + q["Dense_1"]["bias"])
-    h = relu(h @ q["Dense_2"]["kernel"] + q["Dense_2"]["bias"])
-    np.testing.assert_allclose(trunk.apply(p, patch, goal), h, rtol=1e-5, atol=1e-5)
+
+    @jax.jit  # the reference as one program (eagerly, one per operation)
+    def reference(q, patch, goal):
+        conv = lambda name, v, k, s: relu(jax.lax.conv_general_dilated(
+            v, q[name]["Dense_0"]["kernel"].reshape(k, k, v.shape[-1], -1), (s, s), "VALID",
+            dimension_numbers=("NHWC", "HWIO", "NHWC")) + q[name]["Dense_0"]["bias"])
+        x = conv("PatchConv_1", conv("PatchConv_0", patch[..., None], 4, 1), 2, 2).reshape(3, -1)
+        g = relu(expand_goal(goal) @ q["Dense_0"]["kernel"] + q["Dense_0"]["bias"])
+        w = jnp.concatenate([q["Dense_1"]["kernel_x"], q["Dense_1"]["kernel_g"]], axis=0)
+        h = relu(jnp.concatenate([x, g], -1) @ w + q["Dense_1"]["bias"])
+        return relu(h @ q["Dense_2"]["kernel"] + q["Dense_2"]["bias"])
+    np.testing.assert_allclose(jax.jit(trunk.apply)(p, patch, goal), reference(p["params"], patch, goal),
+                               rtol=1e-5, atol=1e-5)
     # initialised like one LeCun-normal layer on all 400 + 100 inputs: std sqrt(1 / 500) in both parts
     big = JoinDense(512).init(jax.random.PRNGKey(3), jnp.zeros((1, 400)), jnp.zeros((1, 100)))["params"]
     for name in ("kernel_x", "kernel_g"):

@@ -52,7 +52,7 @@ def test_bounce_reflects_off_a_wall():
     # the face (column 10) after 0.8 of the step, then goes back left for the remaining 0.2
     grid = np.zeros((10, 20), bool)
     grid[:, 10:] = True
-    p, v, times, points = obstacles.bounce(padded(grid), jnp.array([5.5, 9.2]), jnp.array([0.0, 1.0]))
+    p, v, times, points = jax.jit(obstacles.bounce)(padded(grid), jnp.array([5.5, 9.2]), jnp.array([0.0, 1.0]))
     np.testing.assert_allclose(v, [0.0, -1.0])
     np.testing.assert_allclose(times[1], 0.8, atol=2e-3)
     np.testing.assert_allclose(p, [5.5, 10.0 - 0.2], atol=2e-3)
@@ -67,7 +67,7 @@ def same_floats(x, y, atol=1e-6):
 
 
 def timed_agent(blocked, p, v):
-    _, _, _, times, points = physics.timed_move(padded(blocked), jnp.asarray(p, jnp.float32), jnp.asarray(v, jnp.float32))
+    _, _, _, times, points = jax.jit(physics.timed_move)(padded(blocked), jnp.asarray(p, jnp.float32), jnp.asarray(v, jnp.float32))
     return times, points
 
 
@@ -131,17 +131,25 @@ def test_collision_matches_brute_force(walls):
     assert hits >= 5 and misses >= 5
 
 
+@jax.jit
+def disc_against_agent(times, points, c, u):
+    """Closest approach of a disc bounced from c with velocity u to the agent's motion, and whether a disc of
+    radius 1 collides (one program)."""
+    o_times, o_points = obstacles.bounce(padded(OPEN), c, u)[2:]
+    return (obstacles.closest_approach(times, points, o_times, o_points),
+            obstacles.collides(times, points, o_times[None], o_points[None], 1.0))
+
+
 def test_no_tunnelling_when_both_are_fast():
     # head on: agent at column 2 moving +1.0, obstacle at column 4.5 moving -2.0; they are 2.5 and 0.5 apart at
     # the ends of the step, but meet at t = 2.5 / 3 (closest approach 0)
     times, points = timed_agent(OPEN, (10.5, 2.0), (0.0, 1.0))
-    o_times, o_points = obstacles.bounce(padded(OPEN), jnp.array([10.5, 4.5]), jnp.array([0.0, -2.0]))[2:]
-    assert float(obstacles.closest_approach(times, points, o_times, o_points)) < 1e-4
-    assert bool(obstacles.collides(times, points, o_times[None], o_points[None], 1.0))
+    approach, hit = disc_against_agent(times, points, jnp.array([10.5, 4.5]), jnp.array([0.0, -2.0]))
+    assert float(approach) < 1e-4 and bool(hit)
     # passing 1.2 rows apart: no collision with radius 1
-    o_times, o_points = obstacles.bounce(padded(OPEN), jnp.array([11.7, 4.5]), jnp.array([0.0, -2.0]))[2:]
-    np.testing.assert_allclose(obstacles.closest_approach(times, points, o_times, o_points), 1.2, atol=1e-5)
-    assert not bool(obstacles.collides(times, points, o_times[None], o_points[None], 1.0))
+    approach, hit = disc_against_agent(times, points, jnp.array([11.7, 4.5]), jnp.array([0.0, -2.0]))
+    np.testing.assert_allclose(approach, 1.2, atol=1e-5)
+    assert not bool(hit)
 
 
 def test_batched_step_bounces_and_tests_only_the_discs_that_need_it():
@@ -149,7 +157,8 @@ def test_batched_step_bounces_and_tests_only_the_discs_that_need_it():
     vouch for or that `may_touch` the agent, 4 at a time: the same obstacles, knots and collisions as
     bouncing and testing every disc, for 64 agents with 8 discs each on a map with a wall (agent up to
     sqrt(2) cells a step, discs up to 1.5, so bends, bounces and fast discs occur). Two compiled programs
-    of the same operations: flags equal, floats to a few units in the last place (`same_floats`)."""
+    of the same operations: flags equal, floats to a few units in the last place (`same_floats`). (Each
+    reference is compiled whole: eagerly, every operation would be a program of its own.)"""
     blocked = np.zeros((20, 20), bool)
     blocked[:, 12:] = True
     grid = padded(~obstacles.centre_grid(wall_distance(blocked), 1.0))
@@ -158,16 +167,17 @@ def test_batched_step_bounces_and_tests_only_the_discs_that_need_it():
     c = jnp.asarray(rng.uniform([2.5, 2.5], [17.5, 9.4], (64, 8, 2)), jnp.float32)
     v = jnp.asarray(rng.uniform(-1, 1, (64, 2)), jnp.float32)
     u = jnp.asarray(rng.uniform(-1.5, 1.5, (64, 8, 2)), jnp.float32)
-    times, points = jax.vmap(lambda p, v: physics.timed_move(padded(blocked), p, v)[3:])(p, v)
+    times, points = jax.jit(jax.vmap(lambda p, v: physics.timed_move(padded(blocked), p, v)[3:]))(p, v)
     o = obstacles.Obstacles(pos=c, vel=u, prev=c)
-    moved, o_times, o_points = jax.vmap(obstacles.advance, (None, 0))(grid, o)
-    every = jax.vmap(obstacles.collides, (0, 0, 0, 0, None))(times, points, o_times, o_points, 1.0)
+    moved, o_times, o_points = jax.jit(jax.vmap(obstacles.advance, (None, 0)))(grid, o)
+    every = jax.jit(jax.vmap(lambda *a: obstacles.collides(*a, 1.0)))(times, points, o_times, o_points)
     some = jax.jit(lambda o, t, q: obstacles.batch_step(grid, o, t, q, 1.0, 4))(o, times, points)
     for x, y in zip(jax.tree_util.tree_leaves(some[:3]), jax.tree_util.tree_leaves((moved, o_times, o_points))):
         same_floats(x, y)
     np.testing.assert_array_equal(some[3], every)
-    near = np.asarray(jax.vmap(jax.vmap(obstacles.may_touch, (None, 0, 0, None)), (0, 0, 0, None))(points, c, u, 1.0))
-    free = np.asarray(jax.vmap(jax.vmap(obstacles.glide, (None, 0, 0)), (None, 0, 0))(grid, c, u)[1])
+    near = np.asarray(jax.jit(jax.vmap(jax.vmap(lambda q, c, u: obstacles.may_touch(q, c, u, 1.0), (None, 0, 0))))(
+        points, c, u))
+    free = np.asarray(jax.jit(jax.vmap(jax.vmap(obstacles.glide, (None, 0, 0)), (None, 0, 0)))(grid, c, u)[1])
     bounced = np.any(np.asarray(moved.vel) != np.asarray(u), axis=-1)
     assert 8 < int(np.sum(every)) < int(np.sum(near)) < 0.5 * near.size  # hits; near misses; most pairs far
     assert 0.2 < free.mean() < 0.8 and bounced.any() and not (free & bounced).any()
@@ -266,9 +276,10 @@ def test_collision_ends_the_episode_with_its_penalty(room_map):
     goal = jnp.array([12.5, 12.5])
     o = obstacles.Obstacles(pos=jnp.array([[3.5, 6.0]]), vel=jnp.zeros((1, 2)), prev=jnp.array([[3.5, 6.0]]))
     s = env.EnvState(pos=jnp.array([3.5, 3.5]), goal=goal, time=jnp.int32(0), slot=jnp.int32(0), obstacles=o)
-    nxt, r, term, info = env.step_env(s, jnp.array([0.0, 1.0]), params)  # moves to (3.5, 4.5): 1.5 from the centre
+    step = jax.jit(env.step_env)  # one program for both steps (eagerly, one per operation)
+    nxt, r, term, info = step(s, jnp.array([0.0, 1.0]), params)  # moves to (3.5, 4.5): 1.5 from the centre
     assert not bool(info["collision"]) and not bool(term)
-    nxt, r, term, info = env.step_env(nxt, jnp.array([0.0, 1.0]), params)  # passes within 0.5 of it
+    nxt, r, term, info = step(nxt, jnp.array([0.0, 1.0]), params)  # passes within 0.5 of it
     assert bool(info["collision"]) and bool(term)
     d_goal = float(jnp.linalg.norm(goal - nxt.pos))
     # r_dist + r_margin (0 clearance to the disc: -0.3 * 0.5^-1.75) - the collision penalty, 25
