@@ -9,15 +9,18 @@
 `act` builds the observation the way the environment does: the bilinear patch around `position`
 ((row, col) in cells), and the goal vector under the run's guidance (the straight line, or the
 geodesic field to the goal's cell, built the first time a goal cell is seen). A run trained with moving
-obstacles also needs their centres now and one step earlier. Compiled once per input shape.
+obstacles also needs their centres now and one step earlier. The observation and the actor are each
+compiled once per input shape.
 """
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import checkpoint, compiler, ddpg, env, evaluate, geodesic, obstacles, trainer
+from jaxnav import checkpoint, compiler, ddpg, env, evaluate, geodesic, trainer
 from jaxnav.maps import MapData, build_map
 
 
@@ -50,30 +53,42 @@ class Policy:
             self._maps[key] = (m, env.make_params(m, obstacle_radius=self.config.obstacle_radius))
         return (key,) + self._maps[key]
 
-    def _goal_vector(self, key: bytes, m: MapData, params: env.EnvParams, pos: jax.Array, goal: jax.Array):
+    def _field(self, key: bytes, m: MapData, goal: np.ndarray) -> jax.Array | None:
+        """The geodesic field to the goal's cell (None under straight-line guidance), built once per cell."""
         if self.config.guidance != "geodesic":
-            return env.goal_signal(pos, goal, jnp.int32(0), params)[0]
-        cell = tuple(int(v) for v in np.floor(np.asarray(goal)))
-        key = (key,) + cell
-        if key not in self._fields:
-            self._fields[key] = geodesic.field_table(m.blocked, np.array([cell]))
-        dist, grad = geodesic.sample(self._fields[key], jnp.int32(0), pos)
-        return geodesic.guidance_vector(dist, grad, pos, goal, params.goal_scale)
+            return None
+        cell = tuple(int(v) for v in np.floor(goal))
+        if (key,) + cell not in self._fields:
+            self._fields[(key,) + cell] = geodesic.field_table(m.blocked, np.array([cell]))
+        return self._fields[(key,) + cell]
 
     def act(self, blocked, position, goal, centres=None, previous=None) -> np.ndarray:
         """The action at `position` with `goal` on the map `blocked` (bool[H, W]); for a run trained with
         moving obstacles, their centres `centres` [K, 2] now and `previous` [K, 2] one step earlier."""
         key, m, params = self._environment(np.asarray(blocked, bool))
-        pos, g = jnp.asarray(position, jnp.float32), jnp.asarray(goal, jnp.float32)
+        pos, g = np.asarray(position, np.float32), np.asarray(goal, np.float32)
         if self.config.obstacles and centres is None:
             raise ValueError("act: this policy was trained with moving obstacles; pass their centres now and "
                              "one step earlier (centres=, previous=)")
-        now = obstacles.none().pos if centres is None else jnp.asarray(centres, jnp.float32).reshape(-1, 2)
-        prev = now if previous is None else jnp.asarray(previous, jnp.float32).reshape(-1, 2)
-        patch = env.patch(params.replace(n_obstacles=self.config.obstacles and now.shape[0]), pos, now, prev)
-        if self.config.obstacles and not now.shape[0]:  # no obstacle in sight: the second channel as well
-            patch = jnp.stack([patch, patch], axis=-1)
-        return self(patch, self._goal_vector(key, m, params, pos, g))
+        now = np.zeros((0, 2), np.float32) if centres is None else np.asarray(centres, np.float32).reshape(-1, 2)
+        prev = now if previous is None else np.asarray(previous, np.float32).reshape(-1, 2)
+        params = params.replace(n_obstacles=self.config.obstacles and now.shape[0])
+        stack = bool(self.config.obstacles and not now.shape[0])  # no obstacle in sight: the second channel too
+        patch, goal_vector = observation(params, self._field(key, m, g), pos, g, now, prev, stack)
+        return self(patch, goal_vector)
+
+
+@functools.partial(jax.jit, static_argnums=6)
+def observation(params: env.EnvParams, field: jax.Array | None, pos, goal, now, prev, stack: bool):
+    """The environment's observation at `pos` (the patch with obstacles `now` and `prev`, and the goal vector:
+    the straight line, or `field`'s under geodesic guidance), as one compiled program per shape."""
+    patch = env.patch(params, pos, now, prev)
+    if stack:
+        patch = jnp.stack([patch, patch], axis=-1)
+    if field is None:
+        return patch, env.goal_signal(pos, goal, jnp.int32(0), params)[0]
+    dist, grad = geodesic.sample(field, jnp.int32(0), pos)
+    return patch, geodesic.guidance_vector(dist, grad, pos, goal, params.goal_scale)
 
 
 def load(path: str, seed: int = 0) -> Policy:
