@@ -16,6 +16,7 @@ A data-parallel checkpoint written on N devices resumes on M (`replicas_for`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -79,11 +80,27 @@ def local_config(cfg: TrainConfig, layout: Layout) -> TrainConfig:
 
 
 def gather(tree: Any) -> Any:
-    """A (possibly multi-host) device tree as NumPy on this process; every process must call it."""
-    if jax.process_count() > 1:
+    """A (possibly multi-host) device tree as NumPy on this process; every process must call it. The
+    leaves that span processes are replicated by one compiled program (per mesh and leaf shapes), not one
+    per leaf; those this process holds whole are fetched as they are."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    spread = [i for i, x in enumerate(leaves) if isinstance(x, jax.Array) and not x.is_fully_addressable]
+    if not spread:  # one process (or nothing that spans processes): as it is, on the host
+        return jax.device_get(tree)
+    meshes = {getattr(leaves[i].sharding, "mesh", None) for i in spread}
+    if len(meshes) != 1 or None in meshes:  # not one mesh: leaf by leaf
         from jax.experimental import multihost_utils
         return multihost_utils.process_allgather(tree, tiled=True)
-    return jax.device_get(tree)
+    out = [None if i in spread else jax.device_get(x) for i, x in enumerate(leaves)]
+    for i, x in zip(spread, _replicate(meshes.pop(), len(spread))(*(leaves[i] for i in spread))):
+        out[i] = np.asarray(x.addressable_data(0))
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+@functools.lru_cache(maxsize=None)
+def _replicate(mesh: Mesh, n: int):
+    """n arrays of `mesh` replicated on all its devices (an all-gather across the processes)."""
+    return jax.jit(lambda *xs: xs, out_shardings=(NamedSharding(mesh, P()),) * n)
 
 
 def put(tree: Any, layout: Layout) -> Any:
