@@ -170,14 +170,15 @@ def test_same_key_same_trajectory_and_one_trace(rollout):
 
 def test_truncation_and_auto_reset(train_map):
     params = env.make_params(train_map, max_steps=5)
-    obs, state = env.reset(jax.random.PRNGKey(0), params)
+    reset_one, step = jax.jit(env.reset), jax.jit(env.step)  # one program each (eagerly, one per operation)
+    obs, state = reset_one(jax.random.PRNGKey(0), params)
     zero = jnp.zeros(2)
     for t in range(5):
-        obs, state, r, te, tr, info = env.step(jax.random.PRNGKey(t), state, zero, params)
+        obs, state, r, te, tr, info = step(jax.random.PRNGKey(t), state, zero, params)
     assert bool(tr) and not bool(te)
     assert int(state.time) == 0 and int(info["length"]) == 5
     # the final observation is the pre-reset one: the agent never moved
-    np.testing.assert_allclose(info["final_pos"], env.reset(jax.random.PRNGKey(0), params)[1].pos)
+    np.testing.assert_allclose(info["final_pos"], reset_one(jax.random.PRNGKey(0), params)[1].pos)
 
 
 def test_reaching_goal_terminates_and_pays(train_map):
