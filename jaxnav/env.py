@@ -379,10 +379,7 @@ def fresh_states(key: jax.Array, params: EnvParams, n: int) -> EnvState:
     return vector_reset(key, params, n)[1]
 
 
-@jax.jit
-def given_states(key: jax.Array, pos: jax.Array, goal: jax.Array, params: EnvParams) -> EnvState:
-    """`states_at` as one compiled program."""
-    return states_at(key, pos, goal, params)
+given_states = jax.jit(states_at)  # `states_at` as one compiled program
 
 
 def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams):

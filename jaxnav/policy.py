@@ -58,9 +58,9 @@ class Policy:
         if self.config.guidance != "geodesic":
             return None
         cell = tuple(int(v) for v in np.floor(goal))
-        if (key,) + cell not in self._fields:
-            self._fields[(key,) + cell] = geodesic.field_table(m.blocked, np.array([cell]))
-        return self._fields[(key,) + cell]
+        if (key, cell) not in self._fields:
+            self._fields[key, cell] = geodesic.field_table(m.blocked, np.array([cell]))
+        return self._fields[key, cell]
 
     def act(self, blocked, position, goal, centres=None, previous=None) -> np.ndarray:
         """The action at `position` with `goal` on the map `blocked` (bool[H, W]); for a run trained with

@@ -102,7 +102,6 @@ def test_reset_samples_valid_points(train_map):
     assert np.all(train_map.labels[ci[:, 0], ci[:, 1]] == train_map.labels[cg[:, 0], cg[:, 1]])
 
 
-
 def test_fresh_states_are_the_reset_states(train_map):
     """Evaluation's compiled starts are `vector_reset`'s states (another program, which also computes the
     observations: its floats may round differently, its cells and counts are exact); so are `given_states`
@@ -117,6 +116,7 @@ def test_fresh_states_are_the_reset_states(train_map):
     given = env.given_states(key, theirs.pos, theirs.goal, params)
     np.testing.assert_array_equal(given.pos, theirs.pos)
     assert given.obstacles.pos.shape == (64, 3, 2) and np.all(given.time == 0)
+
 
 @pytest.fixture(scope="module")
 def rollout(train_map):

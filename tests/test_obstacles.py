@@ -66,8 +66,11 @@ def same_floats(x, y, atol=1e-6):
     np.testing.assert_allclose(x, y, rtol=1e-6, atol=atol)
 
 
+timed_move = jax.jit(physics.timed_move)  # one program per shape (eagerly, one per operation)
+
+
 def timed_agent(blocked, p, v):
-    _, _, _, times, points = jax.jit(physics.timed_move)(padded(blocked), jnp.asarray(p, jnp.float32), jnp.asarray(v, jnp.float32))
+    _, _, _, times, points = timed_move(padded(blocked), jnp.asarray(p, jnp.float32), jnp.asarray(v, jnp.float32))
     return times, points
 
 
