@@ -212,7 +212,8 @@ def training_memory(total_steps: int, extra: list[str] = ()) -> dict:
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, os.path.join(root, "train.py"), "--total-steps", str(total_steps), "--out",
                os.path.join(out, "run"), "--eval-episodes", "100", *extra]
-        subprocess.run(cmd, check=True, capture_output=True, cwd=root)
+        env = {**os.environ, compiler.CACHE_ENV: ""}  # compiled afresh, as a first run is
+        subprocess.run(cmd, check=True, capture_output=True, cwd=root, env=env)
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
     buf = buffer.nbytes(buffer.init(TrainConfig().buffer_size))
     return {"peak_rss_bytes": peak, "buffer_bytes": buf, "buffer_share": buf / peak, "flags": list(extra)}

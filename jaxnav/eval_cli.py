@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 
-from jaxnav import checkpoint, controllers, evaluate, plot, scenarios
+from jaxnav import checkpoint, compiler, controllers, evaluate, plot, scenarios
 from jaxnav.config import TrainConfig
 from jaxnav import rosmap
 from jaxnav.maps import ROS_SUFFIXES, MapError, read_blocked, resolve_map_path
@@ -114,6 +114,7 @@ def frames(ev: evaluate.Evaluation, recorded, episodes: int, radius: float, limi
 def main(argv: list[str] | None = None) -> int:
     ns = parser().parse_args(argv)
     try:
+        compiler.use_cache()
         check(ns)
         path, loaded = find_checkpoint(ns)
         if loaded is not None and ns.map is None and len(loaded.bank) > 1:

@@ -334,7 +334,9 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
                               else np.asarray(state.env_steps))  # per seed (a data-parallel run: all devices)
     evaluate = setup.evaluate.lower(policy(ts), jax.random.PRNGKey(0)).compile()
     compile_s = time.time() - t0
-    print(f"compiled the training program in {compile_s:.1f} s", file=log, flush=True)
+    cache = jax.config.jax_compilation_cache_dir
+    print(f"compiled the training program in {compile_s:.1f} s" + (f" (compilation cache: {cache})" if cache else ""),
+          file=log, flush=True)
     n_chunks = math.ceil(cfg.iterations / cfg.chunk_iters)
     total = n_chunks * cfg.chunk_iters * cfg.num_envs
     status = "finished"

@@ -7,7 +7,7 @@ import os
 import sys
 import time
 
-from jaxnav import checkpoint, config, rosmap
+from jaxnav import checkpoint, compiler, config, rosmap
 from jaxnav.config import ConfigError, TrainConfig
 from jaxnav.maps import ROS_SUFFIXES, MapError
 
@@ -101,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ns = parser().parse_args(argv)
     try:
+        compiler.use_cache()  # a later run of the same config loads its programs
         start_hosts(ns)
         cfg, out, loaded = resolve(ns, argv)
         import jax

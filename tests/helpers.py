@@ -47,7 +47,10 @@ def learning_jit(fn: Callable, project_options: bool = True) -> Callable:
 
 
 def cli_env():
-    return {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": CACHE}
+    """A child's environment: the session's cache as train.py and eval.py find theirs (JAXNAV_CACHE_DIR),
+    not as JAX's own setting, which they would leave alone."""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    return {**env, "JAX_PLATFORMS": "cpu", "JAXNAV_CACHE_DIR": CACHE}
 
 
 def inproc(script, *args, cwd=ROOT):

@@ -15,7 +15,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 from helpers import TINY  # noqa: E402
 
-from jaxnav import bench, checkpoint, ddpg, parallel, train_cli  # noqa: E402
+from jaxnav import bench, checkpoint, compiler, ddpg, parallel, train_cli  # noqa: E402
 
 FLAGS = [*TINY, "--total-steps", "640"]
 
@@ -62,6 +62,7 @@ def update_on_shards(n: int, ld: checkpoint.Loaded) -> dict:
 
 def main(out: str) -> None:
     assert len(jax.devices()) == 2, jax.devices()
+    compiler.use_cache()  # the session's, as train.py finds it (helpers.cli_env)
     res = {}
     for name, extra in (("seeds_2", ["--num-seeds", "2", "--devices", "2"]), ("data_2", ["--devices", "2"])):
         res[name + "_rc"] = train_cli.main([*FLAGS, *extra, "--out", os.path.join(out, name)])

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from helpers import ROOT, TINY, assert_clean_error, cli, cli_env, inproc
+from helpers import CACHE, ROOT, TINY, assert_clean_error, cli, cli_env, inproc
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +29,7 @@ def test_train_writes_a_complete_run(tiny_run):
     assert rows[0].startswith("seed,chunk,env_steps,greedy_success") and len(rows) == 1 + 30
     assert proc.stdout.startswith("done: 4,800 env steps")
     assert "replay buffer: 512 transitions" in proc.stderr and "steps/s" in proc.stderr
+    assert f"(compilation cache: {CACHE})" in proc.stderr  # train.py's own, from JAXNAV_CACHE_DIR (helpers.cli_env)
     assert Image.open(os.path.join(out, "curves.png")).size[0] > 100
 
 

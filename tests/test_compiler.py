@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from jaxnav import compiler
+from jaxnav.config import ConfigError
 
 
 def _mlp(w, x):
@@ -73,6 +74,65 @@ def test_the_suite_caches_every_program():
     assert jax.config.jax_persistent_cache_min_compile_time_secs == 0
     assert jax.config.jax_compilation_cache_dir == os.environ["JAXNAV_TEST_CACHE"]
     assert cli_env()["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] == "0"
+    assert cli_env()["JAXNAV_CACHE_DIR"] == os.environ["JAXNAV_TEST_CACHE"] and "JAX_COMPILATION_CACHE_DIR" not in cli_env()
+
+
+def test_cache_folder_is_the_users_or_the_default_or_none(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert compiler.cache_folder({"JAXNAV_CACHE_DIR": ""}) is None  # empty: no cache
+    given = tmp_path / "given"
+    assert compiler.cache_folder({"JAXNAV_CACHE_DIR": str(given)}) == str(given) and given.is_dir()
+    assert compiler.cache_folder({"XDG_CACHE_HOME": str(tmp_path / "xdg")}) == str(tmp_path / "xdg" / "jaxnav" / "xla")
+    assert compiler.cache_folder({"XDG_CACHE_HOME": str(blocker)}) is None  # the default cannot be made: none
+    with pytest.raises(ConfigError, match="JAXNAV_CACHE_DIR .*cannot write there"):
+        compiler.cache_folder({"JAXNAV_CACHE_DIR": str(blocker / "sub")})
+
+
+def test_prune_cache_deletes_the_oldest_first(tmp_path):
+    for k in range(6):  # 6 files of 100 bytes, file k last modified at time 1000 + k
+        f = tmp_path / ("sub" if k % 2 else "") / f"e{k}-cache"
+        f.parent.mkdir(exist_ok=True)
+        f.write_bytes(bytes(100))
+        os.utime(f, (1000 + k, 1000 + k))
+    assert compiler.prune_cache(str(tmp_path), 350) == 300
+    left = sorted(p.name for p in tmp_path.rglob("*-cache"))
+    assert left == ["e3-cache", "e4-cache", "e5-cache"]
+    assert compiler.prune_cache(str(tmp_path), 350) == 0
+
+
+def test_use_cache_leaves_jaxs_own_setting_alone(tmp_path):
+    session = jax.config.jax_compilation_cache_dir  # this worker's, set through JAX_COMPILATION_CACHE_DIR
+    assert compiler.use_cache({"JAXNAV_CACHE_DIR": str(tmp_path / "elsewhere")}) == session
+    assert jax.config.jax_compilation_cache_dir == session and not (tmp_path / "elsewhere").exists()
+
+
+def test_use_cache_keeps_a_fresh_process_programs(tmp_path):
+    """In a process without JAX's own cache setting, `use_cache` (as train.py and eval.py call it) sends
+    what it compiles to JAXNAV_CACHE_DIR."""
+    import subprocess
+    import sys
+    from helpers import ROOT, cli_env
+    folder = tmp_path / "cache"
+    env = {**cli_env(), "JAXNAV_CACHE_DIR": str(folder), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    code = "from jaxnav import compiler; import jax; print(compiler.use_cache()); jax.jit(lambda x: 2 * x)(1.0)"
+    proc = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip() == str(folder) and list(folder.rglob("*-cache"))
+
+
+def test_a_cache_folder_that_cannot_be_written_is_a_clean_error(tmp_path, monkeypatch):
+    from helpers import assert_clean_error, inproc
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv("JAXNAV_CACHE_DIR", str(blocker / "sub"))
+    session = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", None)  # as a user's process has it (this one keeps its cache)
+    try:
+        for script, flag in (("train.py", "--total-steps"), ("eval.py", "--episodes")):  # refused first, before the flag
+            assert_clean_error(inproc(script, "--map", "room16.png", flag, "0"), "JAXNAV_CACHE_DIR", "cannot write there")
+    finally:
+        jax.config.update("jax_compilation_cache_dir", session)
 
 
 def test_the_learning_programs_compile_at_their_own_level(monkeypatch):
