@@ -80,6 +80,26 @@ def pytest_configure(config):
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 
 
+MAX_WORKERS = 6  # past this the heaviest file (about 75 s of the 2-core machine's 4 minutes) bounds the run
+WORKER_BYTES = 3 * 2**30  # a worker's peak resident memory with its subprocesses, rounded up
+
+
+def available_bytes() -> int:
+    """Physical memory available now (Linux), or a large number where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            return next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration):
+        return 1 << 62
+
+
+def pytest_xdist_auto_num_workers(config):
+    """`-n auto` (pyproject.toml): one worker per CPU this process may use, at most MAX_WORKERS and as many
+    as the available memory holds (2 on the 2-core machines the suite's times are measured on)."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(cpus, MAX_WORKERS, available_bytes() // WORKER_BYTES))
+
+
 def pytest_unconfigure(config):
     if getattr(config, "jaxnav_cache_owner", False):
         shutil.rmtree(os.environ.pop("JAXNAV_TEST_CACHE"), ignore_errors=True)
