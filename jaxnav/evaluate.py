@@ -66,13 +66,14 @@ def episode_metrics(blocked: np.ndarray, paths: np.ndarray, length: np.ndarray, 
                     collided: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per-episode metrics from recorded paths [T+1, n, 2] (NaN where a metric does not apply)."""
     n = paths.shape[1]
-    plen, clear, turn = np.empty(n), np.empty(n), np.empty(n)
-    for k in range(n):
-        p = paths[: int(length[k]) + 1, k].astype(np.float64)
+    plen, turn = np.empty(n), np.empty(n)
+    walked = [paths[: int(length[k]) + 1, k].astype(np.float64) for k in range(n)]
+    for k, p in enumerate(walked):
         gap = 0.0 if goals is None else float(np.linalg.norm(p[-1] - goals[k]))
         plen[k] = np.linalg.norm(np.diff(p, axis=0), axis=1).sum() + gap
-        clear[k] = clearance(blocked, p).min()
         turn[k] = heading_change(p)
+    first = np.cumsum([0] + [len(p) for p in walked[:-1]])  # each episode's first point in them all
+    clear = np.minimum.reduceat(clearance(blocked, np.concatenate(walked)), first)  # one call for every point
     ok = success.astype(bool)
     hit = np.zeros(n, bool) if collided is None else collided.astype(bool)
     return {
@@ -206,14 +207,12 @@ def evaluate(loaded: checkpoint.Loaded | None, map_path: str, episodes: int, max
     blocked = read_blocked(resolve_map_path(map_path)) if blocked is None else blocked
     m, params, starts = episodes_for(cfg, scene, map_path, blocked, episodes, max_steps, seed, pairs)
     ctrls = make_controllers(controller, loaded, cfg, params, blocked, starts, window)
-    s_cells = np.floor(np.asarray(starts.pos)).astype(int)
-    g_cells = np.floor(np.asarray(starts.goal)).astype(int)
-    ref = np.array([shortest.shortest_length(blocked, tuple(a), tuple(b)) for a, b in zip(s_cells, g_cells)])
     act = ctrls[0].act
     run = compiler.jit(lambda p, s: rollout.record_paths(act, p, params, jax.random.PRNGKey(0), 0, max_steps, starts=s))
+    runs = [jax.device_get(run(ctrl.params, starts)) for ctrl in ctrls]
+    ref = reference_lengths(blocked, starts, np.any([r[0].success for r in runs], axis=0))
     per_seed, pictures, recorded = [], [], []
-    for s, ctrl in enumerate(ctrls):
-        ep, paths, _, centres = jax.device_get(run(ctrl.params, starts))
+    for s, (ep, paths, _, centres) in enumerate(runs):
         met = episode_metrics(blocked, paths, ep.length, ep.success, ep.contacts, ref, np.asarray(starts.goal),
                               ep.collided)
         per_seed.append(summarise(met))
@@ -223,6 +222,15 @@ def evaluate(loaded: checkpoint.Loaded | None, map_path: str, episodes: int, max
     decision_ms = 1e3 * controllers.timing(ctrls[0], params, starts)
     return Evaluation(map_name=map_path, guidance=scene.guidance, controller=controller, per_seed=per_seed,
                       pictures=pictures, decision_ms=decision_ms, recorded=recorded, starts=starts, blocked=blocked)
+
+
+def reference_lengths(blocked: np.ndarray, starts: env.EnvState, needed: np.ndarray) -> np.ndarray:
+    """The shortest path's length from each episode's start cell to its goal cell where `needed` (the
+    episodes some controller completed: the length ratio is of successes only), NaN elsewhere."""
+    s_cells = np.floor(np.asarray(starts.pos)).astype(int)
+    g_cells = np.floor(np.asarray(starts.goal)).astype(int)
+    return np.array([shortest.shortest_length(blocked, tuple(a), tuple(b)) if need else np.nan
+                     for a, b, need in zip(s_cells, g_cells, needed)])
 
 
 def checked_actor(loaded: checkpoint.Loaded, nets: ddpg.Networks, patch_size: int):

@@ -70,6 +70,26 @@ def test_metrics_one_turn():
     assert m["contact"][0] == pytest.approx(2 / 8)
 
 
+def test_metrics_of_a_batch_are_each_episodes_own():
+    """Episodes of different lengths in one batch [T+1, n, 2] (padded past their ends with points on the
+    border): each gets the metrics it gets alone. They alternate between rows near the border and rows
+    far from it, so a point counted in the wrong episode changes its clearance."""
+    rng = np.random.default_rng(0)
+    rows, lengths = [1.5, 10.5, 2.5, 9.5, 3.5], np.array([3, 12, 1, 7, 5])
+    paths = np.zeros((13, 5, 2))  # padding: the corner, clearance 0
+    for k, (r, n) in enumerate(zip(rows, lengths)):
+        paths[: n + 1, k] = np.stack([np.full(n + 1, r) + 0.3 * rng.random(n + 1), 6 + 8 * rng.random(n + 1)], 1)
+    success, contacts = np.array([True, False, True, True, False]), np.array([0, 3, 1, 2, 0])
+    ref, goals = np.array([2.0, 5.0, 1.0, 6.0, 3.0]), 6 + 8 * rng.random((5, 2))
+    batch = evaluate.episode_metrics(OPEN, paths, lengths, success, contacts, ref, goals)
+    assert len(set(np.round(batch["min_clearance"], 6))) == 5
+    for k in range(5):
+        one = evaluate.episode_metrics(OPEN, paths[:, k:k + 1], lengths[k:k + 1], success[k:k + 1],
+                                       contacts[k:k + 1], ref[k:k + 1], goals[k:k + 1])
+        for name, v in one.items():
+            np.testing.assert_array_equal(batch[name][k], v[0], err_msg=f"{name} of episode {k}")
+
+
 def test_metrics_failed_episode():
     blocked = OPEN.copy()
     blocked[5, 8] = True
