@@ -63,15 +63,19 @@ def set_suite_xla_flags() -> None:
 
 
 def pytest_configure(config):
-    """One persistent compilation cache for the whole test session, shared by both workers, their
+    """JAX's CPU backend unless JAX_PLATFORMS says otherwise (a GPU machine runs the suite as a CPU one;
+    `JAX_PLATFORMS=cuda pytest` asks for the GPU, whose margins nobody measured).
+
+    One persistent compilation cache for the whole test session, shared by the workers, their
     subprocesses and the tests in them: a program compiled twice (the same HLO from two tests, or a run
     and its resume) is compiled once. Made by the first process (the controller) and removed by it, which
     also sets the compile flags for all of them (`set_suite_xla_flags`).
 
     Every program goes in the cache, not only those that took a second to compile (JAX's default): each
-    process of the session (two workers, the CLI tests' train.py runs, the two-device child) otherwise
+    process of the session (the workers, the CLI tests' train.py runs, the two-device child) otherwise
     compiles again the hundreds of small programs of loading a map and building its params (measured on
     the 2-core Intel Xeon, the CLI, bank, two-device and two-host files: 191-210 s of CPU against 215-223 s)."""
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")  # a CPU suite (its flags and margins are CPU's), on any machine
     if "JAXNAV_TEST_CACHE" not in os.environ:
         os.environ["JAXNAV_TEST_CACHE"] = tempfile.mkdtemp(prefix="jaxnav-test-xla-cache-")
         config.jaxnav_cache_owner = True
