@@ -89,7 +89,8 @@ WORKER_BYTES = 3 * 2**30  # a worker's peak resident memory with its subprocesse
 
 
 def available_bytes() -> int:
-    """Physical memory available now (Linux), or a large number where unknown."""
+    """Physical memory available now (Linux), or a large number where unknown: `jaxnav.run.available_bytes`,
+    which pytest's controller would import JAX for."""
     try:
         with open("/proc/meminfo") as f:
             return next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
