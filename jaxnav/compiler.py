@@ -60,8 +60,10 @@ def cache_folder(environ: Mapping[str, str] = os.environ) -> str | None:
         writable, why = os.access(path, os.W_OK | os.X_OK), "permission denied"
     except OSError as e:
         writable, why = False, e.strerror or str(e)
-    if writable or given is None:
-        return path if writable else None
+    if writable:
+        return path
+    if given is None:  # the default folder: no cache, silently
+        return None
     raise ConfigError(f"{CACHE_ENV} {given}: cannot write there ({why}); set it to a writable folder, or to "
                       f"empty for no cache")
 
