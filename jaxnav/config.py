@@ -35,6 +35,9 @@ class TrainConfig:
     min_clearance: float = _f(3.0, "minimum wall clearance of start and goal cells")
     min_goal_dist: float = _f(10.0, "minimum start-goal distance, in cells")
     obstacles: int = _f(0, "moving obstacles per environment: discs bouncing off the walls (0: the static map)")
+    obstacles_min: int = _f(-1, "fewest moving obstacles of an episode: each episode draws how many of the --obstacles "
+                                "discs take part, uniformly from this to --obstacles, so one run trains on a mix of "
+                                "densities (default: -1, always --obstacles)")
     obstacle_radius: float = _f(1.0, "radius of the moving obstacles, in cells")
     obstacle_speed: float = _f(0.5, "maximum obstacle speed in cells per step (each draws its own per episode)")
     collision_penalty: float = _f(25.0, "a collision ends the episode as a failure and pays -this; the learner "
@@ -99,6 +102,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--devices must be >= 0 (0: all), got {cfg.devices}")
     if not 0 <= cfg.obstacles <= 256:
         raise ConfigError(f"--obstacles must be in [0, 256], got {cfg.obstacles}")
+    if cfg.obstacles_min != -1 and not 0 <= cfg.obstacles_min <= cfg.obstacles:
+        raise ConfigError(f"--obstacles-min must be -1 (always --obstacles) or in [0, --obstacles = {cfg.obstacles}], "
+                          f"got {cfg.obstacles_min}")
     if not 0 < cfg.obstacle_radius <= 8:
         raise ConfigError(f"--obstacle-radius must be in (0, 8], got {cfg.obstacle_radius}")
     if not 0 <= cfg.obstacle_speed <= 4:

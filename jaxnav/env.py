@@ -21,7 +21,9 @@ Moving obstacles (`n_obstacles` K > 0; `jaxnav/obstacles.py`): K discs per envir
 the static map. The patch then has two channels, [P, P, 2]: walls and obstacles now, and the same one
 step earlier, so their motion is observable; r_margin uses the distance to the nearest wall or obstacle
 edge, and touching a disc ends the episode as a failure with a penalty. With K = 0 the environment is the
-static one, operation for operation (the patch stays [P, P]).
+static one, operation for operation (the patch stays [P, P]). With `min_obstacles` k0 < K each episode
+draws how many of its K discs take part, uniformly in [k0, K]; the others are parked far away
+(`obstacles.park`), so one program trains on a mix of densities.
 """
 from __future__ import annotations
 
@@ -74,6 +76,7 @@ class EnvParams:
     guidance: str = struct.field(pytree_node=False, default="euclidean")
     map_hw: tuple = struct.field(pytree_node=False, default=(0, 0))  # (H, W) of every map of the bank
     n_obstacles: int = struct.field(pytree_node=False, default=0)  # K moving obstacles per environment
+    min_obstacles: int = struct.field(pytree_node=False, default=-1)  # fewest per episode, drawn in [this, K] (-1: K)
 
 
 @struct.dataclass
@@ -100,9 +103,9 @@ SCALARS = ("max_speed", "goal_radius", "goal_scale", "c1", "c2", "c3", "margin_c
 
 
 def make_params(m: MapData, patch_size: int = PATCH_SIZE, guidance: str = "euclidean", n_obstacles: int = 0,
-                **consts) -> EnvParams:
+                min_obstacles: int = -1, **consts) -> EnvParams:
     """EnvParams for a precomputed map; keywords set any constant (e.g. use_margin=0.0)."""
-    return make_bank_params([m], [m.pairs], patch_size, guidance, n_obstacles, **consts)
+    return make_bank_params([m], [m.pairs], patch_size, guidance, n_obstacles, min_obstacles, **consts)
 
 
 def _scalars(consts: dict) -> dict:
@@ -135,17 +138,21 @@ def _centre_tables(maps: list[MapData], h: int, w: int, radius: float) -> tuple[
 
 
 def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: int = PATCH_SIZE,
-                     guidance: str = "euclidean", n_obstacles: int = 0, **consts) -> EnvParams:
+                     guidance: str = "euclidean", n_obstacles: int = 0, min_obstacles: int = -1,
+                     **consts) -> EnvParams:
     """EnvParams for a bank of maps, each with its start/goal table (local cells, int[P_m, 4]).
 
     Maps are padded with blocked cells to a common shape. Under geodesic guidance one distance field is
     built per distinct goal cell of each table. With `n_obstacles` > 0 each map also gets the grid its
-    obstacles' centres move on (ValueError naming a map that has no room for one).
+    obstacles' centres move on (ValueError naming a map that has no room for one); `min_obstacles` in
+    [0, n_obstacles) makes each episode draw how many of them take part (-1: all of them, always).
     """
     if guidance not in GUIDANCE:
         raise ValueError(f"guidance must be one of {GUIDANCE}, got {guidance!r}")
     if n_obstacles < 0:
         raise ValueError(f"n_obstacles must be >= 0, got {n_obstacles}")
+    if min_obstacles != -1 and not 0 <= min_obstacles <= n_obstacles:
+        raise ValueError(f"min_obstacles must be -1 or in [0, n_obstacles = {n_obstacles}], got {min_obstacles}")
     h = max(m.blocked.shape[0] for m in maps)
     w = max(m.blocked.shape[1] for m in maps)
     fit = lambda a, v: np.pad(a, ((0, h - a.shape[0]), (0, w - a.shape[1])), constant_values=v)
@@ -178,7 +185,8 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
                      pair_slot=jnp.asarray(np.concatenate(slots)), fields=jnp.asarray(fields_arr),
                      slot_row0=jnp.asarray(row0_arr), obstacle_grid=jnp.asarray(grid), obstacle_cells=jnp.asarray(cells),
                      obstacle_count=jnp.asarray(count), patch_size=patch_size, guidance=guidance, map_hw=(h, w),
-                     n_obstacles=n_obstacles, **scalars)
+                     n_obstacles=n_obstacles, min_obstacles=-1 if min_obstacles == n_obstacles else min_obstacles,
+                     **scalars)
 
 
 def num_maps(params: EnvParams) -> int:
@@ -227,12 +235,18 @@ def map_index(params: EnvParams, pos: jax.Array) -> jax.Array:
 
 
 def spawn_obstacles(key: jax.Array, pos: jax.Array, goal: jax.Array, params: EnvParams) -> obstacles.Obstacles:
-    """The episode's obstacles for an agent starting at `pos` with goal `goal` (none when K = 0)."""
+    """The episode's obstacles for an agent starting at `pos` with goal `goal` (none when K = 0); with
+    `min_obstacles` set, only a uniform draw in [min_obstacles, K] of them take part."""
     if not params.n_obstacles:
         return obstacles.none()
     m = map_index(params, pos)
-    return obstacles.spawn(key, params.obstacle_cells, m, params.obstacle_count[m], pos, goal, params.n_obstacles,
-                           params.obstacle_speed, params.obstacle_clear)
+    obs = obstacles.spawn(key, params.obstacle_cells, m, params.obstacle_count[m], pos, goal, params.n_obstacles,
+                          params.obstacle_speed, params.obstacle_clear)
+    if params.min_obstacles < 0:
+        return obs
+    k_count = jax.random.fold_in(key, 4)  # none of spawn's four, split(key, 4), which are fold_in(key, 0..3)
+    count = jax.random.randint(k_count, (), params.min_obstacles, params.n_obstacles + 1)
+    return obstacles.park(obs, count)
 
 
 def reset_state(key: jax.Array, params: EnvParams) -> EnvState:

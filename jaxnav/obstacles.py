@@ -18,6 +18,7 @@ from flax import struct
 from jaxnav import physics, sparse
 
 TRIES = 16  # candidate cells drawn per obstacle at reset; the first clear of start and goal is used
+PARKED = -1.0e4  # where a disc that is not in the episode waits, still: far off every map, patch and agent
 
 
 @struct.dataclass
@@ -66,6 +67,17 @@ def spawn(key: jax.Array, cells: jax.Array, m: jax.Array, count: jax.Array, star
     vel = jax.random.uniform(k_speed, (n, 1), jnp.float32, 0.0, 1.0) * speed * jnp.stack(
         [jnp.sin(angle), jnp.cos(angle)], axis=1)
     return Obstacles(pos=pos, vel=vel, prev=pos)
+
+
+def park(obs: Obstacles, count: jax.Array) -> Obstacles:
+    """Only the first `count` discs in the episode: the others wait at (PARKED, PARKED) with no velocity.
+
+    There every test of the step finds them absent as it is (no new code path): `glide` moves them by
+    zero and vouches for them, `may_touch` rules them out, and their footprint, clearance and blocked
+    cells are empty."""
+    keep = (jnp.arange(obs.pos.shape[0]) < count)[:, None]
+    pos = jnp.where(keep, obs.pos, PARKED)
+    return Obstacles(pos=pos, vel=jnp.where(keep, obs.vel, 0.0), prev=pos)
 
 
 def bounce(grid: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:

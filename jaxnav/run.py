@@ -95,7 +95,7 @@ def tables_for(maps: list[MapData], cfg: TrainConfig, seed: int, n_goals: int) -
 def env_consts(cfg: TrainConfig) -> dict:
     """The environment constants a config sets (keywords of `env.make_bank_params`)."""
     return dict(use_margin=0.0 if cfg.no_margin else 1.0, max_steps=cfg.max_steps, n_obstacles=cfg.obstacles,
-                obstacle_radius=cfg.obstacle_radius, obstacle_speed=cfg.obstacle_speed,
+                min_obstacles=cfg.obstacles_min, obstacle_radius=cfg.obstacle_radius, obstacle_speed=cfg.obstacle_speed,
                 collision_penalty=cfg.collision_penalty)
 
 

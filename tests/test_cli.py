@@ -157,7 +157,8 @@ def test_bad_maps(tmp_path, case):
     (["--policy", "best"], "--policy"),
     (["--guidance", "straight"], "--guidance"), (["--map", "no-such-*.png"], "matches no file"),
     (["--procedural", "-1"], "--procedural"), (["--obstacles", "-1"], "--obstacles"),
-    (["--obstacle-speed", "9"], "--obstacle-speed"),
+    (["--obstacle-speed", "9"], "--obstacle-speed"), (["--obstacles", "8", "--obstacles-min", "9"], "--obstacles-min"),
+    (["--obstacles-min", "-2"], "--obstacles-min"),
     (["--map", "room16.png", "--obstacles", "1", "--obstacle-radius", "6"], "no room for a moving obstacle"),
 ])
 def test_bad_flags(tmp_path, flags, needle):

@@ -12,8 +12,10 @@ from helpers import TINY, assert_clean_error, inproc, room, write_unusual_maps
 
 def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     """Every unusual format in one bank (a glob and repeated --map), plus a generated map, trained with
-    geodesic guidance and moving obstacles, then resumed; eval.py needs --map for a bank, evaluates with
-    the checkpoint's guidance and obstacles, runs the planner on the same episodes and writes a GIF."""
+    geodesic guidance and 1-2 moving obstacles per episode, then resumed; eval.py needs --map for a bank,
+    evaluates with the checkpoint's guidance and its 2 obstacles, runs the planner on the same episodes
+    and writes a GIF."""
+    from jaxnav import checkpoint
     from jaxnav.maps import read_blocked, resolve_map_path
     folder = tmp_path / "maps"
     for path in write_unusual_maps(str(folder)):  # each format reads back as the same room (eval.py's reader)
@@ -22,7 +24,7 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     flags = [f for f in TINY[2:]] + ["--map", str(folder / "*.png"), "--map", str(folder / "m.bmp"), "--map",
                                      str(folder / "m.map"), "--procedural", "1", "--procedural-size", "24",
                                      "--guidance", "geodesic", "--goals-per-map", "4", "--total-steps", "800",
-                                     "--obstacles", "2"]
+                                     "--obstacles", "2", "--obstacles-min", "1"]
     proc = inproc("train.py", *flags, "--out", out)  # train.py's main() here (test_cli.py runs it as a process)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "map bank: 7 map(s) of 24x24, 28 distance fields" in proc.stderr
@@ -31,6 +33,7 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     proc = inproc("train.py", "--resume", out, "--total-steps", "1600")  # the program from the compilation cache
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert len(open(os.path.join(out, "metrics.csv")).read().splitlines()) == 1 + 10
+    assert checkpoint.load(out).config.obstacles_min == 1  # kept through the resume
     assert_clean_error(inproc("eval.py", "--checkpoint", out), "bank of 7 maps", "--map")
     assert_clean_error(inproc("eval.py", "--checkpoint", out, "--map", "room16.png", "--obstacles", "0"),
                        "--obstacles", "trained with")

@@ -328,3 +328,50 @@ def test_learned_agent_collides_less_than_the_follower():
     learned, followed = obstacle_collisions((0, 1, 2))
     assert followed >= 0.05, f"the follower collided in only {followed:.1%}: the test map is too easy"
     assert np.all(learned < followed), f"learned collision rates {np.round(learned, 3)}, follower {followed:.3f}"
+
+
+def active_discs(o: obstacles.Obstacles) -> np.ndarray:
+    """bool[n, K]: the discs in their episode (not parked); with the parked ones asserted still and parked."""
+    active = np.asarray(o.pos[..., 0]) > obstacles.PARKED / 2
+    for leaf in (o.pos, o.prev):
+        np.testing.assert_array_equal(np.asarray(leaf)[~active], obstacles.PARKED)
+    np.testing.assert_array_equal(np.asarray(o.vel)[~active], 0.0)
+    np.testing.assert_array_equal(active, np.arange(active.shape[1]) < active.sum(1, keepdims=True))  # the first ones
+    return active
+
+
+def test_a_mix_of_densities_draws_every_count_and_parked_discs_change_nothing(room_map):
+    """With `min_obstacles` each episode draws how many of its K discs take part, uniformly in [min, K]:
+    over 256 resets every count of 0-4 occurs about 51 times (integer draws, the same on any machine),
+    the first `count` discs are the ones in the episode and the others wait parked and still, through the
+    batched step's motion and resets. A parked disc changes nothing: the episodes with at most 2 discs
+    step as the same episodes do in a program with K = 2 (their first two discs), until they end: the same
+    positions, rewards, terminations and collisions, and the same patches (another program: to 1e-4, as in
+    the test above)."""
+    with pytest.raises(ValueError, match="min_obstacles"):
+        env.make_params(room_map, n_obstacles=4, min_obstacles=5)
+    assert env.make_params(room_map, n_obstacles=4, min_obstacles=4).min_obstacles == -1  # all of them: the fixed program
+    mixed = env.make_params(room_map, n_obstacles=4, min_obstacles=0, max_steps=30)
+    counts = np.bincount(active_discs(reset(jax.random.PRNGKey(5), mixed, 256)[1].obstacles).sum(1), minlength=5)
+    assert len(counts) == 5 and np.all((counts >= 30) & (counts <= 75)), counts  # binomial sd 6.4: 3 sd and more
+    few = env.make_params(room_map, n_obstacles=2, max_steps=30)
+    _, s4 = reset(jax.random.PRNGKey(3), mixed, 256)
+    s2 = s4.replace(obstacles=jax.tree_util.tree_map(lambda x: x[:, :2], s4.obstacles))
+    alive = active_discs(s4.obstacles).sum(1) <= 2  # the episodes both programs hold, until they end
+    assert 0.5 < alive.mean() < 0.7
+    step4 = jax.jit(lambda k, s, a: env.vector_step(k, s, a, mixed))
+    step2 = jax.jit(lambda k, s, a: env.vector_step(k, s, a, few))
+    hits = 0
+    for t in range(30):
+        a = env.random_actions(jax.random.PRNGKey(100 + t), 256)
+        o4, s4, r4, te4, tr4, i4 = step4(jax.random.PRNGKey(t), s4, a)
+        o2, s2, r2, te2, tr2, i2 = step2(jax.random.PRNGKey(t), s2, a)
+        active_discs(s4.obstacles)
+        same_floats(np.asarray(r4)[alive], np.asarray(r2)[alive], atol=1e-4)
+        np.testing.assert_array_equal(np.asarray(te4)[alive], np.asarray(te2)[alive])
+        np.testing.assert_array_equal(np.asarray(i4["collision"])[alive], np.asarray(i2["collision"])[alive])
+        hits += int(np.sum(np.asarray(i4["collision"])[alive]))
+        alive &= ~np.asarray(te4 | tr4)  # an episode that ended is followed by a new one, drawn differently
+        same_floats(np.asarray(s4.pos)[alive], np.asarray(s2.pos)[alive], atol=1e-4)
+        same_floats(np.asarray(o4.patch)[alive], np.asarray(o2.patch)[alive], atol=1e-4)
+    assert hits > 0  # the discs that take part were met: 12 collisions under both compiler settings (measured)
