@@ -4,16 +4,19 @@ evaluated, and next to it the controllers that learn nothing, on the same episod
     python -m jaxnav.experiments --seeds 3 --out runs/paper --docs docs                   # the paper's ablation
     python -m jaxnav.experiments --study guidance --seeds 3 --out runs/guidance --docs docs
     python -m jaxnav.experiments --study obstacles --seeds 3 --out runs/obstacles --docs docs
+    python -m jaxnav.experiments --study obstacles --variants mixed --seeds 3 --out runs/obstacles --docs docs
     python -m jaxnav.experiments --study guidance --baselines-only --docs docs           # add baselines only
     python -m jaxnav.experiments --study training --seeds 3 --docs docs   # baselines on train.py's final evaluation
 
 The paper's study trains on train.png with and without r_margin; the guidance study trains the paper's
 method (train.png, euclidean guidance) against an agent trained on a bank of procedural maps with
-geodesic guidance; the obstacles study trains that agent with moving obstacles and evaluates it on the
-held-out maps with 8 and 24 of them. Every table also has the baselines of `jaxnav.controllers`
-(`follow` under each guidance the study uses, and `replan`), on the same episodes. `--baselines-only`
-skips training and adds the baseline rows to the study's existing JSON under --docs. Writes the runs
-under --out, and under --docs the table (<study>.md), the JSON and path pictures.
+geodesic guidance; the obstacles study trains that agent with 8 moving obstacles, and with a mix of 4 to
+24 per episode, and evaluates both on the held-out maps with 8 and 24 of them. Every table also has the
+baselines of `jaxnav.controllers` (`follow` under each guidance the study uses, and `replan`), on the
+same episodes. `--baselines-only` skips training and adds the baseline rows to the study's existing
+JSON under --docs; `--variants` trains (or with --reuse evaluates) only the variants it names by tag
+and keeps every other row, baselines included, from that JSON. Writes the runs under --out, and under
+--docs the table (<study>.md), the JSON and path pictures.
 """
 from __future__ import annotations
 
@@ -34,17 +37,18 @@ HELDOUT = ["heldout/clutter.png", "heldout/rooms.png", "heldout/corridors.png", 
            "heldout/traps.png"]  # never used for training, tuning or any decision (maps/validation/ were)
 BANK = "bank (32 procedural maps, geodesic, action-reg 0.01)"
 MOVING = "bank + 8 moving obstacles (geodesic, action-reg 0.01)"
+MIXED = "bank + 4-24 moving obstacles (geodesic, action-reg 0.01)"
 BANK_CFG = {"procedural": 32, "guidance": "geodesic", "action_reg": 0.01}
 STUDIES = {
     "paper": {"with r_margin": {}, "without r_margin": {"no_margin": True}},
     "guidance": {"paper (train.png, euclidean)": {}, BANK: BANK_CFG},
-    "obstacles": {MOVING: {**BANK_CFG, "obstacles": 8}},
+    "obstacles": {MOVING: {**BANK_CFG, "obstacles": 8}, MIXED: {**BANK_CFG, "obstacles": 24, "obstacles_min": 4}},
 }
 MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, "obstacles": HELDOUT}
 DENSITIES = {"obstacles": (8, 24)}  # moving obstacles per episode at evaluation (static studies: none)
 FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"), "obstacles": ("geodesic",)}
 TAGS = {"with r_margin": "margin", "without r_margin": "no-margin", "paper (train.png, euclidean)": "paper",
-        BANK: "bank-geodesic", MOVING: "moving"}
+        BANK: "bank-geodesic", MOVING: "moving", MIXED: "mixed"}
 COLUMNS = [("success", "success", "{:.1%}"), ("collision", "collision", "{:.1%}"),
            ("length_ratio", "length / shortest", "{:.3f}"), ("contact", "wall contact", "{:.3f}"),
            ("min_clearance", "min clearance", "{:.2f}"), ("smoothness", "heading change (rad/step)", "{:.3f}"),
@@ -166,6 +170,29 @@ def training_baselines(seeds: int, docs: str) -> dict:
     return out
 
 
+def chosen_variants(study: str, tags: str) -> dict[str, dict]:
+    """The study's variants (name: config changes) that `tags` names, comma-separated (empty: all of them);
+    ValueError listing the study's tags for a tag not among them."""
+    own = {TAGS[v]: v for v in STUDIES.get(study, {})}
+    wanted = [t for t in tags.split(",") if t]
+    if any(t not in own for t in wanted):
+        raise ValueError(f"--variants: the {study} study's variants are {', '.join(own) or 'none'}, got {tags!r}")
+    return {v: c for v, c in STUDIES.get(study, {}).items() if not wanted or TAGS[v] in wanted}
+
+
+def kept_rows(old: dict, study: str, redo: list[str] | None) -> dict:
+    """The rows of a study's saved results that a partial run keeps: all but the variants in `redo`; with
+    `redo` None (--baselines-only) the study's variants only, as the baselines are evaluated again."""
+    if redo is None:
+        return {v: rows for v, rows in old.items() if v in STUDIES[study]}
+    return {v: rows for v, rows in old.items() if v not in redo}
+
+
+def ordered(results: dict, study: str) -> dict:
+    """The table's row order: the study's variants as listed in STUDIES, then the baselines."""
+    return {v: results[v] for v in [*STUDIES.get(study, {}), *results] if v in results}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxnav.experiments", description=__doc__.splitlines()[0])
     p.add_argument("--study", choices=sorted(STUDIES) + ["training"], default="paper", help="which comparison to run")
@@ -177,20 +204,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--baselines-only", action="store_true",
                    help="no training: add the baselines to the study's results already in --docs")
     p.add_argument("--reuse", action="store_true", help="evaluate the runs already under --out instead of training")
+    p.add_argument("--variants", default="", help="only these variants of the study, by tag (comma-separated, e.g. "
+                   "mixed); every other row is kept from the study's JSON under --docs")
     ns = p.parse_args(argv)
+    if ns.variants and ns.baselines_only:
+        p.error("--variants and --baselines-only: choose one (the first trains variants, the second none)")
+    try:
+        variants = chosen_variants(ns.study, ns.variants)
+    except ValueError as e:
+        p.error(str(e))
+    stem = "results" if ns.study == "paper" else ns.study
+    json_path = os.path.join(ns.docs, f"{stem}.json")
+    partial = ns.study != "training" and (ns.baselines_only or bool(ns.variants))
+    if partial and not os.path.isfile(json_path):
+        p.error(f"--{'baselines-only' if ns.baselines_only else 'variants'} adds to {json_path}, which does not exist: "
+                f"run the whole study first")
     os.makedirs(ns.docs, exist_ok=True)
     if ns.study == "training":
         training_baselines(ns.seeds, ns.docs)
         return 0
-    stem = "results" if ns.study == "paper" else ns.study
-    json_path = os.path.join(ns.docs, f"{stem}.json")
     results, decision, timing = {}, {}, {}
-    if ns.baselines_only:
+    if partial:
         with open(json_path) as f:
             old = json.load(f)
-        results = {v: m for v, m in old["results"].items() if v in STUDIES[ns.study]}
+        results = kept_rows(old["results"], ns.study, None if ns.baselines_only else list(variants))
         decision, timing = old.get("decision_ms", {}), old.get("timing", {})
-    for variant, changes in ({} if ns.baselines_only else STUDIES[ns.study]).items():
+    for variant, changes in ({} if ns.baselines_only else variants).items():
         tag = TAGS[variant]
         out = os.path.join(ns.out, tag)
         if not ns.reuse:
@@ -202,15 +241,15 @@ def main(argv: list[str] | None = None) -> int:
         loaded = checkpoint.load(out)
         evaluate_all(ns.study, variant, loaded, "policy", loaded.config.guidance, ns.episodes, ns.docs, results,
                      decision, tag)
-    baselines(ns.study, ns.episodes, ns.docs, results, decision)
+    if not ns.variants:
+        baselines(ns.study, ns.episodes, ns.docs, results, decision)
+    results = ordered(results, ns.study)
     moving = ns.study in DENSITIES
     table = results_table(results, decision if moving else None, with_collisions=moving)
-    with open(json_path, "w") as f:
-        json.dump(evaluate.jsonable({"results": results, "decision_ms": decision, "timing": timing,
-                                     "args": vars(ns)}), f, indent=1)
-    with open(os.path.join(ns.docs, f"{stem}.md"), "w") as f:
-        f.write(table + "\n")
-    if ns.study == "obstacles" and not ns.baselines_only:
+    saved = evaluate.jsonable({"results": results, "decision_ms": decision, "timing": timing, "args": vars(ns)})
+    checkpoint.atomic_write(json_path, json.dumps(saved, indent=1).encode())  # the rows a later partial run keeps
+    checkpoint.atomic_write(os.path.join(ns.docs, f"{stem}.md"), (table + "\n").encode())
+    if MOVING in variants and not ns.baselines_only:
         gif = animation(checkpoint.load(os.path.join(ns.out, TAGS[MOVING])), "heldout/maze.png", 8)
         checkpoint.atomic_write(os.path.join(ns.docs, "obstacles.gif"), gif)
     if not ns.baselines_only:

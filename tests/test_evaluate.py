@@ -141,3 +141,28 @@ def test_results_table_shows_baselines_as_single_values():
     # results stored before the collision metric existed show a dash, not a crash
     old = {"learned": {"m.png": [{k: v for k, v in row(0.9, 0.0).items() if k != "collision"}]}}
     assert "| — |" in experiments.results_table(old, with_collisions=True)
+
+
+def test_a_study_run_for_some_variants_keeps_every_other_row(tmp_path, capsys):
+    """`--variants mixed` redoes the mixed-density variant alone and keeps the other variant and every
+    baseline from the study's JSON; `--baselines-only` keeps the variants and redoes the baselines; rows
+    come variants first, in the study's order. Wrong uses are one-line errors before anything is written."""
+    from jaxnav import experiments as ex
+    saved = {ex.MIXED: "old mixed", ex.follow_name("geodesic"): "f", ex.MOVING: "m", ex.REPLAN: "r"}
+    assert list(ex.chosen_variants("obstacles", "mixed")) == [ex.MIXED]
+    assert list(ex.chosen_variants("obstacles", "")) == [ex.MOVING, ex.MIXED]
+    with pytest.raises(ValueError, match="variants are moving, mixed"):
+        ex.chosen_variants("obstacles", "mixed,nope")
+    kept = ex.kept_rows(saved, "obstacles", [ex.MIXED])
+    assert kept == {ex.follow_name("geodesic"): "f", ex.MOVING: "m", ex.REPLAN: "r"}
+    assert ex.kept_rows(saved, "obstacles", None) == {ex.MIXED: "old mixed", ex.MOVING: "m"}
+    assert list(ex.ordered({**kept, ex.MIXED: "new"}, "obstacles")) == [ex.MOVING, ex.MIXED, ex.follow_name("geodesic"),
+                                                                         ex.REPLAN]
+    docs = tmp_path / "docs"
+    for argv, needle in ((["--variants", "nope"], "variants are moving, mixed"),
+                         (["--variants", "mixed", "--baselines-only"], "choose one"),
+                         (["--variants", "mixed"], "does not exist")):
+        with pytest.raises(SystemExit) as e:
+            ex.main(["--study", "obstacles", "--docs", str(docs), "--out", str(tmp_path / "runs"), *argv])
+        assert e.value.code == 2 and needle in capsys.readouterr().err.strip().splitlines()[-1]
+    assert not docs.exists() and not (tmp_path / "runs").exists()
