@@ -374,4 +374,4 @@ def test_a_mix_of_densities_draws_every_count_and_parked_discs_change_nothing(ro
         alive &= ~np.asarray(te4 | tr4)  # an episode that ended is followed by a new one, drawn differently
         same_floats(np.asarray(s4.pos)[alive], np.asarray(s2.pos)[alive], atol=1e-4)
         same_floats(np.asarray(o4.patch)[alive], np.asarray(o2.patch)[alive], atol=1e-4)
-    assert hits > 0  # the discs that take part were met: 12 collisions under both compiler settings (measured)
+    assert hits > 0  # the discs that take part were met: 12 collisions under both settings, and compiled as a user's run is
