@@ -10,10 +10,10 @@ evaluated, and next to it the controllers that learn nothing, on the same episod
 
 The paper's study trains on train.png with and without r_margin; the guidance study trains the paper's
 method (train.png, euclidean guidance) against an agent trained on a bank of procedural maps with
-geodesic guidance; the obstacles study trains that agent with 8 moving obstacles, and with a mix of 4 to
-24 per episode, and evaluates both on the held-out maps with 8 and 24 of them. Every table also has the
-baselines of `jaxnav.controllers` (`follow` under each guidance the study uses, and `replan`), on the
-same episodes. `--baselines-only` skips training and adds the baseline rows to the study's existing
+geodesic guidance; the obstacles study trains that agent with 8 moving obstacles, with 24, and with a
+mix of 4 to 24 per episode, and evaluates each on the held-out maps with 8 and 24 of them. Every table
+also has the baselines of `jaxnav.controllers` (`follow` under each guidance the study uses, and
+`replan`), on the same episodes. `--baselines-only` skips training and adds the baseline rows to the study's existing
 JSON under --docs; `--variants` trains (or with --reuse evaluates) only the variants it names by tag
 and keeps every other row, baselines included, from that JSON. Writes the runs under --out, and under
 --docs the table (<study>.md), the JSON and path pictures.
@@ -37,18 +37,20 @@ HELDOUT = ["heldout/clutter.png", "heldout/rooms.png", "heldout/corridors.png", 
            "heldout/traps.png"]  # never used for training, tuning or any decision (maps/validation/ were)
 BANK = "bank (32 procedural maps, geodesic, action-reg 0.01)"
 MOVING = "bank + 8 moving obstacles (geodesic, action-reg 0.01)"
+DENSE = "bank + 24 moving obstacles (geodesic, action-reg 0.01)"
 MIXED = "bank + 4-24 moving obstacles (geodesic, action-reg 0.01)"
 BANK_CFG = {"procedural": 32, "guidance": "geodesic", "action_reg": 0.01}
 STUDIES = {
     "paper": {"with r_margin": {}, "without r_margin": {"no_margin": True}},
     "guidance": {"paper (train.png, euclidean)": {}, BANK: BANK_CFG},
-    "obstacles": {MOVING: {**BANK_CFG, "obstacles": 8}, MIXED: {**BANK_CFG, "obstacles": 24, "obstacles_min": 4}},
+    "obstacles": {MOVING: {**BANK_CFG, "obstacles": 8}, DENSE: {**BANK_CFG, "obstacles": 24},
+                  MIXED: {**BANK_CFG, "obstacles": 24, "obstacles_min": 4}},
 }
 MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, "obstacles": HELDOUT}
 DENSITIES = {"obstacles": (8, 24)}  # moving obstacles per episode at evaluation (static studies: none)
 FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"), "obstacles": ("geodesic",)}
 TAGS = {"with r_margin": "margin", "without r_margin": "no-margin", "paper (train.png, euclidean)": "paper",
-        BANK: "bank-geodesic", MOVING: "moving", MIXED: "mixed"}
+        BANK: "bank-geodesic", MOVING: "moving", DENSE: "dense", MIXED: "mixed"}
 COLUMNS = [("success", "success", "{:.1%}"), ("collision", "collision", "{:.1%}"),
            ("length_ratio", "length / shortest", "{:.3f}"), ("contact", "wall contact", "{:.3f}"),
            ("min_clearance", "min clearance", "{:.2f}"), ("smoothness", "heading change (rad/step)", "{:.3f}"),

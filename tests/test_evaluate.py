@@ -150,8 +150,8 @@ def test_a_study_run_for_some_variants_keeps_every_other_row(tmp_path, capsys):
     from jaxnav import experiments as ex
     saved = {ex.MIXED: "old mixed", ex.follow_name("geodesic"): "f", ex.MOVING: "m", ex.REPLAN: "r"}
     assert list(ex.chosen_variants("obstacles", "mixed")) == [ex.MIXED]
-    assert list(ex.chosen_variants("obstacles", "")) == [ex.MOVING, ex.MIXED]
-    with pytest.raises(ValueError, match="variants are moving, mixed"):
+    assert list(ex.chosen_variants("obstacles", "")) == [ex.MOVING, ex.DENSE, ex.MIXED]
+    with pytest.raises(ValueError, match="variants are moving, dense, mixed"):
         ex.chosen_variants("obstacles", "mixed,nope")
     kept = ex.kept_rows(saved, "obstacles", [ex.MIXED])
     assert kept == {ex.follow_name("geodesic"): "f", ex.MOVING: "m", ex.REPLAN: "r"}
@@ -159,7 +159,7 @@ def test_a_study_run_for_some_variants_keeps_every_other_row(tmp_path, capsys):
     assert list(ex.ordered({**kept, ex.MIXED: "new"}, "obstacles")) == [ex.MOVING, ex.MIXED, ex.follow_name("geodesic"),
                                                                          ex.REPLAN]
     docs = tmp_path / "docs"
-    for argv, needle in ((["--variants", "nope"], "variants are moving, mixed"),
+    for argv, needle in ((["--variants", "nope"], "variants are moving, dense, mixed"),
                          (["--variants", "mixed", "--baselines-only"], "choose one"),
                          (["--variants", "mixed"], "does not exist")):
         with pytest.raises(SystemExit) as e:
