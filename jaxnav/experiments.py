@@ -13,10 +13,10 @@ method (train.png, euclidean guidance) against an agent trained on a bank of pro
 geodesic guidance; the obstacles study trains that agent with 8 moving obstacles, with 24, and with a
 mix of 4 to 24 per episode, and evaluates each on the held-out maps with 8 and 24 of them. Every table
 also has the baselines of `jaxnav.controllers` (`follow` under each guidance the study uses, and
-`replan`), on the same episodes. `--baselines-only` skips training and adds the baseline rows to the study's existing
-JSON under --docs; `--variants` trains (or with --reuse evaluates) only the variants it names by tag
-and keeps every other row, baselines included, from that JSON. Writes the runs under --out, and under
---docs the table (<study>.md), the JSON and path pictures.
+`replan`), on the same episodes. `--baselines-only` skips training and adds the baseline rows to the
+study's existing JSON under --docs; `--variants` trains (or with --reuse evaluates) only the variants it
+names by tag and keeps every other row, baselines included, from that JSON. Writes the runs under --out,
+and under --docs the table (<study>.md), the JSON and path pictures.
 """
 from __future__ import annotations
 
@@ -182,12 +182,10 @@ def chosen_variants(study: str, tags: str) -> dict[str, dict]:
     return {v: c for v, c in STUDIES.get(study, {}).items() if not wanted or TAGS[v] in wanted}
 
 
-def kept_rows(old: dict, study: str, redo: list[str] | None) -> dict:
-    """The rows of a study's saved results that a partial run keeps: all but the variants in `redo`; with
-    `redo` None (--baselines-only) the study's variants only, as the baselines are evaluated again."""
-    if redo is None:
-        return {v: rows for v, rows in old.items() if v in STUDIES[study]}
-    return {v: rows for v, rows in old.items() if v not in redo}
+def redone_rows(old: dict, study: str, variants: list[str] | None) -> list[str]:
+    """The rows of a study's saved results that a partial run evaluates again: the variants it trains, or
+    with `variants` None (--baselines-only) the baselines, which are every row but the study's variants."""
+    return list(variants) if variants is not None else [v for v in old if v not in STUDIES[study]]
 
 
 def ordered(results: dict, study: str) -> dict:
@@ -229,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     if partial:
         with open(json_path) as f:
             old = json.load(f)
-        results = kept_rows(old["results"], ns.study, None if ns.baselines_only else list(variants))
+        redo = redone_rows(old["results"], ns.study, None if ns.baselines_only else list(variants))
+        results = {v: rows for v, rows in old["results"].items() if v not in redo}
         decision, timing = old.get("decision_ms", {}), old.get("timing", {})
     for variant, changes in ({} if ns.baselines_only else variants).items():
         tag = TAGS[variant]

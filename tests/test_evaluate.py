@@ -153,9 +153,10 @@ def test_a_study_run_for_some_variants_keeps_every_other_row(tmp_path, capsys):
     assert list(ex.chosen_variants("obstacles", "")) == [ex.MOVING, ex.DENSE, ex.MIXED]
     with pytest.raises(ValueError, match="variants are moving, dense, mixed"):
         ex.chosen_variants("obstacles", "mixed,nope")
-    kept = ex.kept_rows(saved, "obstacles", [ex.MIXED])
+    assert ex.redone_rows(saved, "obstacles", [ex.MIXED]) == [ex.MIXED]
+    assert ex.redone_rows(saved, "obstacles", None) == [ex.follow_name("geodesic"), ex.REPLAN]  # the baselines
+    kept = {v: r for v, r in saved.items() if v not in ex.redone_rows(saved, "obstacles", [ex.MIXED])}
     assert kept == {ex.follow_name("geodesic"): "f", ex.MOVING: "m", ex.REPLAN: "r"}
-    assert ex.kept_rows(saved, "obstacles", None) == {ex.MIXED: "old mixed", ex.MOVING: "m"}
     assert list(ex.ordered({**kept, ex.MIXED: "new"}, "obstacles")) == [ex.MOVING, ex.MIXED, ex.follow_name("geodesic"),
                                                                          ex.REPLAN]
     docs = tmp_path / "docs"
