@@ -5,18 +5,20 @@ evaluated, and next to it the controllers that learn nothing, on the same episod
     python -m jaxnav.experiments --study guidance --seeds 3 --out runs/guidance --docs docs
     python -m jaxnav.experiments --study obstacles --seeds 3 --out runs/obstacles --docs docs
     python -m jaxnav.experiments --study obstacles --variants mixed --seeds 3 --out runs/obstacles --docs docs
+    python -m jaxnav.experiments --study obstacles --baselines-only --densities 48 --docs docs
     python -m jaxnav.experiments --study guidance --baselines-only --docs docs           # add baselines only
     python -m jaxnav.experiments --study training --seeds 3 --docs docs   # baselines on train.py's final evaluation
 
 The paper's study trains on train.png with and without r_margin; the guidance study trains the paper's
 method (train.png, euclidean guidance) against an agent trained on a bank of procedural maps with
-geodesic guidance; the obstacles study trains that agent with 8 moving obstacles, with 24, and with a
-mix of 4 to 24 per episode, and evaluates each on the held-out maps with 8 and 24 of them. Every table
-also has the baselines of `jaxnav.controllers` (`follow` under each guidance the study uses, and
-`replan`), on the same episodes. `--baselines-only` skips training and adds the baseline rows to the
-study's existing JSON under --docs; `--variants` trains (or with --reuse evaluates) only the variants it
-names by tag and keeps every other row, baselines included, from that JSON. Writes the runs under --out,
-and under --docs the table (<study>.md), the JSON and path pictures.
+geodesic guidance; the obstacles study trains that agent with 8 moving obstacles, with 24, with a mix
+of 4 to 24 per episode and with 48, and evaluates each on the held-out maps with 8, 24 and 48 of them.
+Every table also has the baselines of `jaxnav.controllers` (`follow` under each guidance the study
+uses, and `replan`), on the same episodes. `--baselines-only` skips training and adds the baseline
+rows to the study's existing JSON under --docs; `--variants` trains (or with --reuse evaluates) only
+the variants it names by tag and keeps every other row, baselines included, from that JSON;
+`--densities` evaluates at only the obstacle counts it names and keeps every other setting. Writes the
+runs under --out, and under --docs the table (<study>.md), the JSON and path pictures.
 """
 from __future__ import annotations
 
@@ -39,18 +41,20 @@ BANK = "bank (32 procedural maps, geodesic, action-reg 0.01)"
 MOVING = "bank + 8 moving obstacles (geodesic, action-reg 0.01)"
 DENSE = "bank + 24 moving obstacles (geodesic, action-reg 0.01)"
 MIXED = "bank + 4-24 moving obstacles (geodesic, action-reg 0.01)"
+DENSER = "bank + 48 moving obstacles (geodesic, action-reg 0.01)"
 BANK_CFG = {"procedural": 32, "guidance": "geodesic", "action_reg": 0.01}
 STUDIES = {
     "paper": {"with r_margin": {}, "without r_margin": {"no_margin": True}},
     "guidance": {"paper (train.png, euclidean)": {}, BANK: BANK_CFG},
     "obstacles": {MOVING: {**BANK_CFG, "obstacles": 8}, DENSE: {**BANK_CFG, "obstacles": 24},
-                  MIXED: {**BANK_CFG, "obstacles": 24, "obstacles_min": 4}},
+                  MIXED: {**BANK_CFG, "obstacles": 24, "obstacles_min": 4}, DENSER: {**BANK_CFG, "obstacles": 48}},
 }
 MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, "obstacles": HELDOUT}
-DENSITIES = {"obstacles": (8, 24)}  # moving obstacles per episode at evaluation (static studies: none)
+DENSITIES = {"obstacles": (8, 24, 48)}  # moving obstacles per episode at evaluation (static studies: none)
 FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"), "obstacles": ("geodesic",)}
 TAGS = {"with r_margin": "margin", "without r_margin": "no-margin", "paper (train.png, euclidean)": "paper",
-        BANK: "bank-geodesic", MOVING: "moving", DENSE: "dense", MIXED: "mixed"}
+        BANK: "bank-geodesic", MOVING: "moving", DENSE: "dense", MIXED: "mixed",
+        DENSER: "dense48"}
 COLUMNS = [("success", "success", "{:.1%}"), ("collision", "collision", "{:.1%}"),
            ("length_ratio", "length / shortest", "{:.3f}"), ("contact", "wall contact", "{:.3f}"),
            ("min_clearance", "min clearance", "{:.2f}"), ("smoothness", "heading change (rad/step)", "{:.3f}"),
@@ -96,18 +100,27 @@ def map_key(name: str, k: int | None) -> str:
     return name if k is None else f"{name}, {k} obstacles"
 
 
-def scenes(study: str) -> list[int | None]:
-    return list(DENSITIES.get(study, (None,)))
+def scenes(study: str, densities: tuple[int, ...] = ()) -> list[int | None]:
+    """The obstacle counts a study evaluates at (`densities` if given, else all of the study's; None: a
+    static study)."""
+    return list(densities or DENSITIES.get(study, (None,)))
+
+
+def setting_keys(study: str, densities: tuple[int, ...] = ()) -> list[str]:
+    """Every (map, obstacle count) a run evaluates, as the results' keys, in the table's order."""
+    return [map_key(name, k) for name in MAPS_OF[study] for k in scenes(study, densities)]
 
 
 def evaluate_all(study: str, label: str, loaded, controller: str, guidance: str, episodes: int, docs: str,
-                 results: dict, decision: dict, tag: str, pictures: bool = True, window: int = 0) -> None:
-    """One controller (or a checkpoint's policy) on every map and density of a study, into `results`."""
+                 results: dict, decision: dict, tag: str, pictures: bool = True, window: int = 0,
+                 densities: tuple[int, ...] = ()) -> None:
+    """One controller (or a checkpoint's policy) on every map and density of a study (or those of
+    `densities`), into `results`."""
     cfg = loaded.config if loaded is not None else TrainConfig()
     results.setdefault(label, {})
     decision.setdefault(label, {})
     for name in MAPS_OF[study]:
-        for k in scenes(study):
+        for k in scenes(study, densities):
             scene = evaluate.Scene.of(cfg, guidance=guidance, obstacles=k or 0)
             t = time.time()
             ev = evaluate.evaluate(loaded, name, episodes, 500, seed=0, controller=controller, scene=scene,
@@ -122,16 +135,17 @@ def evaluate_all(study: str, label: str, loaded, controller: str, guidance: str,
                   + f"  ({time.time() - t:.0f} s, decision {ev.decision_ms:.3g} ms)", flush=True)
 
 
-def baselines(study: str, episodes: int, docs: str, results: dict, decision: dict) -> None:
+def baselines(study: str, episodes: int, docs: str, results: dict, decision: dict,
+              densities: tuple[int, ...] = ()) -> None:
     """The follower under each guidance of the study and the replanner, on the study's episodes."""
     for guidance in FOLLOW_GUIDANCE[study]:
         evaluate_all(study, follow_name(guidance), None, "follow", guidance, episodes, docs, results, decision,
-                     f"follow-{guidance}", pictures=False)
+                     f"follow-{guidance}", pictures=False, densities=densities)
     evaluate_all(study, REPLAN, None, "replan", "euclidean", episodes, docs, results, decision, "replan",
-                 pictures=False)
+                 pictures=False, densities=densities)
     if study in DENSITIES:  # with obstacles the local replanner differs from the whole-map one
         evaluate_all(study, LOCAL, None, "replan", "euclidean", episodes, docs, results, decision, "local",
-                     pictures=False, window=REPLAN_WINDOW)
+                     pictures=False, window=REPLAN_WINDOW, densities=densities)
 
 
 def animation(loaded, map_name: str, obstacles: int, episodes: int = 3, frames: int = 150) -> bytes:
@@ -182,15 +196,40 @@ def chosen_variants(study: str, tags: str) -> dict[str, dict]:
     return {v: c for v, c in STUDIES.get(study, {}).items() if not wanted or TAGS[v] in wanted}
 
 
+def chosen_densities(study: str, text: str) -> tuple[int, ...]:
+    """The obstacle counts that `text` names, comma-separated (empty: none chosen, so all of the study's);
+    ValueError unless they are among the study's."""
+    own = DENSITIES.get(study, ())
+    try:
+        wanted = tuple(int(t) for t in text.split(",") if t)
+    except ValueError:
+        wanted = (-1,)
+    if any(k not in own for k in wanted):
+        raise ValueError(f"--densities: the {study} study evaluates at "
+                         f"{', '.join(map(str, own)) + ' obstacles' if own else 'no obstacle counts'}, got {text!r}")
+    return wanted
+
+
 def redone_rows(old: dict, study: str, variants: list[str] | None) -> list[str]:
     """The rows of a study's saved results that a partial run evaluates again: the variants it trains, or
     with `variants` None (--baselines-only) the baselines, which are every row but the study's variants."""
     return list(variants) if variants is not None else [v for v in old if v not in STUDIES[study]]
 
 
+def kept_cells(old: dict, rows: list[str], keys: list[str]) -> dict:
+    """What a partial run keeps of saved results (or of their decision times): every row it does not
+    evaluate again, and of those it does, the settings it does not (rows left empty are dropped)."""
+    kept = {v: cells if v not in rows else {k: c for k, c in cells.items() if k not in keys}
+            for v, cells in old.items()}
+    return {v: cells for v, cells in kept.items() if cells}
+
+
 def ordered(results: dict, study: str) -> dict:
-    """The table's row order: the study's variants as listed in STUDIES, then the baselines."""
-    return {v: results[v] for v in [*STUDIES.get(study, {}), *results] if v in results}
+    """The table's order: the study's variants as listed in STUDIES, then the baselines; within a row,
+    its settings map by map, densities in the study's order."""
+    keys = setting_keys(study)
+    cells = lambda row: {k: row[k] for k in [*keys, *row] if k in row}
+    return {v: cells(results[v]) for v in [*STUDIES.get(study, {}), *results] if v in results}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -206,19 +245,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reuse", action="store_true", help="evaluate the runs already under --out instead of training")
     p.add_argument("--variants", default="", help="only these variants of the study, by tag (comma-separated, e.g. "
                    "mixed); every other row is kept from the study's JSON under --docs")
+    p.add_argument("--densities", default="", help="evaluate only at these obstacle counts (comma-separated, e.g. "
+                   "48); every other setting is kept from the study's JSON under --docs")
     ns = p.parse_args(argv)
     if ns.variants and ns.baselines_only:
         p.error("--variants and --baselines-only: choose one (the first trains variants, the second none)")
     try:
         variants = chosen_variants(ns.study, ns.variants)
+        densities = chosen_densities(ns.study, ns.densities)
     except ValueError as e:
         p.error(str(e))
     stem = "results" if ns.study == "paper" else ns.study
     json_path = os.path.join(ns.docs, f"{stem}.json")
-    partial = ns.study != "training" and (ns.baselines_only or bool(ns.variants))
+    partial = ns.study != "training" and (ns.baselines_only or bool(ns.variants) or bool(densities))
     if partial and not os.path.isfile(json_path):
-        p.error(f"--{'baselines-only' if ns.baselines_only else 'variants'} adds to {json_path}, which does not exist: "
-                f"run the whole study first")
+        flag = "baselines-only" if ns.baselines_only else "variants" if ns.variants else "densities"
+        p.error(f"--{flag} adds to {json_path}, which does not exist: run the whole study first")
     os.makedirs(ns.docs, exist_ok=True)
     if ns.study == "training":
         training_baselines(ns.seeds, ns.docs)
@@ -228,8 +270,9 @@ def main(argv: list[str] | None = None) -> int:
         with open(json_path) as f:
             old = json.load(f)
         redo = redone_rows(old["results"], ns.study, None if ns.baselines_only else list(variants))
-        results = {v: rows for v, rows in old["results"].items() if v not in redo}
-        decision, timing = old.get("decision_ms", {}), old.get("timing", {})
+        keys = setting_keys(ns.study, densities)
+        results = kept_cells(old["results"], redo, keys)
+        decision, timing = kept_cells(old.get("decision_ms", {}), redo, keys), old.get("timing", {})
     for variant, changes in ({} if ns.baselines_only else variants).items():
         tag = TAGS[variant]
         out = os.path.join(ns.out, tag)
@@ -241,9 +284,9 @@ def main(argv: list[str] | None = None) -> int:
             timing[variant] = {"train_s": time.time() - t, "env_steps_per_seed": summary["env_steps"]}
         loaded = checkpoint.load(out)
         evaluate_all(ns.study, variant, loaded, "policy", loaded.config.guidance, ns.episodes, ns.docs, results,
-                     decision, tag)
+                     decision, tag, densities=densities)
     if not ns.variants:
-        baselines(ns.study, ns.episodes, ns.docs, results, decision)
+        baselines(ns.study, ns.episodes, ns.docs, results, decision, densities)
     results = ordered(results, ns.study)
     moving = ns.study in DENSITIES
     table = results_table(results, decision if moving else None, with_collisions=moving)
@@ -255,8 +298,9 @@ def main(argv: list[str] | None = None) -> int:
         checkpoint.atomic_write(os.path.join(ns.docs, "obstacles.gif"), gif)
     if not ns.baselines_only:
         names = [f"{picture_name(n)}{'' if k is None else f'-{k}'}" for n in MAPS_OF[ns.study] for k in scenes(ns.study)]
-        strip = [plot.side_by_side([Image.open(os.path.join(ns.docs, f"paths-{TAGS[v]}-{n}.png")) for n in names])
-                 for v in reversed(list(STUDIES[ns.study]))]
+        pictures = {v: [os.path.join(ns.docs, f"paths-{TAGS[v]}-{n}.png") for n in names] for v in STUDIES[ns.study]}
+        drawn = [v for v in reversed(list(pictures)) if all(map(os.path.isfile, pictures[v]))]  # a partial run's
+        strip = [plot.side_by_side([Image.open(f) for f in pictures[v]]) for v in drawn]  # older variants may lack some
         plot.stack_vertical(strip).save(os.path.join(ns.docs, "paths.png" if ns.study == "paper" else f"paths-{stem}.png"))
     print(table)
     print(json.dumps(timing))

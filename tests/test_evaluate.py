@@ -143,27 +143,49 @@ def test_results_table_shows_baselines_as_single_values():
     assert "| — |" in experiments.results_table(old, with_collisions=True)
 
 
+def test_a_run_at_some_densities_keeps_every_other_setting_in_the_table_order():
+    """`--baselines-only --densities 48` drops (to evaluate again) only the baselines' 48-obstacle cells;
+    a variant's row keeps all of its cells; the new cells take their places map by map."""
+    from jaxnav import experiments as ex
+    keys = ex.setting_keys("obstacles", (48,))
+    assert keys == [f"{m}, 48 obstacles" for m in ex.HELDOUT]
+    clutter, rooms = (ex.map_key(m, k) for m, k in ((ex.HELDOUT[0], 8), (ex.HELDOUT[1], 8)))
+    saved = {ex.DENSE: {clutter: "d", keys[0]: "d48"}, ex.REPLAN: {clutter: "r", keys[0]: "old r48"},
+             ex.LOCAL: {keys[0]: "old l48"}}
+    kept = ex.kept_cells(saved, ex.redone_rows(saved, "obstacles", None), keys)
+    assert kept == {ex.DENSE: {clutter: "d", keys[0]: "d48"}, ex.REPLAN: {clutter: "r"}}  # LOCAL had only 48s
+    kept[ex.REPLAN].update({keys[1]: "r48 rooms", keys[0]: "r48", rooms: "r rooms"})  # as evaluate_all adds them
+    assert list(ex.ordered(kept, "obstacles")[ex.REPLAN]) == [clutter, keys[0], rooms, keys[1]]
+    assert ex.chosen_densities("obstacles", "48,8") == (48, 8) and ex.chosen_densities("obstacles", "") == ()
+    assert ex.scenes("obstacles") == [8, 24, 48] and ex.scenes("guidance") == [None]
+
+
 def test_a_study_run_for_some_variants_keeps_every_other_row(tmp_path, capsys):
     """`--variants mixed` redoes the mixed-density variant alone and keeps the other variant and every
     baseline from the study's JSON; `--baselines-only` keeps the variants and redoes the baselines; rows
     come variants first, in the study's order. Wrong uses are one-line errors before anything is written."""
     from jaxnav import experiments as ex
-    saved = {ex.MIXED: "old mixed", ex.follow_name("geodesic"): "f", ex.MOVING: "m", ex.REPLAN: "r"}
+    saved = {ex.MIXED: {"a": "old mixed"}, ex.follow_name("geodesic"): {"a": "f"}, ex.MOVING: {"a": "m"},
+             ex.REPLAN: {"a": "r"}}
     assert list(ex.chosen_variants("obstacles", "mixed")) == [ex.MIXED]
-    assert list(ex.chosen_variants("obstacles", "")) == [ex.MOVING, ex.DENSE, ex.MIXED]
-    with pytest.raises(ValueError, match="variants are moving, dense, mixed"):
+    assert list(ex.chosen_variants("obstacles", "")) == [ex.MOVING, ex.DENSE, ex.MIXED, ex.DENSER]
+    with pytest.raises(ValueError, match="variants are moving, dense, mixed, dense48"):
         ex.chosen_variants("obstacles", "mixed,nope")
     assert ex.redone_rows(saved, "obstacles", [ex.MIXED]) == [ex.MIXED]
     assert ex.redone_rows(saved, "obstacles", None) == [ex.follow_name("geodesic"), ex.REPLAN]  # the baselines
-    kept = {v: r for v, r in saved.items() if v not in ex.redone_rows(saved, "obstacles", [ex.MIXED])}
-    assert kept == {ex.follow_name("geodesic"): "f", ex.MOVING: "m", ex.REPLAN: "r"}
-    assert list(ex.ordered({**kept, ex.MIXED: "new"}, "obstacles")) == [ex.MOVING, ex.MIXED, ex.follow_name("geodesic"),
+    kept = ex.kept_cells(saved, ex.redone_rows(saved, "obstacles", [ex.MIXED]), ["a"])
+    assert kept == {ex.follow_name("geodesic"): {"a": "f"}, ex.MOVING: {"a": "m"}, ex.REPLAN: {"a": "r"}}
+    assert list(ex.ordered({**kept, ex.MIXED: {"a": "new"}}, "obstacles")) == [ex.MOVING, ex.MIXED, ex.follow_name("geodesic"),
                                                                          ex.REPLAN]
     docs = tmp_path / "docs"
     for argv, needle in ((["--variants", "nope"], "variants are moving, dense, mixed"),
                          (["--variants", "mixed", "--baselines-only"], "choose one"),
-                         (["--variants", "mixed"], "does not exist")):
+                         (["--variants", "mixed"], "does not exist"),
+                         (["--densities", "48"], "--densities adds to"),
+                         (["--densities", "12"], "evaluates at 8, 24, 48 obstacles, got '12'"),
+                         (["--densities", "8,x"], "got '8,x'"),
+                         (["--study", "guidance", "--densities", "8"], "guidance study evaluates at no obstacle counts")):
         with pytest.raises(SystemExit) as e:
-            ex.main(["--study", "obstacles", "--docs", str(docs), "--out", str(tmp_path / "runs"), *argv])
+            ex.main(["--study", "obstacles", "--docs", str(docs), "--out", str(tmp_path / "runs"), *argv])  # last --study wins
         assert e.value.code == 2 and needle in capsys.readouterr().err.strip().splitlines()[-1]
     assert not docs.exists() and not (tmp_path / "runs").exists()
