@@ -12,6 +12,8 @@ Each is a `Controller`: `act(params, obs, state) -> action` over a batch of envi
   (8-connected, never cutting a corner, the collision rule), vmapped over the episodes: every agent plans
   in the same compiled step, on any device. Without obstacles nothing changes between steps, so it plans
   once per episode. It reads the full state (obstacle centres) that the learned policy never sees.
+  With a `horizon` H it also knows their velocities and plans in time: a cell is blocked when a disc,
+  on its straight-line course over the next H steps, covers it while the agent could be there.
 """
 from __future__ import annotations
 
@@ -62,28 +64,65 @@ class ReplanParams:
     static_fields: jax.Array  # float32[G, H, W], ... and their exact distance fields on the static map
     n_obstacles: int = struct.field(pytree_node=False, default=0)
     window: int = struct.field(pytree_node=False, default=0)  # 0: plan on the whole map; R: see `replan`
+    horizon: int = struct.field(pytree_node=False, default=0)  # steps of the discs' course it foresees
 
 
-def replan(env_params: env.EnvParams, blocked: np.ndarray, goals: np.ndarray, window: int = 0) -> Controller:
+def replan(env_params: env.EnvParams, blocked: np.ndarray, goals: np.ndarray, window: int = 0,
+           horizon: int = 0) -> Controller:
     """The replanning controller for one map's params and the episodes' goals [n, 2].
 
     `window` 0 replans on the whole map every step (exact). `window` R > 0 replans on the (2R + 1)^2
     cells around the agent, with the obstacles inside them, and leaves the window through its border
     cells at their static shortest-path distance: the classical split into a global plan on the static
     map and a local plan around what moves, much cheaper per decision. The static fields (one per
-    distinct goal cell, built here) are its plan when nothing moves."""
+    distinct goal cell, built here) are its plan when nothing moves. `horizon` H > 0 plans in time
+    instead of on the discs' footprints now (`foreseen`)."""
     if env.num_maps(env_params) != 1:
         raise ValueError("the replan controller plans on one map, not a bank")
     if window < 0:
         raise ValueError(f"the replan window must be >= 0, got {window}")
+    if horizon < 0:
+        raise ValueError(f"the replan horizon must be >= 0, got {horizon}")
     b = jnp.asarray(blocked, bool)
     cells, fields = np.zeros((1, 2), np.int32), jnp.zeros((1, 1, 1), jnp.float32)
     if window or not env_params.n_obstacles:  # the whole-map replanner with obstacles needs no static field
         cells = np.unique(np.floor(np.asarray(goals)).astype(np.int32), axis=0)
         fields = compiler.jit(jax.vmap(geodesic.distance_field, (None, 0)))(b, jnp.asarray(cells))
     params = ReplanParams(blocked=b, radius=env_params.obstacle_radius + INFLATE, goal_cells=jnp.asarray(cells),
-                          static_fields=fields, n_obstacles=env_params.n_obstacles, window=window)
+                          static_fields=fields, n_obstacles=env_params.n_obstacles, window=window, horizon=horizon)
     return Controller("replan", replan_act, params)
+
+
+def footprints(obs: obstacles.Obstacles, radius, horizon: int, shape: tuple[int, int], row0, col0) -> jax.Array:
+    """bool[H + 1, h, w]: the cells of an h x w block (first cell (row0, col0)) the discs cover now and
+    after 1 .. H steps at their current velocity (bounces not foreseen; a parked disc stays parked)."""
+    t = jnp.arange(horizon + 1, dtype=jnp.float32)[:, None, None]
+    centres = obs.pos[None] + t * obs.vel[None]
+    return jax.vmap(lambda c: obstacles.blocked_cells(c, radius, shape, row0, col0))(centres)
+
+
+def foreseen(feet: jax.Array, arrival: jax.Array) -> jax.Array:
+    """bool[h, w]: the cells a disc covers (`feet`, [H + 1, h, w]) at some step while the agent could be
+    there: from one step before its fastest arrival (every move diagonal: `arrival` / sqrt 2 steps) to one
+    step after its slowest (`arrival`, the static 8-connected path cost from the agent). Beyond the
+    horizon nothing is foreseen."""
+    last = feet.shape[0] - 1
+    covered = jnp.cumsum(feet, axis=0)  # covered[t]: at how many of steps 0 .. t a disc covers the cell
+    a = jnp.where(jnp.isfinite(arrival), arrival, 0.0)
+    lo = jnp.floor(a / np.sqrt(2.0)).astype(jnp.int32) - 1
+    hi = jnp.minimum(jnp.ceil(a).astype(jnp.int32) + 1, last)
+    upto = lambda t: jnp.take_along_axis(covered, jnp.clip(t, 0, last)[None], axis=0)[0]
+    return (lo <= last) & (upto(hi) > jnp.where(lo > 0, upto(lo - 1), 0))
+
+
+def obstacle_cells(p: ReplanParams, obs: obstacles.Obstacles, static: jax.Array, cell: jax.Array, row0,
+                   col0) -> jax.Array:
+    """The cells the replanner treats as taken by the discs, on a block of the map (`static`, its blocked
+    cells; `cell`, the agent's in it): their footprints now, or with a horizon those it foresees."""
+    if not p.horizon:
+        return obstacles.blocked_cells(obs.pos, p.radius, static.shape, row0, col0)
+    feet = footprints(obs, p.radius, p.horizon, static.shape, row0, col0)
+    return foreseen(feet, geodesic.distance_field(static, cell))
 
 
 def plan(p: ReplanParams, state: env.EnvState) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -93,7 +132,7 @@ def plan(p: ReplanParams, state: env.EnvState) -> tuple[jax.Array, jax.Array, ja
     h, w = p.blocked.shape
     cell = jnp.clip(jnp.floor(state.pos).astype(jnp.int32), 0, jnp.array([h - 1, w - 1]))
     if p.n_obstacles and not p.window:
-        now = p.blocked | obstacles.blocked_cells(state.obstacles.pos, p.radius, (h, w), 0.0, 0.0)
+        now = p.blocked | obstacle_cells(p, state.obstacles, p.blocked, cell, 0.0, 0.0)
         return now, geodesic.distance_field(now, goal, until=cell), cell
     static = p.static_fields[jnp.argmax(jnp.all(p.goal_cells == goal, axis=1))]
     if not p.n_obstacles:
@@ -102,8 +141,8 @@ def plan(p: ReplanParams, state: env.EnvState) -> tuple[jax.Array, jax.Array, ja
     size = 2 * r + 1
     corner = cell - r  # the window's first cell in map coordinates (may lie outside the map)
     crop = lambda a, fill: jax.lax.dynamic_slice(jnp.pad(a, r, constant_values=fill), tuple(corner + r), (size, size))
-    feet = obstacles.blocked_cells(state.obstacles.pos, p.radius, (size, size), corner[0], corner[1])
-    now = crop(p.blocked, True) | feet
+    around = crop(p.blocked, True)
+    now = around | obstacle_cells(p, state.obstacles, around, jnp.array([r, r]), corner[0], corner[1])
     ring = jnp.ones((size, size), bool).at[1:-1, 1:-1].set(False)
     exits = jnp.where(ring, crop(static, jnp.inf), jnp.inf)  # leave the window at the static distance
     local_goal = goal - corner

@@ -37,6 +37,8 @@ def parser() -> argparse.ArgumentParser:
                                                                       "(default: the checkpoint's, 0.5 without one)")
     p.add_argument("--replan-window", type=int, default=0, help="replan on the (2R+1)^2 cells around the agent, "
                    "leaving them at the static distance; 0 = the whole map (default: %(default)s)")
+    p.add_argument("--replan-horizon", type=int, default=0, help="the replanner also avoids where each obstacle "
+                   "will be over the next H steps at its current velocity (default: %(default)s, only where it is)")
     p.add_argument("--episodes", type=int, default=1000, help="greedy episodes from random valid start/goal pairs "
                                                               "(default: %(default)s)")
     p.add_argument("--max-steps", type=int, default=500, help="episode time limit (default: %(default)s)")
@@ -85,6 +87,8 @@ def check(ns: argparse.Namespace) -> None:
         raise ValueError(f"--obstacle-speed must be in [0, 4], got {ns.obstacle_speed}")
     if ns.replan_window < 0:
         raise ValueError(f"--replan-window must be >= 0, got {ns.replan_window}")
+    if not 0 <= ns.replan_horizon <= 64:
+        raise ValueError(f"--replan-horizon must be in [0, 64], got {ns.replan_horizon}")
     if ns.gif is not None and not ns.gif.lower().endswith(".gif"):
         raise ValueError(f"--gif {ns.gif}: the file name must end in .gif")
     if ns.gif is not None and not os.path.isdir(os.path.dirname(os.path.abspath(ns.gif))):
@@ -129,14 +133,16 @@ def main(argv: list[str] | None = None) -> int:
         scene = evaluate.Scene.of(cfg, guidance=ns.guidance, obstacles=ns.obstacles,
                                   obstacle_radius=ns.obstacle_radius, obstacle_speed=ns.obstacle_speed)
         ev = evaluate.evaluate(loaded, map_name, n, ns.max_steps, ns.seed, pairs=pairs, blocked=blocked,
-                               n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window)
+                               n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window,
+                               horizon=ns.replan_horizon)
         stem = os.path.splitext(os.path.basename(map_name))[0] + ("" if ns.controller == "policy" else f"-{ns.controller}")
         run_dir = None if path is None else path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
         out = ns.out or os.path.join(run_dir or "runs", "eval")
         os.makedirs(out, exist_ok=True)
         result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "guidance": scene.guidance,
                   "obstacles": scene.obstacles, "obstacle_radius": scene.obstacle_radius,
-                  "obstacle_speed": scene.obstacle_speed, "replan_window": ns.replan_window, "episodes": n,
+                  "obstacle_speed": scene.obstacle_speed, "replan_window": ns.replan_window,
+                  "replan_horizon": ns.replan_horizon, "episodes": n,
                   "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
                   "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
         world = None

@@ -177,12 +177,13 @@ def episodes_for(cfg: TrainConfig, scene: Scene, map_path: str, blocked: np.ndar
 
 
 def make_controllers(name: str, loaded: checkpoint.Loaded | None, cfg: TrainConfig, params: env.EnvParams,
-                     blocked: np.ndarray, starts: env.EnvState, window: int = 0) -> list[controllers.Controller]:
+                     blocked: np.ndarray, starts: env.EnvState, window: int = 0,
+                     horizon: int = 0) -> list[controllers.Controller]:
     """The controllers evaluated: one per seed of the checkpoint's policy, or one baseline."""
     if name == "follow":
         return [controllers.follow()]
     if name == "replan":
-        return [controllers.replan(params, blocked, np.asarray(starts.goal), window)]
+        return [controllers.replan(params, blocked, np.asarray(starts.goal), window, horizon)]
     if loaded is None:
         raise checkpoint.CheckpointError("the policy controller needs a checkpoint: train first or pass --checkpoint")
     if loaded.config.obstacles and not params.n_obstacles or params.n_obstacles and not loaded.config.obstacles:
@@ -199,14 +200,16 @@ def make_controllers(name: str, loaded: checkpoint.Loaded | None, cfg: TrainConf
 
 def evaluate(loaded: checkpoint.Loaded | None, map_path: str, episodes: int, max_steps: int, seed: int,
              pairs: np.ndarray | None = None, blocked: np.ndarray | None = None, n_pictures: int = 12,
-             controller: str = "policy", scene: Scene | None = None, window: int = 0) -> Evaluation:
+             controller: str = "policy", scene: Scene | None = None, window: int = 0,
+             horizon: int = 0) -> Evaluation:
     """Greedy episodes of a controller on a map (the checkpoint's policy: each of its seeds), under the
-    checkpoint's scene unless `scene` is given; metrics and a path picture per seed."""
+    checkpoint's scene unless `scene` is given; metrics and a path picture per seed. `window` and
+    `horizon` are the replanner's (`controllers.replan`)."""
     cfg = loaded.config if loaded is not None else TrainConfig()
     scene = scene or Scene.of(cfg)
     blocked = read_blocked(resolve_map_path(map_path)) if blocked is None else blocked
     m, params, starts = episodes_for(cfg, scene, map_path, blocked, episodes, max_steps, seed, pairs)
-    ctrls = make_controllers(controller, loaded, cfg, params, blocked, starts, window)
+    ctrls = make_controllers(controller, loaded, cfg, params, blocked, starts, window, horizon)
     act = ctrls[0].act
     run = compiler.jit(lambda p, s: rollout.record_paths(act, p, params, jax.random.PRNGKey(0), 0, max_steps, starts=s))
     runs = [jax.device_get(run(ctrl.params, starts)) for ctrl in ctrls]

@@ -6,6 +6,7 @@ evaluated, and next to it the controllers that learn nothing, on the same episod
     python -m jaxnav.experiments --study obstacles --seeds 3 --out runs/obstacles --docs docs
     python -m jaxnav.experiments --study obstacles --variants mixed --seeds 3 --out runs/obstacles --docs docs
     python -m jaxnav.experiments --study obstacles --baselines-only --densities 48 --docs docs
+    python -m jaxnav.experiments --study obstacles --baselines-only --baselines local-foresee --docs docs
     python -m jaxnav.experiments --study guidance --baselines-only --docs docs           # add baselines only
     python -m jaxnav.experiments --study training --seeds 3 --docs docs   # baselines on train.py's final evaluation
 
@@ -17,8 +18,9 @@ Every table also has the baselines of `jaxnav.controllers` (`follow` under each 
 uses, and `replan`), on the same episodes. `--baselines-only` skips training and adds the baseline
 rows to the study's existing JSON under --docs; `--variants` trains (or with --reuse evaluates) only
 the variants it names by tag and keeps every other row, baselines included, from that JSON;
-`--densities` evaluates at only the obstacle counts it names and keeps every other setting. Writes the
-runs under --out, and under --docs the table (<study>.md), the JSON and path pictures.
+`--densities` evaluates at only the obstacle counts it names and keeps every other setting, and
+`--baselines` (with --baselines-only) only the baselines it names. Writes the runs under --out, and
+under --docs the table (<study>.md), the JSON and path pictures.
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ import json
 import os
 import sys
 import time
+from typing import NamedTuple
 
 import numpy as np
 from PIL import Image
@@ -68,6 +71,30 @@ def follow_name(guidance: str) -> str:
 REPLAN = "classical: replan the shortest path every step"
 REPLAN_WINDOW = 12  # the local replanner's window: (2 x 12 + 1)^2 cells around the agent
 LOCAL = f"classical: replan on the {2 * REPLAN_WINDOW + 1}x{2 * REPLAN_WINDOW + 1} cells around the agent"
+REPLAN_HORIZON = 16  # the foreseeing replanner's, chosen on maps/validation/ (docs/experiments.md)
+FORESEE = f"{LOCAL}, foreseeing the discs' courses {REPLAN_HORIZON} steps ahead"
+
+
+class Baseline(NamedTuple):
+    """A controller that learns nothing, as a row of a study's table."""
+
+    label: str
+    tag: str  # for --baselines
+    controller: str  # "follow" or "replan"
+    guidance: str
+    window: int = 0
+    horizon: int = 0
+
+
+def study_baselines(study: str) -> list[Baseline]:
+    """The follower under each guidance of the study and the replanner; with moving obstacles also the
+    local replanner (it differs from the whole-map one only then), without and with foresight."""
+    rows = [Baseline(follow_name(g), f"follow-{g}", "follow", g) for g in FOLLOW_GUIDANCE[study]]
+    rows.append(Baseline(REPLAN, "replan", "replan", "euclidean"))
+    if study in DENSITIES:
+        rows += [Baseline(LOCAL, "local", "replan", "euclidean", REPLAN_WINDOW),
+                 Baseline(FORESEE, "local-foresee", "replan", "euclidean", REPLAN_WINDOW, REPLAN_HORIZON)]
+    return rows
 
 
 def over_seeds(per_seed: list[dict], metric: str) -> tuple[float, float]:
@@ -113,7 +140,7 @@ def setting_keys(study: str, densities: tuple[int, ...] = ()) -> list[str]:
 
 def evaluate_all(study: str, label: str, loaded, controller: str, guidance: str, episodes: int, docs: str,
                  results: dict, decision: dict, tag: str, pictures: bool = True, window: int = 0,
-                 densities: tuple[int, ...] = ()) -> None:
+                 horizon: int = 0, densities: tuple[int, ...] = ()) -> None:
     """One controller (or a checkpoint's policy) on every map and density of a study (or those of
     `densities`), into `results`."""
     cfg = loaded.config if loaded is not None else TrainConfig()
@@ -124,7 +151,7 @@ def evaluate_all(study: str, label: str, loaded, controller: str, guidance: str,
             scene = evaluate.Scene.of(cfg, guidance=guidance, obstacles=k or 0)
             t = time.time()
             ev = evaluate.evaluate(loaded, name, episodes, 500, seed=0, controller=controller, scene=scene,
-                                   window=window)
+                                   window=window, horizon=horizon)
             key = map_key(name, k)
             results[label][key] = ev.per_seed
             decision[label][key] = ev.decision_ms
@@ -135,17 +162,12 @@ def evaluate_all(study: str, label: str, loaded, controller: str, guidance: str,
                   + f"  ({time.time() - t:.0f} s, decision {ev.decision_ms:.3g} ms)", flush=True)
 
 
-def baselines(study: str, episodes: int, docs: str, results: dict, decision: dict,
+def baselines(rows: list[Baseline], study: str, episodes: int, docs: str, results: dict, decision: dict,
               densities: tuple[int, ...] = ()) -> None:
-    """The follower under each guidance of the study and the replanner, on the study's episodes."""
-    for guidance in FOLLOW_GUIDANCE[study]:
-        evaluate_all(study, follow_name(guidance), None, "follow", guidance, episodes, docs, results, decision,
-                     f"follow-{guidance}", pictures=False, densities=densities)
-    evaluate_all(study, REPLAN, None, "replan", "euclidean", episodes, docs, results, decision, "replan",
-                 pictures=False, densities=densities)
-    if study in DENSITIES:  # with obstacles the local replanner differs from the whole-map one
-        evaluate_all(study, LOCAL, None, "replan", "euclidean", episodes, docs, results, decision, "local",
-                     pictures=False, window=REPLAN_WINDOW, densities=densities)
+    """Baselines of a study on its episodes."""
+    for b in rows:
+        evaluate_all(study, b.label, None, b.controller, b.guidance, episodes, docs, results, decision, b.tag,
+                     pictures=False, window=b.window, horizon=b.horizon, densities=densities)
 
 
 def animation(loaded, map_name: str, obstacles: int, episodes: int = 3, frames: int = 150) -> bytes:
@@ -210,10 +232,23 @@ def chosen_densities(study: str, text: str) -> tuple[int, ...]:
     return wanted
 
 
-def redone_rows(old: dict, study: str, variants: list[str] | None) -> list[str]:
+def chosen_baselines(study: str, tags: str) -> list[Baseline]:
+    """The study's baselines that `tags` names, comma-separated (empty: all of them); ValueError listing the
+    study's baseline tags for a tag not among them."""
+    own = {b.tag: b for b in study_baselines(study)}
+    wanted = [t for t in tags.split(",") if t]
+    if any(t not in own for t in wanted):
+        raise ValueError(f"--baselines: the {study} study's baselines are {', '.join(own)}, got {tags!r}")
+    return [b for b in own.values() if not wanted or b.tag in wanted]
+
+
+def redone_rows(old: dict, study: str, variants: list[str] | None, chosen: list[Baseline] | None = None) -> list[str]:
     """The rows of a study's saved results that a partial run evaluates again: the variants it trains, or
-    with `variants` None (--baselines-only) the baselines, which are every row but the study's variants."""
-    return list(variants) if variants is not None else [v for v in old if v not in STUDIES[study]]
+    with `variants` None (--baselines-only) the `chosen` baselines, by default every row but the study's
+    variants."""
+    if variants is not None:
+        return list(variants)
+    return [b.label for b in chosen] if chosen is not None else [v for v in old if v not in STUDIES[study]]
 
 
 def kept_cells(old: dict, rows: list[str], keys: list[str]) -> dict:
@@ -245,14 +280,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reuse", action="store_true", help="evaluate the runs already under --out instead of training")
     p.add_argument("--variants", default="", help="only these variants of the study, by tag (comma-separated, e.g. "
                    "mixed); every other row is kept from the study's JSON under --docs")
+    p.add_argument("--baselines", default="", help="with --baselines-only: only these baselines, by tag "
+                   "(comma-separated, e.g. local-foresee); the other rows are kept")
     p.add_argument("--densities", default="", help="evaluate only at these obstacle counts (comma-separated, e.g. "
                    "48); every other setting is kept from the study's JSON under --docs")
     ns = p.parse_args(argv)
     if ns.variants and ns.baselines_only:
         p.error("--variants and --baselines-only: choose one (the first trains variants, the second none)")
+    if ns.baselines and not ns.baselines_only:
+        p.error("--baselines chooses among the baselines that --baselines-only evaluates: add --baselines-only")
     try:
         variants = chosen_variants(ns.study, ns.variants)
         densities = chosen_densities(ns.study, ns.densities)
+        rows = chosen_baselines(ns.study, ns.baselines) if ns.study in STUDIES else []
     except ValueError as e:
         p.error(str(e))
     stem = "results" if ns.study == "paper" else ns.study
@@ -269,7 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     if partial:
         with open(json_path) as f:
             old = json.load(f)
-        redo = redone_rows(old["results"], ns.study, None if ns.baselines_only else list(variants))
+        redo = redone_rows(old["results"], ns.study, None if ns.baselines_only else list(variants),
+                           rows if ns.baselines else None)
         keys = setting_keys(ns.study, densities)
         results = kept_cells(old["results"], redo, keys)
         decision, timing = kept_cells(old.get("decision_ms", {}), redo, keys), old.get("timing", {})
@@ -286,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
         evaluate_all(ns.study, variant, loaded, "policy", loaded.config.guidance, ns.episodes, ns.docs, results,
                      decision, tag, densities=densities)
     if not ns.variants:
-        baselines(ns.study, ns.episodes, ns.docs, results, decision, densities)
+        baselines(rows, ns.study, ns.episodes, ns.docs, results, decision, densities)
     results = ordered(results, ns.study)
     moving = ns.study in DENSITIES
     table = results_table(results, decision if moving else None, with_collisions=moving)

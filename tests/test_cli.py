@@ -97,6 +97,7 @@ def test_baseline_needs_no_checkpoint_and_bad_eval_flags(tmp_path):
     assert_clean_error(inproc("eval.py", "--controller", "follow", cwd=str(tmp_path)), "--map")
     for flags, needle in ((["--obstacles", "-1"], "--obstacles"), (["--gif", "x.png"], "--gif"),
                           (["--gif", str(tmp_path / "no" / "x.gif")], "folder"), (["--replan-window", "-2"], "window"),
+                          (["--replan-horizon", "99"], "--replan-horizon must be in [0, 64]"),
                           (["--obstacle-radius", "40", "--obstacles", "1"], "--obstacle-radius")):
         assert_clean_error(inproc("eval.py", "--controller", "replan", "--map", "room16.png", *flags, cwd=str(tmp_path)),
                            needle)

@@ -46,6 +46,30 @@ def test_follow_hits_a_standing_obstacle_that_replanning_goes_round():
         assert int(ep.length[0]) <= 20  # 16 cells at up to 1.41 a step, with a detour round the disc
 
 
+def test_foreseen_cells_are_those_a_disc_covers_while_the_agent_could_be_there():
+    feet = jnp.zeros((6, 1, 3), bool).at[3, 0, :].set(True)  # a disc covers all three cells at step 3 only
+    arrival = jnp.array([[0.0, 3.0, 10.0]])  # reached at once; in 2-3 steps; after the horizon (5)
+    np.testing.assert_array_equal(controllers.foreseen(feet, arrival), [[False, True, False]])
+    np.testing.assert_array_equal(controllers.foreseen(feet.at[1].set(True), arrival), [[True, True, False]])
+    assert not bool(controllers.foreseen(feet, jnp.full((1, 3), jnp.inf)).any())  # unreachable: the static plan's
+
+
+def test_foreseeing_replanner_lets_a_crossing_disc_pass_that_the_current_one_meets():
+    """A disc crosses the agent's straight route half a cell a step: planning on where it is now, the
+    replanner walks into it (step 9); foreseeing its course over 8 steps, it goes round it at once (the
+    outcome holds for disc starts 0.15 cells around this one, both compiler settings)."""
+    m, params, state = episodes(OPEN, (10.5, 2.5), (10.5, 18.5), [(5.42, 9.47)])
+    o = state.obstacles
+    state = state.replace(obstacles=obstacles.Obstacles(pos=o.pos, vel=jnp.array([[[0.5, 0.0]]]), prev=o.prev))
+    ep = run(controllers.replan(params, m.blocked, state.goal, window=6), params, state)
+    assert bool(ep.collided[0]) and int(ep.length[0]) == 9
+    for window in (0, 6):
+        ep = run(controllers.replan(params, m.blocked, state.goal, window=window, horizon=8), params, state)
+        assert bool(ep.success[0]) and int(ep.length[0]) <= 18, f"window {window}"
+    with pytest.raises(ValueError, match="horizon"):
+        controllers.replan(params, m.blocked, state.goal, horizon=-1)
+
+
 def test_replan_leaves_a_u_trap_that_straight_line_following_cannot():
     blocked = mapgen.utrap_map(24)
     far = [(1.5, 1.5)]  # one obstacle, standing in a corner far from the route

@@ -173,6 +173,11 @@ def test_a_study_run_for_some_variants_keeps_every_other_row(tmp_path, capsys):
         ex.chosen_variants("obstacles", "mixed,nope")
     assert ex.redone_rows(saved, "obstacles", [ex.MIXED]) == [ex.MIXED]
     assert ex.redone_rows(saved, "obstacles", None) == [ex.follow_name("geodesic"), ex.REPLAN]  # the baselines
+    assert [b.tag for b in ex.chosen_baselines("obstacles", "")] == ["follow-geodesic", "replan", "local", "local-foresee"]
+    foresee = ex.chosen_baselines("obstacles", "local-foresee")
+    assert [(b.label, b.window, b.horizon) for b in foresee] == [(ex.FORESEE, ex.REPLAN_WINDOW, ex.REPLAN_HORIZON)]
+    assert ex.redone_rows(saved, "obstacles", None, foresee) == [ex.FORESEE]  # --baselines-only --baselines local-foresee
+    assert [b.tag for b in ex.chosen_baselines("guidance", "")] == ["follow-euclidean", "follow-geodesic", "replan"]
     kept = ex.kept_cells(saved, ex.redone_rows(saved, "obstacles", [ex.MIXED]), ["a"])
     assert kept == {ex.follow_name("geodesic"): {"a": "f"}, ex.MOVING: {"a": "m"}, ex.REPLAN: {"a": "r"}}
     assert list(ex.ordered({**kept, ex.MIXED: {"a": "new"}}, "obstacles")) == [ex.MOVING, ex.MIXED, ex.follow_name("geodesic"),
@@ -182,6 +187,8 @@ def test_a_study_run_for_some_variants_keeps_every_other_row(tmp_path, capsys):
                          (["--variants", "mixed", "--baselines-only"], "choose one"),
                          (["--variants", "mixed"], "does not exist"),
                          (["--densities", "48"], "--densities adds to"),
+                         (["--baselines", "local"], "add --baselines-only"),
+                         (["--baselines-only", "--baselines", "local,nope"], "baselines are follow-geodesic, replan, local"),
                          (["--densities", "12"], "evaluates at 8, 24, 48 obstacles, got '12'"),
                          (["--densities", "8,x"], "got '8,x'"),
                          (["--study", "guidance", "--densities", "8"], "guidance study evaluates at no obstacle counts")):
