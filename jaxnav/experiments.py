@@ -339,13 +339,22 @@ def main(argv: list[str] | None = None) -> int:
         checkpoint.atomic_write(os.path.join(ns.docs, "obstacles.gif"), gif)
     if not ns.baselines_only:
         names = [f"{picture_name(n)}{'' if k is None else f'-{k}'}" for n in MAPS_OF[ns.study] for k in scenes(ns.study)]
-        pictures = {v: [os.path.join(ns.docs, f"paths-{TAGS[v]}-{n}.png") for n in names] for v in STUDIES[ns.study]}
-        drawn = [v for v in reversed(list(pictures)) if all(map(os.path.isfile, pictures[v]))]  # a partial run's
-        strip = [plot.side_by_side([Image.open(f) for f in pictures[v]]) for v in drawn]  # older variants may lack some
-        plot.stack_vertical(strip).save(os.path.join(ns.docs, "paths.png" if ns.study == "paper" else f"paths-{stem}.png"))
+        picture = path_strip([[os.path.join(ns.docs, f"paths-{TAGS[v]}-{n}.png") for n in names]
+                              for v in reversed(list(STUDIES[ns.study]))])
+        picture.save(os.path.join(ns.docs, "paths.png" if ns.study == "paper" else f"paths-{stem}.png"))
     print(table)
     print(json.dumps(timing))
     return 0
+
+
+def path_strip(files: list[list[str]]) -> Image.Image:
+    """The path pictures, a row per variant and a column per setting; a picture not there (a variant
+    that a partial run did not evaluate at some setting) is left blank, a variant with none left out."""
+    size = [next((Image.open(f).size for f in column if os.path.isfile(f)), (1, 1)) for column in zip(*files)]
+    blank = lambda k: Image.new("RGB", size[k], (255, 255, 255))
+    rows = [[Image.open(f) if os.path.isfile(f) else blank(k) for k, f in enumerate(row)]
+            for row in files if any(map(os.path.isfile, row))]
+    return plot.stack_vertical([plot.side_by_side(r) for r in rows])
 
 
 def picture_name(map_name: str) -> str:

@@ -160,6 +160,18 @@ def test_a_run_at_some_densities_keeps_every_other_setting_in_the_table_order():
     assert ex.scenes("obstacles") == [8, 24, 48] and ex.scenes("guidance") == [None]
 
 
+def test_the_path_strip_leaves_settings_not_evaluated_blank(tmp_path):
+    from PIL import Image
+    from jaxnav import experiments as ex
+    for name, width, colour in (("a8", 30, "red"), ("a48", 20, "blue"), ("b8", 30, "green")):
+        Image.new("RGB", (width, 10), colour).save(tmp_path / f"{name}.png")
+    f = lambda n: str(tmp_path / f"{n}.png")
+    strip = ex.path_strip([[f("a8"), f("a48")], [f("b8"), f("b48")], [f("c8"), f("c48")]])  # c: no pictures
+    assert strip.size == (30 + 8 + 20, 20)  # two rows; the columns as wide as their pictures, 8 apart
+    assert strip.getpixel((45, 5)) == (0, 0, 255) and strip.getpixel((45, 15)) == (255, 255, 255)  # b48 blank
+    assert strip.getpixel((5, 15)) == (0, 128, 0)
+
+
 def test_a_study_run_for_some_variants_keeps_every_other_row(tmp_path, capsys):
     """`--variants mixed` redoes the mixed-density variant alone and keeps the other variant and every
     baseline from the study's JSON; `--baselines-only` keeps the variants and redoes the baselines; rows
