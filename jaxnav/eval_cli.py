@@ -37,8 +37,9 @@ def parser() -> argparse.ArgumentParser:
                                                                       "(default: the checkpoint's, 0.5 without one)")
     p.add_argument("--replan-window", type=int, default=0, help="replan on the (2R+1)^2 cells around the agent, "
                    "leaving them at the static distance; 0 = the whole map (default: %(default)s)")
-    p.add_argument("--replan-horizon", type=int, default=0, help="the replanner also avoids where each obstacle "
-                   "will be over the next H steps at its current velocity (default: %(default)s, only where it is)")
+    p.add_argument("--replan-horizon", type=int, default=0, help="the replanner plans in time: it avoids the "
+                   "cells an obstacle's straight-line course over the next H steps covers while the agent could be "
+                   "there (default: %(default)s, the obstacles' cells now)")
     p.add_argument("--episodes", type=int, default=1000, help="greedy episodes from random valid start/goal pairs "
                                                               "(default: %(default)s)")
     p.add_argument("--max-steps", type=int, default=500, help="episode time limit (default: %(default)s)")

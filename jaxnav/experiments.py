@@ -18,9 +18,9 @@ Every table also has the baselines of `jaxnav.controllers` (`follow` under each 
 uses, and `replan`), on the same episodes. `--baselines-only` skips training and adds the baseline
 rows to the study's existing JSON under --docs; `--variants` trains (or with --reuse evaluates) only
 the variants it names by tag and keeps every other row, baselines included, from that JSON;
-`--densities` evaluates at only the obstacle counts it names and keeps every other setting, and
-`--baselines` (with --baselines-only) only the baselines it names. Writes the runs under --out, and
-under --docs the table (<study>.md), the JSON and path pictures.
+`--densities` (with --reuse or --baselines-only) evaluates at only the obstacle counts it names and
+keeps every other setting, and `--baselines` (with --baselines-only) only the baselines it names.
+Writes the runs under --out, and under --docs the table (<study>.md), the JSON and path pictures.
 """
 from __future__ import annotations
 
@@ -208,14 +208,19 @@ def training_baselines(seeds: int, docs: str) -> dict:
     return out
 
 
-def chosen_variants(study: str, tags: str) -> dict[str, dict]:
-    """The study's variants (name: config changes) that `tags` names, comma-separated (empty: all of them);
-    ValueError listing the study's tags for a tag not among them."""
-    own = {TAGS[v]: v for v in STUDIES.get(study, {})}
+def picked(own: dict, tags: str, what: str) -> list:
+    """The values of `own` (tag: value, in order) whose tags `tags` names, comma-separated (empty: all of
+    them); ValueError listing the tags for a tag not among them (`what`: "the obstacles study's variants")."""
     wanted = [t for t in tags.split(",") if t]
     if any(t not in own for t in wanted):
-        raise ValueError(f"--variants: the {study} study's variants are {', '.join(own) or 'none'}, got {tags!r}")
-    return {v: c for v, c in STUDIES.get(study, {}).items() if not wanted or TAGS[v] in wanted}
+        raise ValueError(f"{what} are {', '.join(own) or 'none'}, got {tags!r}")
+    return [v for t, v in own.items() if not wanted or t in wanted]
+
+
+def chosen_variants(study: str, tags: str) -> dict[str, dict]:
+    """The study's variants (name: config changes) that `tags` names (`picked`)."""
+    names = picked({TAGS[v]: v for v in STUDIES.get(study, {})}, tags, f"--variants: the {study} study's variants")
+    return {v: STUDIES[study][v] for v in names}
 
 
 def chosen_densities(study: str, text: str) -> tuple[int, ...]:
@@ -233,13 +238,8 @@ def chosen_densities(study: str, text: str) -> tuple[int, ...]:
 
 
 def chosen_baselines(study: str, tags: str) -> list[Baseline]:
-    """The study's baselines that `tags` names, comma-separated (empty: all of them); ValueError listing the
-    study's baseline tags for a tag not among them."""
-    own = {b.tag: b for b in study_baselines(study)}
-    wanted = [t for t in tags.split(",") if t]
-    if any(t not in own for t in wanted):
-        raise ValueError(f"--baselines: the {study} study's baselines are {', '.join(own)}, got {tags!r}")
-    return [b for b in own.values() if not wanted or b.tag in wanted]
+    """The study's baselines that `tags` names (`picked`)."""
+    return picked({b.tag: b for b in study_baselines(study)}, tags, f"--baselines: the {study} study's baselines")
 
 
 def redone_rows(old: dict, study: str, variants: list[str] | None, chosen: list[Baseline] | None = None) -> list[str]:
@@ -295,6 +295,9 @@ def main(argv: list[str] | None = None) -> int:
         rows = chosen_baselines(ns.study, ns.baselines) if ns.study in STUDIES else []
     except ValueError as e:
         p.error(str(e))
+    if ns.densities and not (ns.baselines_only or ns.reuse):
+        p.error("--densities keeps the other settings of the runs already evaluated, so it does not train: "
+                "add --reuse (or --baselines-only)")
     stem = "results" if ns.study == "paper" else ns.study
     json_path = os.path.join(ns.docs, f"{stem}.json")
     partial = ns.study != "training" and (ns.baselines_only or bool(ns.variants) or bool(densities))
