@@ -46,7 +46,7 @@ def gymnax009_env(params: env.EnvParams):
             return flat(obs), state
 
         def step_env(self, key, state, action, p):
-            nxt, reward, terminated, info = env.step_env(state, action, p.nav)
+            nxt, reward, terminated, info = env.step_env(state, action, p.nav, key)
             done = terminated | (nxt.time >= p.nav.max_steps)
             return flat(env.observe(nxt, p.nav)), nxt, reward, done, info
 

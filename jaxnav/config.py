@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from typing import Any
 
 
@@ -40,6 +41,8 @@ class TrainConfig:
                                 "densities (default: -1, always --obstacles)")
     obstacle_radius: float = _f(1.0, "radius of the moving obstacles, in cells")
     obstacle_speed: float = _f(0.5, "maximum obstacle speed in cells per step (each draws its own per episode)")
+    obstacle_turn: float = _f(0.0, "radians a moving obstacle may turn its heading by before each step, drawn uniformly "
+                                  "in [-this, this] (0: straight courses, bouncing off walls)")
     collision_penalty: float = _f(25.0, "a collision ends the episode as a failure and pays -this; the learner "
                                         "bootstraps through it, so a collision never ends the goal distance's cost")
     # learner
@@ -109,6 +112,10 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--obstacle-radius must be in (0, 8], got {cfg.obstacle_radius}")
     if not 0 <= cfg.obstacle_speed <= 4:
         raise ConfigError(f"--obstacle-speed must be in [0, 4], got {cfg.obstacle_speed}")
+    if not 0 <= cfg.obstacle_turn <= math.pi:
+        raise ConfigError(f"--obstacle-turn must be in [0, pi] radians per step, got {cfg.obstacle_turn}")
+    if cfg.obstacle_turn and not cfg.obstacles:
+        raise ConfigError("--obstacle-turn turns the moving obstacles: add --obstacles")
     if not cfg.collision_penalty >= 0:
         raise ConfigError(f"--collision-penalty must be >= 0, got {cfg.collision_penalty}")
     for name in positive:

@@ -23,7 +23,9 @@ step earlier, so their motion is observable; r_margin uses the distance to the n
 edge, and touching a disc ends the episode as a failure with a penalty. With K = 0 the environment is the
 static one, operation for operation (the patch stays [P, P]). With `min_obstacles` k0 < K each episode
 draws how many of its K discs take part, uniformly in [k0, K]; the others are parked far away
-(`obstacles.park`), so one program trains on a mix of densities.
+(`obstacles.park`), so one program trains on a mix of densities. With `obstacle_turn` > 0 the discs
+wander: each turns its heading by up to that many radians before every step (`obstacles.wander`), so
+their straight-line courses no longer tell where they will be.
 """
 from __future__ import annotations
 
@@ -77,6 +79,7 @@ class EnvParams:
     map_hw: tuple = struct.field(pytree_node=False, default=(0, 0))  # (H, W) of every map of the bank
     n_obstacles: int = struct.field(pytree_node=False, default=0)  # K moving obstacles per environment
     min_obstacles: int = struct.field(pytree_node=False, default=-1)  # fewest per episode, drawn in [this, K] (-1: K)
+    obstacle_turn: float = struct.field(pytree_node=False, default=0.0)  # radians a disc may turn per step (0: straight)
 
 
 @struct.dataclass
@@ -139,13 +142,14 @@ def _centre_tables(maps: list[MapData], h: int, w: int, radius: float) -> tuple[
 
 def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: int = PATCH_SIZE,
                      guidance: str = "euclidean", n_obstacles: int = 0, min_obstacles: int = -1,
-                     **consts) -> EnvParams:
+                     obstacle_turn: float = 0.0, **consts) -> EnvParams:
     """EnvParams for a bank of maps, each with its start/goal table (local cells, int[P_m, 4]).
 
     Maps are padded with blocked cells to a common shape. Under geodesic guidance one distance field is
     built per distinct goal cell of each table. With `n_obstacles` > 0 each map also gets the grid its
     obstacles' centres move on (ValueError naming a map that has no room for one); `min_obstacles` in
-    [0, n_obstacles) makes each episode draw how many of them take part (-1: all of them, always).
+    [0, n_obstacles) makes each episode draw how many of them take part (-1: all of them, always), and
+    `obstacle_turn` in [0, pi] makes them wander (0: straight courses, the same program as before).
     """
     if guidance not in GUIDANCE:
         raise ValueError(f"guidance must be one of {GUIDANCE}, got {guidance!r}")
@@ -153,6 +157,8 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
         raise ValueError(f"n_obstacles must be >= 0, got {n_obstacles}")
     if min_obstacles != -1 and not 0 <= min_obstacles <= n_obstacles:
         raise ValueError(f"min_obstacles must be -1 or in [0, n_obstacles = {n_obstacles}], got {min_obstacles}")
+    if not 0.0 <= obstacle_turn <= np.pi:
+        raise ValueError(f"obstacle_turn must be in [0, pi] radians per step, got {obstacle_turn}")
     h = max(m.blocked.shape[0] for m in maps)
     w = max(m.blocked.shape[1] for m in maps)
     fit = lambda a, v: np.pad(a, ((0, h - a.shape[0]), (0, w - a.shape[1])), constant_values=v)
@@ -186,7 +192,7 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
                      slot_row0=jnp.asarray(row0_arr), obstacle_grid=jnp.asarray(grid), obstacle_cells=jnp.asarray(cells),
                      obstacle_count=jnp.asarray(count), patch_size=patch_size, guidance=guidance, map_hw=(h, w),
                      n_obstacles=n_obstacles, min_obstacles=-1 if min_obstacles == n_obstacles else min_obstacles,
-                     **scalars)
+                     obstacle_turn=float(obstacle_turn) if n_obstacles else 0.0, **scalars)
 
 
 def num_maps(params: EnvParams) -> int:
@@ -296,11 +302,26 @@ def agent_motion(state: EnvState, action: jax.Array, params: EnvParams) -> tuple
     return physics.timed_move(params.occupancy, state.pos, params.max_speed * a)
 
 
-def motion(state: EnvState, action: jax.Array, params: EnvParams) -> Motion:
-    """Move the agent by its (clipped) action and every obstacle by its velocity."""
+TURN_STREAM = 9  # a step's key, folded with this, draws the wandering discs' turns (its reset uses others)
+NEEDS_KEY = "wandering obstacles (obstacle_turn > 0) draw their turns: the step needs a key"
+
+
+def turned(obs: obstacles.Obstacles, params: EnvParams, key: jax.Array | None) -> obstacles.Obstacles:
+    """The discs as they set off this step: wandering ones turned (`obstacles.wander`, with the step's
+    `key`), else as they are (and `key` unused: it may be None)."""
+    if not params.obstacle_turn:
+        return obs
+    if key is None:
+        raise ValueError(NEEDS_KEY)
+    return obstacles.wander(obs, params.obstacle_turn, jax.random.fold_in(key, TURN_STREAM))
+
+
+def motion(state: EnvState, action: jax.Array, params: EnvParams, key: jax.Array | None = None) -> Motion:
+    """Move the agent by its (clipped) action and every obstacle by its velocity (wandering ones turned
+    first, with `key`)."""
     new_pos, bend, contact, times, points = agent_motion(state, action, params)
     if params.n_obstacles:
-        moved, o_times, o_points = obstacles.advance(params.obstacle_grid, state.obstacles)
+        moved, o_times, o_points = obstacles.advance(params.obstacle_grid, turned(state.obstacles, params, key))
     else:
         moved, o_times, o_points = state.obstacles, jnp.zeros((0, 4), jnp.float32), jnp.zeros((0, 4, 2), jnp.float32)
     return Motion(pos=new_pos, bend=bend, contact=contact, times=times, points=points, obstacles=moved,
@@ -330,13 +351,15 @@ def outcome(state: EnvState, mo: Motion, collision: jax.Array | None, params: En
     return nxt, r.astype(jnp.float32), reached, info
 
 
-def step_env(state: EnvState, action: jax.Array, params: EnvParams) -> tuple[EnvState, jax.Array, jax.Array, dict]:
+def step_env(state: EnvState, action: jax.Array, params: EnvParams,
+             key: jax.Array | None = None) -> tuple[EnvState, jax.Array, jax.Array, dict]:
     """One step without auto-reset: returns (next state, reward, terminated, info).
 
     `terminated` is set when the goal is reached or an obstacle is hit (`info["collision"]`); a hit
-    takes precedence over reaching the goal in the same step.
+    takes precedence over reaching the goal in the same step. `key` draws the turns of wandering
+    obstacles (needed only with `obstacle_turn` > 0; `step` passes its own).
     """
-    mo = motion(state, action, params)
+    mo = motion(state, action, params, key)
     collision = None
     if params.n_obstacles:
         collision = obstacles.collides(mo.times, mo.points, mo.o_times, mo.o_points, params.obstacle_radius)
@@ -362,7 +385,7 @@ def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     reached by this step stay in `info["final_obs"]` and `info["final_pos"]` (and the obstacles in
     `info["final_obstacles"]`) for bootstrapping.
     """
-    stepped, r, terminated, info = step_env(state, action, params)
+    stepped, r, terminated, info = step_env(state, action, params, key)
     fresh = reset_state(key, params)
     done = _done(stepped, terminated, params)
     nxt = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), fresh, stepped)
@@ -396,8 +419,9 @@ def fresh_states(key: jax.Array, params: EnvParams, n: int) -> EnvState:
 given_states = jax.jit(states_at)  # `states_at` as one compiled program
 
 
-def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams):
-    """`step_env` for a batch of environments (leading axis of `state` and `action`).
+def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams, keys: jax.Array | None = None):
+    """`step_env` for a batch of environments (leading axis of `state` and `action`; `keys` [n], one per
+    environment, for wandering obstacles).
 
     With moving obstacles the costly parts (bounce, exact collision test) run only for the discs that
     may meet a wall this step or come close enough to touch the agent (`obstacles.batch_step`); the
@@ -405,9 +429,14 @@ def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams):
     """
     if not params.n_obstacles:
         return jax.vmap(step_env, (0, 0, None))(state, action, params)
+    discs = state.obstacles
+    if params.obstacle_turn:
+        if keys is None:
+            raise ValueError(NEEDS_KEY)
+        discs = jax.vmap(turned, (0, None, 0))(discs, params, keys)
     new_pos, bend, contact, times, points = jax.vmap(agent_motion, (0, 0, None))(state, action, params)
     size = max(1, action.shape[0] * params.n_obstacles // SPARSE_DISCS)
-    moved, o_times, o_points, collision = obstacles.batch_step(params.obstacle_grid, state.obstacles, times, points,
+    moved, o_times, o_points, collision = obstacles.batch_step(params.obstacle_grid, discs, times, points,
                                                                params.obstacle_radius, size)
     mo = Motion(pos=new_pos, bend=bend, contact=contact, times=times, points=points, obstacles=moved,
                 o_times=o_times, o_points=o_points)
@@ -424,6 +453,6 @@ def vector_step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvP
     keys = jax.random.split(key, n)
     if not params.n_obstacles:
         return jax.vmap(step, in_axes=(0, 0, 0, None))(keys, state, action, params)
-    stepped, r, terminated, info = vector_step_env(state, action, params)
+    stepped, r, terminated, info = vector_step_env(state, action, params, keys)
     nxt = reset_where(keys, _done(stepped, terminated, params), stepped, params, max(1, n // SPARSE_RESETS))
     return jax.vmap(_ended, (0, 0, 0, 0, 0, None))(stepped, r, terminated, info, nxt, params)

@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import glob
 import io
 import json
+import math
 import os
 import sys
 
@@ -35,6 +37,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--obstacle-radius", type=float, default=None, help="(default: the checkpoint's, 1 without one)")
     p.add_argument("--obstacle-speed", type=float, default=None, help="maximum obstacle speed, cells per step "
                                                                       "(default: the checkpoint's, 0.5 without one)")
+    p.add_argument("--obstacle-turn", type=float, default=None, help="radians an obstacle may turn by before each "
+                   "step, uniformly in [-this, this] (default: the checkpoint's, 0 without one: straight courses)")
     p.add_argument("--replan-window", type=int, default=0, help="replan on the (2R+1)^2 cells around the agent, "
                    "leaving them at the static distance; 0 = the whole map (default: %(default)s)")
     p.add_argument("--replan-horizon", type=int, default=0, help="the replanner plans in time: it avoids the "
@@ -86,6 +90,8 @@ def check(ns: argparse.Namespace) -> None:
         raise ValueError(f"--obstacle-radius must be in (0, 8], got {ns.obstacle_radius}")
     if ns.obstacle_speed is not None and not 0 <= ns.obstacle_speed <= 4:
         raise ValueError(f"--obstacle-speed must be in [0, 4], got {ns.obstacle_speed}")
+    if ns.obstacle_turn is not None and not 0 <= ns.obstacle_turn <= math.pi:
+        raise ValueError(f"--obstacle-turn must be in [0, pi] radians per step, got {ns.obstacle_turn}")
     if ns.replan_window < 0:
         raise ValueError(f"--replan-window must be >= 0, got {ns.replan_window}")
     if not 0 <= ns.replan_horizon <= 64:
@@ -132,7 +138,12 @@ def main(argv: list[str] | None = None) -> int:
         n = len(pairs) if pairs is not None else ns.episodes
         cfg = loaded.config if loaded is not None else TrainConfig()
         scene = evaluate.Scene.of(cfg, guidance=ns.guidance, obstacles=ns.obstacles,
-                                  obstacle_radius=ns.obstacle_radius, obstacle_speed=ns.obstacle_speed)
+                                  obstacle_radius=ns.obstacle_radius, obstacle_speed=ns.obstacle_speed,
+                                  obstacle_turn=ns.obstacle_turn)
+        if ns.obstacle_turn and not scene.obstacles:
+            raise ValueError("--obstacle-turn turns the moving obstacles: there are none (add --obstacles)")
+        if not scene.obstacles:
+            scene = dataclasses.replace(scene, obstacle_turn=0.0)  # a wandering run's policy without its discs
         ev = evaluate.evaluate(loaded, map_name, n, ns.max_steps, ns.seed, pairs=pairs, blocked=blocked,
                                n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window,
                                horizon=ns.replan_horizon)
@@ -142,8 +153,8 @@ def main(argv: list[str] | None = None) -> int:
         os.makedirs(out, exist_ok=True)
         result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "guidance": scene.guidance,
                   "obstacles": scene.obstacles, "obstacle_radius": scene.obstacle_radius,
-                  "obstacle_speed": scene.obstacle_speed, "replan_window": ns.replan_window,
-                  "replan_horizon": ns.replan_horizon, "episodes": n,
+                  "obstacle_speed": scene.obstacle_speed, "obstacle_turn": scene.obstacle_turn,
+                  "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,
                   "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
                   "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
         world = None

@@ -115,11 +115,12 @@ class Scene:
     obstacles: int = 0
     obstacle_radius: float = 1.0
     obstacle_speed: float = 0.5
+    obstacle_turn: float = 0.0  # radians a disc may turn per step (`obstacles.wander`)
 
     @classmethod
     def of(cls, cfg: TrainConfig, **changes) -> "Scene":
         """A config's scene, with `changes` (None values keep the config's)."""
-        base = cls(cfg.guidance, cfg.obstacles, cfg.obstacle_radius, cfg.obstacle_speed)
+        base = cls(cfg.guidance, cfg.obstacles, cfg.obstacle_radius, cfg.obstacle_speed, cfg.obstacle_turn)
         return dataclasses.replace(base, **{k: v for k, v in changes.items() if v is not None})
 
 
@@ -154,7 +155,8 @@ def guided(m: MapData, starts: env.EnvState, params: env.EnvParams, guidance: st
         return params, starts
     cells = np.floor(np.concatenate([np.asarray(starts.pos), np.asarray(starts.goal)], axis=1)).astype(np.int32)
     consts = {k: getattr(params, k) for k in env.SCALARS}
-    geo = env.make_bank_params([m], [cells], params.patch_size, guidance, params.n_obstacles, **consts)
+    geo = env.make_bank_params([m], [cells], params.patch_size, guidance, params.n_obstacles,
+                               obstacle_turn=params.obstacle_turn, **consts)
     return geo, starts.replace(slot=geo.pair_slot)
 
 
@@ -168,7 +170,8 @@ def episodes_for(cfg: TrainConfig, scene: Scene, map_path: str, blocked: np.ndar
     try:
         params = env.make_params(m, n_obstacles=scene.obstacles, use_margin=0.0 if cfg.no_margin else 1.0,
                                  max_steps=max_steps, obstacle_radius=scene.obstacle_radius,
-                                 obstacle_speed=scene.obstacle_speed, collision_penalty=cfg.collision_penalty)
+                                 obstacle_speed=scene.obstacle_speed, obstacle_turn=scene.obstacle_turn,
+                                 collision_penalty=cfg.collision_penalty)
     except ValueError as e:
         raise MapError(str(e)) from None
     starts = episode_starts(m, pairs, episodes, jax.random.PRNGKey(seed), params)
@@ -211,7 +214,8 @@ def evaluate(loaded: checkpoint.Loaded | None, map_path: str, episodes: int, max
     m, params, starts = episodes_for(cfg, scene, map_path, blocked, episodes, max_steps, seed, pairs)
     ctrls = make_controllers(controller, loaded, cfg, params, blocked, starts, window, horizon)
     act = ctrls[0].act
-    run = compiler.jit(lambda p, s: rollout.record_paths(act, p, params, jax.random.PRNGKey(0), 0, max_steps, starts=s))
+    key = jax.random.PRNGKey(seed)  # with the starts given, it draws only the turns of wandering obstacles
+    run = compiler.jit(lambda p, s: rollout.record_paths(act, p, params, key, 0, max_steps, starts=s))
     runs = [jax.device_get(run(ctrl.params, starts)) for ctrl in ctrls]
     ref = reference_lengths(blocked, starts, np.any([r[0].success for r in runs], axis=0))
     per_seed, pictures, recorded = [], [], []

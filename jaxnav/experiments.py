@@ -7,13 +7,16 @@ evaluated, and next to it the controllers that learn nothing, on the same episod
     python -m jaxnav.experiments --study obstacles --variants mixed --seeds 3 --out runs/obstacles --docs docs
     python -m jaxnav.experiments --study obstacles --baselines-only --densities 48 --docs docs
     python -m jaxnav.experiments --study obstacles --baselines-only --baselines local-foresee --docs docs
+    python -m jaxnav.experiments --study wandering --seeds 3 --episodes 250 --out runs/obstacles --docs docs
     python -m jaxnav.experiments --study guidance --baselines-only --docs docs           # add baselines only
     python -m jaxnav.experiments --study training --seeds 3 --docs docs   # baselines on train.py's final evaluation
 
 The paper's study trains on train.png with and without r_margin; the guidance study trains the paper's
 method (train.png, euclidean guidance) against an agent trained on a bank of procedural maps with
 geodesic guidance; the obstacles study trains that agent with 8 moving obstacles, with 24, with a mix
-of 4 to 24 per episode and with 48, and evaluates each on the held-out maps with 8, 24 and 48 of them.
+of 4 to 24 per episode and with 48, and evaluates each on the held-out maps with 8, 24 and 48 of them;
+the wandering study evaluates the 24-disc agent and one trained on wandering discs (each turning by up
+to WANDER_TURN radians a step, `--obstacle-turn`) on the held-out maps with 8 and 24 wandering discs.
 Every table also has the baselines of `jaxnav.controllers` (`follow` under each guidance the study
 uses, and `replan`), on the same episodes. `--baselines-only` skips training and adds the baseline
 rows to the study's existing JSON under --docs; `--variants` trains (or with --reuse evaluates) only
@@ -45,19 +48,24 @@ MOVING = "bank + 8 moving obstacles (geodesic, action-reg 0.01)"
 DENSE = "bank + 24 moving obstacles (geodesic, action-reg 0.01)"
 MIXED = "bank + 4-24 moving obstacles (geodesic, action-reg 0.01)"
 DENSER = "bank + 48 moving obstacles (geodesic, action-reg 0.01)"
+WANDER = "bank + 24 wandering obstacles (geodesic, action-reg 0.01)"
+WANDER_TURN = 0.5  # radians a wandering disc may turn per step (--obstacle-turn)
 BANK_CFG = {"procedural": 32, "guidance": "geodesic", "action_reg": 0.01}
 STUDIES = {
     "paper": {"with r_margin": {}, "without r_margin": {"no_margin": True}},
     "guidance": {"paper (train.png, euclidean)": {}, BANK: BANK_CFG},
     "obstacles": {MOVING: {**BANK_CFG, "obstacles": 8}, DENSE: {**BANK_CFG, "obstacles": 24},
                   MIXED: {**BANK_CFG, "obstacles": 24, "obstacles_min": 4}, DENSER: {**BANK_CFG, "obstacles": 48}},
+    "wandering": {DENSE: {**BANK_CFG, "obstacles": 24}, WANDER: {**BANK_CFG, "obstacles": 24, "obstacle_turn": WANDER_TURN}},
 }
-MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, "obstacles": HELDOUT}
-DENSITIES = {"obstacles": (8, 24, 48)}  # moving obstacles per episode at evaluation (static studies: none)
-FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"), "obstacles": ("geodesic",)}
+MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, "obstacles": HELDOUT, "wandering": HELDOUT}
+DENSITIES = {"obstacles": (8, 24, 48), "wandering": (8, 24)}  # moving obstacles per episode at evaluation (static studies: none)
+TURNS = {"wandering": WANDER_TURN}  # the discs' turn at evaluation, for every row (other studies: straight courses)
+FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"), "obstacles": ("geodesic",),
+                   "wandering": ("geodesic",)}
 TAGS = {"with r_margin": "margin", "without r_margin": "no-margin", "paper (train.png, euclidean)": "paper",
         BANK: "bank-geodesic", MOVING: "moving", DENSE: "dense", MIXED: "mixed",
-        DENSER: "dense48"}
+        DENSER: "dense48", WANDER: "wander"}
 COLUMNS = [("success", "success", "{:.1%}"), ("collision", "collision", "{:.1%}"),
            ("length_ratio", "length / shortest", "{:.3f}"), ("contact", "wall contact", "{:.3f}"),
            ("min_clearance", "min clearance", "{:.2f}"), ("smoothness", "heading change (rad/step)", "{:.3f}"),
@@ -71,8 +79,12 @@ def follow_name(guidance: str) -> str:
 REPLAN = "classical: replan the shortest path every step"
 REPLAN_WINDOW = 12  # the local replanner's window: (2 x 12 + 1)^2 cells around the agent
 LOCAL = f"classical: replan on the {2 * REPLAN_WINDOW + 1}x{2 * REPLAN_WINDOW + 1} cells around the agent"
-REPLAN_HORIZON = 16  # the foreseeing replanner's, chosen on maps/validation/ (docs/experiments.md)
-FORESEE = f"{LOCAL}, foreseeing the discs' courses {REPLAN_HORIZON} steps ahead"
+REPLAN_HORIZON = {"obstacles": 16, "wandering": 16}  # the foreseeing replanner's, chosen on maps/validation/
+                                                    # for each study's discs (docs/experiments.md)
+
+
+def foresee_name(horizon: int) -> str:
+    return f"{LOCAL}, foreseeing the discs' courses {horizon} steps ahead"
 
 
 class Baseline(NamedTuple):
@@ -92,8 +104,9 @@ def study_baselines(study: str) -> list[Baseline]:
     rows = [Baseline(follow_name(g), f"follow-{g}", "follow", g) for g in FOLLOW_GUIDANCE[study]]
     rows.append(Baseline(REPLAN, "replan", "replan", "euclidean"))
     if study in DENSITIES:
+        h = REPLAN_HORIZON[study]
         rows += [Baseline(LOCAL, "local", "replan", "euclidean", REPLAN_WINDOW),
-                 Baseline(FORESEE, "local-foresee", "replan", "euclidean", REPLAN_WINDOW, REPLAN_HORIZON)]
+                 Baseline(foresee_name(h), "local-foresee", "replan", "euclidean", REPLAN_WINDOW, h)]
     return rows
 
 
@@ -148,7 +161,7 @@ def evaluate_all(study: str, label: str, loaded, controller: str, guidance: str,
     decision.setdefault(label, {})
     for name in MAPS_OF[study]:
         for k in scenes(study, densities):
-            scene = evaluate.Scene.of(cfg, guidance=guidance, obstacles=k or 0)
+            scene = evaluate.Scene.of(cfg, guidance=guidance, obstacles=k or 0, obstacle_turn=TURNS.get(study, 0.0))
             t = time.time()
             ev = evaluate.evaluate(loaded, name, episodes, 500, seed=0, controller=controller, scene=scene,
                                    window=window, horizon=horizon)
@@ -157,7 +170,7 @@ def evaluate_all(study: str, label: str, loaded, controller: str, guidance: str,
             decision[label][key] = ev.decision_ms
             if pictures:
                 suffix = "" if k is None else f"-{k}"
-                ev.pictures[0].save(os.path.join(docs, f"paths-{tag}-{picture_name(name)}{suffix}.png"))
+                ev.pictures[0].save(os.path.join(docs, f"paths-{picture_tag(study, tag)}-{picture_name(name)}{suffix}.png"))
             print(f"{label:>40} {key:>28}: success " + ", ".join(f"{r['success']['mean']:.1%}" for r in ev.per_seed)
                   + f"  ({time.time() - t:.0f} s, decision {ev.decision_ms:.3g} ms)", flush=True)
 
@@ -342,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
         checkpoint.atomic_write(os.path.join(ns.docs, "obstacles.gif"), gif)
     if not ns.baselines_only:
         names = [f"{picture_name(n)}{'' if k is None else f'-{k}'}" for n in MAPS_OF[ns.study] for k in scenes(ns.study)]
-        picture = path_strip([[os.path.join(ns.docs, f"paths-{TAGS[v]}-{n}.png") for n in names]
+        picture = path_strip([[os.path.join(ns.docs, f"paths-{picture_tag(ns.study, TAGS[v])}-{n}.png") for n in names]
                               for v in reversed(list(STUDIES[ns.study]))])
         picture.save(os.path.join(ns.docs, "paths.png" if ns.study == "paper" else f"paths-{stem}.png"))
     print(table)
@@ -358,6 +371,12 @@ def path_strip(files: list[list[str]]) -> Image.Image:
     rows = [[Image.open(f) if os.path.isfile(f) else blank(k) for k, f in enumerate(row)]
             for row in files if any(map(os.path.isfile, row))]
     return plot.stack_vertical([plot.side_by_side(r) for r in rows])
+
+
+def picture_tag(study: str, tag: str) -> str:
+    """A variant's tag in its path pictures' names: with the study's name where the study evaluates the
+    variant under other discs than another study does (dense -> dense-wandering)."""
+    return f"{tag}-{study}" if study in TURNS else tag
 
 
 def picture_name(map_name: str) -> str:

@@ -62,12 +62,12 @@ class NavEnv(gymnasium.Env):
         self.observation_space = observation_space(self.params, flatten)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._reset = compiler.jit(lambda k: nav.reset(k, self.params))
-        self._step = compiler.jit(lambda s, a: self._advance(s, a))
+        self._step = compiler.jit(lambda k, s, a: self._advance(k, s, a))
         self._key = jax.random.PRNGKey(0)
         self._state = None
 
-    def _advance(self, state, action):
-        nxt, reward, terminated, info = nav.step_env(state, action, self.params)
+    def _advance(self, key, state, action):
+        nxt, reward, terminated, info = nav.step_env(state, action, self.params, key)
         return nav.observe(nxt, self.params), nxt, reward, terminated, nxt.time >= self.params.max_steps, info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -79,7 +79,8 @@ class NavEnv(gymnasium.Env):
         return as_numpy(obs, self.flatten), {}
 
     def step(self, action):
-        obs, self._state, reward, terminated, truncated, info = self._step(self._state, jnp.asarray(action, jnp.float32))
+        self._key, k = jax.random.split(self._key)  # the turns of wandering obstacles
+        obs, self._state, reward, terminated, truncated, info = self._step(k, self._state, jnp.asarray(action, jnp.float32))
         info = {k: np.asarray(v) for k, v in info.items()}
         return as_numpy(obs, self.flatten), float(reward), bool(terminated), bool(truncated) and not bool(terminated), info
 

@@ -61,7 +61,7 @@ class NavEnv(environment.Environment):
         return self._obs(obs), state
 
     def step_env(self, key: jax.Array, state: nav.EnvState, action: jax.Array, params: nav.EnvParams):
-        nxt, reward, terminated, info = nav.step_env(state, jnp.asarray(action, jnp.float32), params)
+        nxt, reward, terminated, info = nav.step_env(state, jnp.asarray(action, jnp.float32), params, key)
         return self._obs(nav.observe(nxt, params)), nxt, reward, terminated, info
 
     def is_truncated(self, state: nav.EnvState, params: nav.EnvParams) -> jax.Array:

@@ -7,6 +7,10 @@ disc never overlaps a wall or the border. A centre that would leave the eroded g
 velocity component is reflected and the rest of the step continues in the new direction. Within a step
 every motion (agent and obstacles) is piecewise linear in time, so the closest approach of the agent to
 a disc over the step is exact (`collides`): no tunnelling however fast both move.
+
+Wandering discs (`wander`): before each step every disc turns its heading by an angle drawn uniformly
+in [-max_turn, max_turn], at unchanged speed, so a straight-line forecast of its course goes wrong
+within a few steps.
 """
 from __future__ import annotations
 
@@ -111,6 +115,15 @@ def glide(grid: jax.Array, p: jax.Array, v: jax.Array) -> tuple[tuple, jax.Array
     p1 = physics.settle(p + 1.0 * v, cell + cross * step)
     times = jnp.stack([0.0, 1.0, 1.0, 1.0]).astype(p.dtype)
     return (p1, v, times, jnp.stack([p, p1, p1, p1])), jnp.all(jnp.abs(v) < 1.0) & ~meets
+
+
+def wander(obs: Obstacles, max_turn: float, key: jax.Array) -> Obstacles:
+    """The discs with their headings turned by angles drawn uniformly in [-max_turn, max_turn] (one per
+    disc, from `key`), their speeds kept (a parked disc has none)."""
+    a = jax.random.uniform(key, (obs.vel.shape[0], 1), jnp.float32, -max_turn, max_turn)
+    c, s = jnp.cos(a), jnp.sin(a)
+    vy, vx = obs.vel[:, :1], obs.vel[:, 1:]
+    return obs.replace(vel=jnp.concatenate([c * vy - s * vx, s * vy + c * vx], axis=1))
 
 
 def advance(grid: jax.Array, obs: Obstacles) -> tuple[Obstacles, jax.Array, jax.Array]:

@@ -33,13 +33,15 @@ class _Carry:
     t: jax.Array
     path: jax.Array  # float32[T + 1, n, 2]: positions after each step ([0, n, 2] when not recording)
     centres: jax.Array  # float32[T + 1, n, K, 2]: obstacle centres likewise
+    keys: jax.Array  # uint32[n, 2]: each episode's key for its wandering obstacles' turns ([n, 0] without)
 
 
 def _advance(c: _Carry, act: Callable, params, env_params: env.EnvParams) -> _Carry:
     """One greedy step of every unfinished episode; finished ones stay frozen."""
     obs = jax.vmap(env.observe, (0, None))(c.state, env_params)
     action = act(params, obs, c.state)
-    nxt, r, term, info = env.vector_step_env(c.state, action, env_params)
+    keys = jax.vmap(jax.random.fold_in, (0, None))(c.keys, c.t) if env_params.obstacle_turn else None
+    nxt, r, term, info = env.vector_step_env(c.state, action, env_params, keys)
     live = ~c.done
     keep = lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b)
     state = jax.tree_util.tree_map(keep, nxt, c.state)
@@ -64,7 +66,9 @@ def _start(key: jax.Array, env_params: env.EnvParams, n: int, starts: env.EnvSta
     centres = jnp.zeros((rows,) + state.obstacles.pos.shape, jnp.float32)
     if record:
         path, centres = path.at[0].set(state.pos), centres.at[0].set(state.obstacles.pos)
-    return _Carry(state=state, done=no, ep=ep, t=jnp.int32(0), path=path, centres=centres)
+    keys = (jax.random.split(jax.random.fold_in(key, env.TURN_STREAM), n) if env_params.obstacle_turn
+            else jnp.zeros((n, 0), jnp.uint32))
+    return _Carry(state=state, done=no, ep=ep, t=jnp.int32(0), path=path, centres=centres, keys=keys)
 
 
 def _run(act: Callable, params, env_params: env.EnvParams, key: jax.Array, n: int, starts: env.EnvState | None,
@@ -82,7 +86,8 @@ def _run(act: Callable, params, env_params: env.EnvParams, key: jax.Array, n: in
     take = lambda x: x[jnp.minimum(idx, n - 1)]
     take_rows = lambda x: x[:, jnp.minimum(idx, n - 1)]
     tail = _Carry(state=jax.tree_util.tree_map(take, c.state), done=take(c.done) | (idx == n),
-                  ep=jax.tree_util.tree_map(take, c.ep), t=c.t, path=take_rows(c.path), centres=take_rows(c.centres))
+                  ep=jax.tree_util.tree_map(take, c.ep), t=c.t, path=take_rows(c.path), centres=take_rows(c.centres),
+                  keys=take(c.keys))
     tail = jax.lax.while_loop(lambda c: ~jnp.all(c.done), step, tail)
     put = lambda full, part: full.at[idx].set(part, mode="drop")
     put_rows = lambda full, part: full.at[:, idx].set(part, mode="drop")

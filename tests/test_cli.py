@@ -98,7 +98,9 @@ def test_baseline_needs_no_checkpoint_and_bad_eval_flags(tmp_path):
     for flags, needle in ((["--obstacles", "-1"], "--obstacles"), (["--gif", "x.png"], "--gif"),
                           (["--gif", str(tmp_path / "no" / "x.gif")], "folder"), (["--replan-window", "-2"], "window"),
                           (["--replan-horizon", "99"], "--replan-horizon must be in [0, 64]"),
-                          (["--obstacle-radius", "40", "--obstacles", "1"], "--obstacle-radius")):
+                          (["--obstacle-radius", "40", "--obstacles", "1"], "--obstacle-radius"),
+                          (["--obstacle-turn", "4", "--obstacles", "1"], "--obstacle-turn must be in [0, pi]"),
+                          (["--obstacle-turn", "0.5"], "--obstacle-turn turns the moving obstacles")):
         assert_clean_error(inproc("eval.py", "--controller", "replan", "--map", "room16.png", *flags, cwd=str(tmp_path)),
                            needle)
     assert not os.path.exists(tmp_path / "x.png")
@@ -159,7 +161,8 @@ def test_bad_maps(tmp_path, case):
     (["--guidance", "straight"], "--guidance"), (["--map", "no-such-*.png"], "matches no file"),
     (["--procedural", "-1"], "--procedural"), (["--obstacles", "-1"], "--obstacles"),
     (["--obstacle-speed", "9"], "--obstacle-speed"), (["--obstacles", "8", "--obstacles-min", "9"], "--obstacles-min"),
-    (["--obstacles-min", "-2"], "--obstacles-min"),
+    (["--obstacles-min", "-2"], "--obstacles-min"), (["--obstacles", "2", "--obstacle-turn", "-0.1"], "--obstacle-turn"),
+    (["--obstacle-turn", "0.5"], "add --obstacles"),
     (["--map", "room16.png", "--obstacles", "1", "--obstacle-radius", "6"], "no room for a moving obstacle"),
 ])
 def test_bad_flags(tmp_path, flags, needle):

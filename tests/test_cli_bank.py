@@ -12,9 +12,9 @@ from helpers import TINY, assert_clean_error, inproc, room, write_unusual_maps
 
 def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     """Every unusual format in one bank (a glob and repeated --map), plus a generated map, trained with
-    geodesic guidance and 1-2 moving obstacles per episode, then resumed; eval.py needs --map for a bank,
-    evaluates with the checkpoint's guidance and its 2 obstacles, runs the planner on the same episodes
-    and writes a GIF."""
+    geodesic guidance and 1-2 wandering obstacles per episode, then resumed; eval.py needs --map for a
+    bank, evaluates with the checkpoint's guidance and its 2 wandering obstacles, runs the planner on the
+    same episodes and writes a GIF."""
     from jaxnav import checkpoint
     from jaxnav.maps import read_blocked, resolve_map_path
     folder = tmp_path / "maps"
@@ -24,7 +24,7 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     flags = [f for f in TINY[2:]] + ["--map", str(folder / "*.png"), "--map", str(folder / "m.bmp"), "--map",
                                      str(folder / "m.map"), "--procedural", "1", "--procedural-size", "24",
                                      "--guidance", "geodesic", "--goals-per-map", "4", "--total-steps", "800",
-                                     "--obstacles", "2", "--obstacles-min", "1"]
+                                     "--obstacles", "2", "--obstacles-min", "1", "--obstacle-turn", "0.3"]
     proc = inproc("train.py", *flags, "--out", out)  # train.py's main() here (test_cli.py runs it as a process)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "map bank: 7 map(s) of 24x24, 28 distance fields" in proc.stderr
@@ -33,7 +33,8 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     proc = inproc("train.py", "--resume", out, "--total-steps", "1600")  # the program from the compilation cache
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert len(open(os.path.join(out, "metrics.csv")).read().splitlines()) == 1 + 10
-    assert checkpoint.load(out).config.obstacles_min == 1  # kept through the resume
+    cfg = checkpoint.load(out).config
+    assert cfg.obstacles_min == 1 and cfg.obstacle_turn == 0.3  # kept through the resume
     assert_clean_error(inproc("eval.py", "--checkpoint", out), "bank of 7 maps", "--map")
     assert_clean_error(inproc("eval.py", "--checkpoint", out, "--map", "room16.png", "--obstacles", "0"),
                        "--obstacles", "trained with")
@@ -42,7 +43,7 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     proc = inproc("eval.py", *common, "--gif", str(tmp_path / "a.gif"), "--gif-episodes", "2")
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "m.json"))
-    assert res["guidance"] == "geodesic" and res["episodes"] == 8 and res["obstacles"] == 2
+    assert res["guidance"] == "geodesic" and res["episodes"] == 8 and res["obstacles"] == 2 and res["obstacle_turn"] == 0.3
     s = res["per_seed"][0]
     assert s["success"]["mean"] + s["collision"]["mean"] + s["timeout"]["mean"] == pytest.approx(1.0)
     gif = Image.open(tmp_path / "a.gif")
@@ -50,5 +51,5 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     proc = inproc("eval.py", *common, "--controller", "replan")  # (the follower: test_cli.py, without a checkpoint)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "m-replan.json"))
-    assert res["controller"] == "replan" and res["obstacles"] == 2 and res["decision_ms"] > 0
+    assert res["controller"] == "replan" and res["obstacles"] == 2 and res["obstacle_turn"] == 0.3 and res["decision_ms"] > 0
     assert "controller replan" in proc.stdout

@@ -160,6 +160,29 @@ def test_a_run_at_some_densities_keeps_every_other_setting_in_the_table_order():
     assert ex.scenes("obstacles") == [8, 24, 48] and ex.scenes("guidance") == [None]
 
 
+
+def test_the_wandering_study_evaluates_every_row_under_wandering_discs_with_pictures_of_its_own(monkeypatch):
+    """The wandering study compares the 24-disc agent (trained on straight courses) with one trained on
+    wandering discs, every row under the same wandering discs (the obstacles study: straight courses,
+    whatever a run trained on); its pictures do not overwrite the obstacles study's pictures of the same
+    agent."""
+    from jaxnav import evaluate, experiments as ex
+    scenes = []
+    fake = lambda loaded, name, n, max_steps, seed, scene, **kw: scenes.append(scene) or evaluate.Evaluation(
+        name, scene.guidance, "follow", [{"success": {"mean": 1.0}}], [], 1.0, [], None, None)
+    monkeypatch.setattr(evaluate, "evaluate", fake)
+    for study in ("wandering", "obstacles"):
+        ex.evaluate_all(study, "row", None, "follow", "geodesic", 4, "", {}, {}, "follow", pictures=False)
+    assert [(s.obstacles, s.obstacle_turn) for s in scenes] == [(8, 0.5), (24, 0.5)] * 5 + [(8, 0.0), (24, 0.0), (48, 0.0)] * 5
+    assert list(ex.chosen_variants("wandering", "")) == [ex.DENSE, ex.WANDER]
+    assert ex.STUDIES["wandering"][ex.DENSE] == ex.STUDIES["obstacles"][ex.DENSE]  # the same runs, --reuse
+    assert ex.STUDIES["wandering"][ex.WANDER]["obstacle_turn"] == ex.TURNS["wandering"] > 0
+    assert ex.scenes("wandering") == [8, 24] and "obstacles" not in ex.TURNS
+    assert ex.picture_tag("wandering", "dense") == "dense-wandering" and ex.picture_tag("obstacles", "dense") == "dense"
+    foresee = ex.chosen_baselines("wandering", "local-foresee")[0]
+    assert foresee.horizon == ex.REPLAN_HORIZON["wandering"] and str(foresee.horizon) in foresee.label
+
+
 def test_the_path_strip_leaves_settings_not_evaluated_blank(tmp_path):
     from PIL import Image
     from jaxnav import experiments as ex
@@ -187,8 +210,9 @@ def test_a_study_run_for_some_variants_keeps_every_other_row(tmp_path, capsys):
     assert ex.redone_rows(saved, "obstacles", None) == [ex.follow_name("geodesic"), ex.REPLAN]  # the baselines
     assert [b.tag for b in ex.chosen_baselines("obstacles", "")] == ["follow-geodesic", "replan", "local", "local-foresee"]
     foresee = ex.chosen_baselines("obstacles", "local-foresee")
-    assert [(b.label, b.window, b.horizon) for b in foresee] == [(ex.FORESEE, ex.REPLAN_WINDOW, ex.REPLAN_HORIZON)]
-    assert ex.redone_rows(saved, "obstacles", None, foresee) == [ex.FORESEE]  # --baselines-only --baselines local-foresee
+    h = ex.REPLAN_HORIZON["obstacles"]
+    assert [(b.label, b.window, b.horizon) for b in foresee] == [(ex.foresee_name(h), ex.REPLAN_WINDOW, h)]
+    assert ex.redone_rows(saved, "obstacles", None, foresee) == [ex.foresee_name(h)]  # --baselines-only --baselines local-foresee
     assert [b.tag for b in ex.chosen_baselines("guidance", "")] == ["follow-euclidean", "follow-geodesic", "replan"]
     kept = ex.kept_cells(saved, ex.redone_rows(saved, "obstacles", [ex.MIXED]), ["a"])
     assert kept == {ex.follow_name("geodesic"): {"a": "f"}, ex.MOVING: {"a": "m"}, ex.REPLAN: {"a": "r"}}

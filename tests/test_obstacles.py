@@ -1,4 +1,6 @@
-"""Moving obstacles: bouncing off walls, exact collision over a step, the patch's channels, resets."""
+"""Moving obstacles: bouncing off walls, wandering, exact collision over a step, the patch's channels, resets."""
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,20 +19,23 @@ def padded(blocked):
     return jnp.asarray(physics.pad_occupancy(blocked))
 
 
-@jax.jit
-def _walk(grid, pos, vel):
-    """40 steps of 16 obstacles on a padded centre grid: their centres after every step."""
-    def body(o, _):
-        o, _, points = obstacles.advance(grid, o)
-        return o, (o.pos, points)
-    return jax.lax.scan(body, obstacles.Obstacles(pos=pos, vel=vel, prev=pos), None, length=40)[1]
+@functools.partial(jax.jit, static_argnames="steps")
+def _walk(grid, pos, vel, turn=0.0, steps=40):
+    """`steps` steps of obstacles on a padded centre grid, each turned first by up to `turn` radians
+    (`obstacles.wander`; 0: straight): their centres, velocities and knots after every step."""
+    def body(o, t):
+        o, _, points = obstacles.advance(grid, obstacles.wander(o, turn, jax.random.fold_in(jax.random.PRNGKey(0), t)))
+        return o, (o.pos, o.vel, points)
+    return jax.lax.scan(body, obstacles.Obstacles(pos=pos, vel=vel, prev=pos), jnp.arange(steps))[1]
 
 
 @settings(max_examples=15, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), density=st.floats(0.0, 0.3), speed=st.floats(0.1, 2.0))
-def test_discs_never_touch_static_walls(seed, density, speed):
+@given(seed=st.integers(0, 2**31 - 1), density=st.floats(0.0, 0.3), speed=st.floats(0.1, 2.0),
+       turn=st.sampled_from([0.0, 0.5, np.pi]))
+def test_discs_never_touch_static_walls(seed, density, speed, turn):
     """On random maps, every obstacle centre at every step and every knot of its motion (the bounce points)
-    stays at least a radius from every blocked square, so no disc overlaps a wall."""
+    stays at least a radius from every blocked square, so no disc overlaps a wall: on straight courses
+    and wandering ones."""
     blocked = mapgen.scattered(24, 24, seed % 10_000, target=density, r_min=1.0, r_max=2.5)
     radius = 1.0
     ok = obstacles.centre_grid(wall_distance(blocked), radius)
@@ -41,10 +46,52 @@ def test_discs_never_touch_static_walls(seed, density, speed):
     pos = jnp.asarray(cells + rng.uniform(0.05, 0.95, (16, 2)), jnp.float32)
     angle = rng.uniform(0, 2 * np.pi, 16)
     vel = jnp.asarray(speed * np.stack([np.sin(angle), np.cos(angle)], 1), jnp.float32)
-    centres, points = _walk(padded(~ok), pos, vel)
+    centres, _, points = _walk(padded(~ok), pos, vel, turn)
     pts = np.concatenate([np.asarray(centres).reshape(-1, 2), np.asarray(points).reshape(-1, 2)])
     assert evaluate.clearance(blocked, pts).min() >= radius - 1e-4
     assert np.all(ok[tuple(np.floor(pts).astype(int).T)])  # and every centre is on the centre grid
+
+
+def test_wandering_discs_turn_by_at_most_their_bound_at_their_speed():
+    """On an open map, far from its edges, 16 discs for 10 steps: each step turns every heading by an angle
+    in [-0.5, 0.5] (uniform: the 160 turns spread over it), and the speed stays (to fp32 rounding of
+    a rotation). With no turn the velocities stay bit for bit."""
+    grid = padded(np.zeros((41, 41), bool))
+    rng = np.random.default_rng(0)
+    pos = jnp.asarray(rng.uniform(17, 24, (16, 2)), jnp.float32)
+    angle = rng.uniform(0, 2 * np.pi, 16)
+    vel = jnp.asarray(0.5 * np.stack([np.sin(angle), np.cos(angle)], 1), jnp.float32)
+    _, vels, _ = _walk(grid, pos, vel, 0.5, steps=10)
+    v = np.concatenate([np.asarray(vel)[None], np.asarray(vels)])  # [11, 16, 2]
+    heading = np.arctan2(v[..., 0], v[..., 1])
+    turns = np.angle(np.exp(1j * np.diff(heading, axis=0)))  # wrapped to (-pi, pi]
+    assert np.all(np.abs(turns) <= 0.5 + 1e-5) and np.abs(turns).max() > 0.45
+    assert 0.35 < np.mean(np.abs(turns)) / 0.5 < 0.65 and 0.3 < np.mean(turns > 0) < 0.7
+    np.testing.assert_allclose(np.linalg.norm(v, axis=-1), 0.5, rtol=1e-5)
+    np.testing.assert_array_equal(_walk(grid, pos, vel, 0.0, steps=10)[1], np.broadcast_to(vel, (10, 16, 2)))
+
+
+def test_every_controller_meets_the_same_wandering_discs(room_map):
+    """The discs ignore the agent, and an evaluation draws their turns from its key per episode and step:
+    so an agent that runs from its goal and one that stands still meet the same wandering discs while both run
+    (two programs: to a few units in the last place, `same_floats`), and those discs leave the straight
+    courses they take without turns. A step without the key is refused."""
+    wandering = env.make_params(room_map, n_obstacles=4, obstacle_turn=0.5, max_steps=30)
+    straight = env.make_params(room_map, n_obstacles=4, max_steps=30)
+    starts = reset(jax.random.PRNGKey(4), wandering, 16)[1]
+    still = lambda _, obs, state: jnp.zeros_like(obs.goal)
+    record = lambda act, p: jax.jit(lambda s: rollout.record_paths(act, None, p, jax.random.PRNGKey(1), 16, 30,
+                                                                   starts=s))(starts)
+    away = lambda _, obs, state: -controllers.follow_act(None, obs)
+    (ep_f, _, _, c_f), (ep_s, _, _, c_s), (_, _, _, c_0) = (record(away, wandering), record(still, wandering),
+                                                              record(still, straight))
+    both = np.minimum(np.asarray(ep_f.length), np.asarray(ep_s.length))
+    assert np.median(both) >= 20  # most run on (to the time limit, or until a disc hits them)
+    for e in range(16):
+        same_floats(c_f[: both[e] + 1, e], c_s[: both[e] + 1, e])
+    assert np.abs(np.asarray(c_s) - np.asarray(c_0))[5].max() > 0.1  # off the straight course within 5 steps
+    with pytest.raises(ValueError, match="needs a key"):
+        env.vector_step_env(starts, jnp.zeros((16, 2)), wandering)
 
 
 def test_bounce_reflects_off_a_wall():
