@@ -56,10 +56,11 @@ STUDIES = {
     "guidance": {"paper (train.png, euclidean)": {}, BANK: BANK_CFG},
     "obstacles": {MOVING: {**BANK_CFG, "obstacles": 8}, DENSE: {**BANK_CFG, "obstacles": 24},
                   MIXED: {**BANK_CFG, "obstacles": 24, "obstacles_min": 4}, DENSER: {**BANK_CFG, "obstacles": 48}},
-    "wandering": {DENSE: {**BANK_CFG, "obstacles": 24}, WANDER: {**BANK_CFG, "obstacles": 24, "obstacle_turn": WANDER_TURN}},
+    "wandering": {DENSE: {**BANK_CFG, "obstacles": 24},
+                  WANDER: {**BANK_CFG, "obstacles": 24, "obstacle_turn": WANDER_TURN}},
 }
 MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, "obstacles": HELDOUT, "wandering": HELDOUT}
-DENSITIES = {"obstacles": (8, 24, 48), "wandering": (8, 24)}  # moving obstacles per episode at evaluation (static studies: none)
+DENSITIES = {"obstacles": (8, 24, 48), "wandering": (8, 24)}  # discs per episode at evaluation (static studies: none)
 TURNS = {"wandering": WANDER_TURN}  # the discs' turn at evaluation, for every row (other studies: straight courses)
 FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"), "obstacles": ("geodesic",),
                    "wandering": ("geodesic",)}
@@ -170,7 +171,8 @@ def evaluate_all(study: str, label: str, loaded, controller: str, guidance: str,
             decision[label][key] = ev.decision_ms
             if pictures:
                 suffix = "" if k is None else f"-{k}"
-                ev.pictures[0].save(os.path.join(docs, f"paths-{picture_tag(study, tag)}-{picture_name(name)}{suffix}.png"))
+                stem = f"paths-{picture_tag(study, tag)}-{picture_name(name)}{suffix}"
+                ev.pictures[0].save(os.path.join(docs, f"{stem}.png"))
             print(f"{label:>40} {key:>28}: success " + ", ".join(f"{r['success']['mean']:.1%}" for r in ev.per_seed)
                   + f"  ({time.time() - t:.0f} s, decision {ev.decision_ms:.3g} ms)", flush=True)
 

@@ -80,7 +80,8 @@ class NavEnv(gymnasium.Env):
 
     def step(self, action):
         self._key, k = jax.random.split(self._key)  # the turns of wandering obstacles
-        obs, self._state, reward, terminated, truncated, info = self._step(k, self._state, jnp.asarray(action, jnp.float32))
+        action = jnp.asarray(action, jnp.float32)
+        obs, self._state, reward, terminated, truncated, info = self._step(k, self._state, action)
         info = {k: np.asarray(v) for k, v in info.items()}
         return as_numpy(obs, self.flatten), float(reward), bool(terminated), bool(truncated) and not bool(terminated), info
 

@@ -43,7 +43,8 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     proc = inproc("eval.py", *common, "--gif", str(tmp_path / "a.gif"), "--gif-episodes", "2")
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "m.json"))
-    assert res["guidance"] == "geodesic" and res["episodes"] == 8 and res["obstacles"] == 2 and res["obstacle_turn"] == 0.3
+    assert res["guidance"] == "geodesic" and res["episodes"] == 8
+    assert res["obstacles"] == 2 and res["obstacle_turn"] == 0.3
     s = res["per_seed"][0]
     assert s["success"]["mean"] + s["collision"]["mean"] + s["timeout"]["mean"] == pytest.approx(1.0)
     gif = Image.open(tmp_path / "a.gif")
@@ -51,5 +52,6 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     proc = inproc("eval.py", *common, "--controller", "replan")  # (the follower: test_cli.py, without a checkpoint)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "m-replan.json"))
-    assert res["controller"] == "replan" and res["obstacles"] == 2 and res["obstacle_turn"] == 0.3 and res["decision_ms"] > 0
+    assert res["controller"] == "replan" and res["decision_ms"] > 0
+    assert res["obstacles"] == 2 and res["obstacle_turn"] == 0.3
     assert "controller replan" in proc.stdout

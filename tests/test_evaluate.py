@@ -173,7 +173,8 @@ def test_the_wandering_study_evaluates_every_row_under_wandering_discs_with_pict
     monkeypatch.setattr(evaluate, "evaluate", fake)
     for study in ("wandering", "obstacles"):
         ex.evaluate_all(study, "row", None, "follow", "geodesic", 4, "", {}, {}, "follow", pictures=False)
-    assert [(s.obstacles, s.obstacle_turn) for s in scenes] == [(8, 0.5), (24, 0.5)] * 5 + [(8, 0.0), (24, 0.0), (48, 0.0)] * 5
+    wandering, straight = [(8, 0.5), (24, 0.5)] * 5, [(8, 0.0), (24, 0.0), (48, 0.0)] * 5  # map by map
+    assert [(s.obstacles, s.obstacle_turn) for s in scenes] == wandering + straight
     assert list(ex.chosen_variants("wandering", "")) == [ex.DENSE, ex.WANDER]
     assert ex.STUDIES["wandering"][ex.DENSE] == ex.STUDIES["obstacles"][ex.DENSE]  # the same runs, --reuse
     assert ex.STUDIES["wandering"][ex.WANDER]["obstacle_turn"] == ex.TURNS["wandering"] > 0
