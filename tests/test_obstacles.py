@@ -73,20 +73,22 @@ def test_wandering_discs_turn_by_at_most_their_bound_at_their_speed():
 
 def test_every_controller_meets_the_same_wandering_discs(room_map):
     """The discs ignore the agent, and an evaluation draws their turns from its key per episode and step:
-    so an agent that runs from its goal and one that stands still meet the same wandering discs while both run
-    (two programs: to a few units in the last place, `same_floats`), and those discs leave the straight
-    courses they take without turns. A step without the key is refused."""
+    so a follower and an agent that stands still meet the same wandering discs while both episodes run
+    (two programs: to a few units in the last place, `same_floats`), also where the follower's last
+    episodes run on alone (the rollout's tail, gathered into other rows), and those discs leave the
+    straight courses they take without turns. A step without the key is refused."""
     wandering = env.make_params(room_map, n_obstacles=4, obstacle_turn=0.5, max_steps=30)
     straight = env.make_params(room_map, n_obstacles=4, max_steps=30)
     starts = reset(jax.random.PRNGKey(4), wandering, 16)[1]
     still = lambda _, obs, state: jnp.zeros_like(obs.goal)
     record = lambda act, p: jax.jit(lambda s: rollout.record_paths(act, None, p, jax.random.PRNGKey(1), 16, 30,
                                                                    starts=s))(starts)
-    away = lambda _, obs, state: -controllers.follow_act(None, obs)
-    (ep_f, _, _, c_f), (ep_s, _, _, c_s), (_, _, _, c_0) = (record(away, wandering), record(still, wandering),
-                                                              record(still, straight))
+    (ep_f, _, _, c_f), (ep_s, _, _, c_s), (_, _, _, c_0) = (record(controllers.follow_act, wandering),
+                                                              record(still, wandering), record(still, straight))
+    ends = np.sort(np.asarray(ep_f.length))
+    assert ends[-1] > ends[-3]  # the last runs on in the tail (at most 16 // 8 live; measured: 12 steps against 9)
     both = np.minimum(np.asarray(ep_f.length), np.asarray(ep_s.length))
-    assert np.median(both) >= 20  # most run on (to the time limit, or until a disc hits them)
+    assert np.all(both == np.asarray(ep_f.length))  # standing still, every episode outlasts the follower's
     for e in range(16):
         same_floats(c_f[: both[e] + 1, e], c_s[: both[e] + 1, e])
     assert np.abs(np.asarray(c_s) - np.asarray(c_0))[5].max() > 0.1  # off the straight course within 5 steps
