@@ -429,11 +429,7 @@ def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams, keys:
     """
     if not params.n_obstacles:
         return jax.vmap(step_env, (0, 0, None))(state, action, params)
-    discs = state.obstacles
-    if params.obstacle_turn:
-        if keys is None:
-            raise ValueError(NEEDS_KEY)
-        discs = jax.vmap(turned, (0, None, 0))(discs, params, keys)
+    discs = jax.vmap(turned, (0, None, 0))(state.obstacles, params, keys)  # as they are unless wandering
     new_pos, bend, contact, times, points = jax.vmap(agent_motion, (0, 0, None))(state, action, params)
     size = max(1, action.shape[0] * params.n_obstacles // SPARSE_DISCS)
     moved, o_times, o_points, collision = obstacles.batch_step(params.obstacle_grid, discs, times, points,

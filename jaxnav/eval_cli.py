@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import glob
 import io
 import json
@@ -142,8 +141,6 @@ def main(argv: list[str] | None = None) -> int:
                                   obstacle_turn=ns.obstacle_turn)
         if ns.obstacle_turn and not scene.obstacles:
             raise ValueError("--obstacle-turn turns the moving obstacles: there are none (add --obstacles)")
-        if not scene.obstacles:
-            scene = dataclasses.replace(scene, obstacle_turn=0.0)  # a wandering run's policy without its discs
         ev = evaluate.evaluate(loaded, map_name, n, ns.max_steps, ns.seed, pairs=pairs, blocked=blocked,
                                n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window,
                                horizon=ns.replan_horizon)

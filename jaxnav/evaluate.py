@@ -119,9 +119,11 @@ class Scene:
 
     @classmethod
     def of(cls, cfg: TrainConfig, **changes) -> "Scene":
-        """A config's scene, with `changes` (None values keep the config's)."""
+        """A config's scene, with `changes` (None values keep the config's); without obstacles nothing
+        wanders (a wandering run's scene with 0 of them has no turn)."""
         base = cls(cfg.guidance, cfg.obstacles, cfg.obstacle_radius, cfg.obstacle_speed, cfg.obstacle_turn)
-        return dataclasses.replace(base, **{k: v for k, v in changes.items() if v is not None})
+        scene = dataclasses.replace(base, **{k: v for k, v in changes.items() if v is not None})
+        return scene if scene.obstacles else dataclasses.replace(scene, obstacle_turn=0.0)
 
 
 @dataclasses.dataclass

@@ -175,6 +175,9 @@ def test_the_wandering_study_evaluates_every_row_under_wandering_discs_with_pict
         ex.evaluate_all(study, "row", None, "follow", "geodesic", 4, "", {}, {}, "follow", pictures=False)
     wandering, straight = [(8, 0.5), (24, 0.5)] * 5, [(8, 0.0), (24, 0.0), (48, 0.0)] * 5  # map by map
     assert [(s.obstacles, s.obstacle_turn) for s in scenes] == wandering + straight
+    from jaxnav.config import TrainConfig
+    run = TrainConfig(obstacles=2, obstacle_turn=0.3)
+    assert evaluate.Scene.of(run).obstacle_turn == 0.3 and evaluate.Scene.of(run, obstacles=0).obstacle_turn == 0.0
     assert list(ex.chosen_variants("wandering", "")) == [ex.DENSE, ex.WANDER]
     assert ex.STUDIES["wandering"][ex.DENSE] == ex.STUDIES["obstacles"][ex.DENSE]  # the same runs, --reuse
     assert ex.STUDIES["wandering"][ex.WANDER]["obstacle_turn"] == ex.TURNS["wandering"] > 0
