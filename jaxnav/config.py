@@ -43,6 +43,8 @@ class TrainConfig:
     obstacle_speed: float = _f(0.5, "maximum obstacle speed in cells per step (each draws its own per episode)")
     obstacle_turn: float = _f(0.0, "radians a moving obstacle may turn its heading by before each step, drawn uniformly "
                                   "in [-this, this] (0: straight courses, bouncing off walls)")
+    obstacle_tumble: float = _f(0.0, "chance per step that a moving obstacle sets off on a new heading, drawn uniformly "
+                                     "from the whole circle, at its speed (0: never)")
     collision_penalty: float = _f(25.0, "a collision ends the episode as a failure and pays -this; the learner "
                                         "bootstraps through it, so a collision never ends the goal distance's cost")
     # learner
@@ -116,6 +118,10 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--obstacle-turn must be in [0, pi] radians per step, got {cfg.obstacle_turn}")
     if cfg.obstacle_turn and not cfg.obstacles:
         raise ConfigError("--obstacle-turn turns the moving obstacles: add --obstacles")
+    if not 0 <= cfg.obstacle_tumble <= 1:
+        raise ConfigError(f"--obstacle-tumble must be a probability per step in [0, 1], got {cfg.obstacle_tumble}")
+    if cfg.obstacle_tumble and not cfg.obstacles:
+        raise ConfigError("--obstacle-tumble turns the moving obstacles: add --obstacles")
     if not cfg.collision_penalty >= 0:
         raise ConfigError(f"--collision-penalty must be >= 0, got {cfg.collision_penalty}")
     for name in positive:

@@ -8,6 +8,7 @@ evaluated, and next to it the controllers that learn nothing, on the same episod
     python -m jaxnav.experiments --study obstacles --baselines-only --densities 48 --docs docs
     python -m jaxnav.experiments --study obstacles --baselines-only --baselines local-foresee --docs docs
     python -m jaxnav.experiments --study wandering --seeds 3 --episodes 250 --out runs/obstacles --docs docs
+    python -m jaxnav.experiments --study tumbling --reuse --seeds 3 --episodes 250 --out runs/obstacles --docs docs
     python -m jaxnav.experiments --study guidance --baselines-only --docs docs           # add baselines only
     python -m jaxnav.experiments --study training --seeds 3 --docs docs   # baselines on train.py's final evaluation
 
@@ -16,7 +17,9 @@ method (train.png, euclidean guidance) against an agent trained on a bank of pro
 geodesic guidance; the obstacles study trains that agent with 8 moving obstacles, with 24, with a mix
 of 4 to 24 per episode and with 48, and evaluates each on the held-out maps with 8, 24 and 48 of them;
 the wandering study evaluates the 24-disc agent and one trained on wandering discs (each turning by up
-to WANDER_TURN radians a step, `--obstacle-turn`) on the held-out maps with 8 and 24 wandering discs.
+to WANDER_TURN radians a step, `--obstacle-turn`) on the held-out maps with 8 and 24 wandering discs;
+the tumbling study evaluates the same two agents with 8 and 24 tumbling discs (each taking a new heading
+anywhere on the circle with probability TUMBLE_RATE a step, `--obstacle-tumble`).
 Every table also has the baselines of `jaxnav.controllers` (`follow` under each guidance the study
 uses, and `replan`), on the same episodes. `--baselines-only` skips training and adds the baseline
 rows to the study's existing JSON under --docs; `--variants` trains (or with --reuse evaluates) only
@@ -50,6 +53,7 @@ MIXED = "bank + 4-24 moving obstacles (geodesic, action-reg 0.01)"
 DENSER = "bank + 48 moving obstacles (geodesic, action-reg 0.01)"
 WANDER = "bank + 24 wandering obstacles (geodesic, action-reg 0.01)"
 WANDER_TURN = 0.5  # radians a wandering disc may turn per step (--obstacle-turn)
+TUMBLE_RATE = 0.1  # chance per step that a tumbling disc takes a new heading (--obstacle-tumble)
 BANK_CFG = {"procedural": 32, "guidance": "geodesic", "action_reg": 0.01}
 STUDIES = {
     "paper": {"with r_margin": {}, "without r_margin": {"no_margin": True}},
@@ -58,12 +62,16 @@ STUDIES = {
                   MIXED: {**BANK_CFG, "obstacles": 24, "obstacles_min": 4}, DENSER: {**BANK_CFG, "obstacles": 48}},
     "wandering": {DENSE: {**BANK_CFG, "obstacles": 24},
                   WANDER: {**BANK_CFG, "obstacles": 24, "obstacle_turn": WANDER_TURN}},
+    "tumbling": {DENSE: {**BANK_CFG, "obstacles": 24},
+                 WANDER: {**BANK_CFG, "obstacles": 24, "obstacle_turn": WANDER_TURN}},
 }
-MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, "obstacles": HELDOUT, "wandering": HELDOUT}
-DENSITIES = {"obstacles": (8, 24, 48), "wandering": (8, 24)}  # discs per episode at evaluation (static studies: none)
-TURNS = {"wandering": WANDER_TURN}  # the discs' turn at evaluation, for every row (other studies: straight courses)
+MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, "obstacles": HELDOUT, "wandering": HELDOUT, "tumbling": HELDOUT}
+DENSITIES = {"obstacles": (8, 24, 48), "wandering": (8, 24), "tumbling": (8, 24)}  # discs per episode at evaluation
+STRAIGHT = {"obstacle_turn": 0.0, "obstacle_tumble": 0.0}  # the discs' courses at evaluation, for every row,
+MOTION = {"wandering": {**STRAIGHT, "obstacle_turn": WANDER_TURN},  # whatever a run trained on (the other
+          "tumbling": {**STRAIGHT, "obstacle_tumble": TUMBLE_RATE}}  # studies: STRAIGHT)
 FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"), "obstacles": ("geodesic",),
-                   "wandering": ("geodesic",)}
+                   "wandering": ("geodesic",), "tumbling": ("geodesic",)}
 TAGS = {"with r_margin": "margin", "without r_margin": "no-margin", "paper (train.png, euclidean)": "paper",
         BANK: "bank-geodesic", MOVING: "moving", DENSE: "dense", MIXED: "mixed",
         DENSER: "dense48", WANDER: "wander"}
@@ -80,7 +88,7 @@ def follow_name(guidance: str) -> str:
 REPLAN = "classical: replan the shortest path every step"
 REPLAN_WINDOW = 12  # the local replanner's window: (2 x 12 + 1)^2 cells around the agent
 LOCAL = f"classical: replan on the {2 * REPLAN_WINDOW + 1}x{2 * REPLAN_WINDOW + 1} cells around the agent"
-REPLAN_HORIZON = {"obstacles": 16, "wandering": 16}  # the foreseeing replanner's, chosen on maps/validation/
+REPLAN_HORIZON = {"obstacles": 16, "wandering": 16, "tumbling": 16}  # the foreseeing replanner's, chosen on maps/validation/
                                                     # for each study's discs (docs/experiments.md)
 
 
@@ -162,7 +170,7 @@ def evaluate_all(study: str, label: str, loaded, controller: str, guidance: str,
     decision.setdefault(label, {})
     for name in MAPS_OF[study]:
         for k in scenes(study, densities):
-            scene = evaluate.Scene.of(cfg, guidance=guidance, obstacles=k or 0, obstacle_turn=TURNS.get(study, 0.0))
+            scene = evaluate.Scene.of(cfg, guidance=guidance, obstacles=k or 0, **MOTION.get(study, STRAIGHT))
             t = time.time()
             ev = evaluate.evaluate(loaded, name, episodes, 500, seed=0, controller=controller, scene=scene,
                                    window=window, horizon=horizon)
@@ -378,7 +386,7 @@ def path_strip(files: list[list[str]]) -> Image.Image:
 def picture_tag(study: str, tag: str) -> str:
     """A variant's tag in its path pictures' names: with the study's name where the study evaluates the
     variant under other discs than another study does (dense -> dense-wandering)."""
-    return f"{tag}-{study}" if study in TURNS else tag
+    return f"{tag}-{study}" if study in MOTION else tag
 
 
 def picture_name(map_name: str) -> str:

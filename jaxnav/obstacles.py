@@ -10,7 +10,9 @@ a disc over the step is exact (`collides`): no tunnelling however fast both move
 
 Wandering discs (`wander`): before each step every disc turns its heading by an angle drawn uniformly
 in [-max_turn, max_turn], at unchanged speed, so a straight-line forecast of its course goes wrong
-within a few steps.
+within a few steps. Tumbling discs (`tumble`): before each step every disc, with a given probability,
+sets off on a new heading drawn uniformly from the whole circle, at unchanged speed: a sudden change of
+course that neither its last two positions nor its velocity foretell.
 """
 from __future__ import annotations
 
@@ -124,6 +126,17 @@ def wander(obs: Obstacles, max_turn: float, key: jax.Array) -> Obstacles:
     c, s = jnp.cos(a), jnp.sin(a)
     vy, vx = obs.vel[:, :1], obs.vel[:, 1:]
     return obs.replace(vel=jnp.concatenate([c * vy - s * vx, s * vy + c * vx], axis=1))
+
+
+def tumble(obs: Obstacles, rate: float, key: jax.Array) -> Obstacles:
+    """The discs with, each with probability `rate` (drawn from `key`), a new heading uniform on the
+    circle, their speeds kept (a parked disc has none)."""
+    k_when, k_dir = jax.random.split(key)
+    new = jax.random.uniform(k_when, (obs.vel.shape[0], 1), jnp.float32) < rate
+    angle = jax.random.uniform(k_dir, (obs.vel.shape[0], 1), jnp.float32, 0.0, 2 * jnp.pi)
+    speed = jnp.sqrt(jnp.sum(obs.vel * obs.vel, axis=1, keepdims=True))
+    heading = speed * jnp.concatenate([jnp.sin(angle), jnp.cos(angle)], axis=1)
+    return obs.replace(vel=jnp.where(new, heading, obs.vel))
 
 
 def advance(grid: jax.Array, obs: Obstacles) -> tuple[Obstacles, jax.Array, jax.Array]:

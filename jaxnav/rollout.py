@@ -33,14 +33,14 @@ class _Carry:
     t: jax.Array
     path: jax.Array  # float32[T + 1, n, 2]: positions after each step ([0, n, 2] when not recording)
     centres: jax.Array  # float32[T + 1, n, K, 2]: obstacle centres likewise
-    keys: jax.Array  # uint32[n, 2]: each episode's key for its wandering obstacles' turns ([n, 0] without)
+    keys: jax.Array  # uint32[n, 2]: each episode's key for its wandering or tumbling obstacles' turns ([n, 0] without)
 
 
 def _advance(c: _Carry, act: Callable, params, env_params: env.EnvParams) -> _Carry:
     """One greedy step of every unfinished episode; finished ones stay frozen."""
     obs = jax.vmap(env.observe, (0, None))(c.state, env_params)
     action = act(params, obs, c.state)
-    keys = jax.vmap(jax.random.fold_in, (0, None))(c.keys, c.t) if env_params.obstacle_turn else None
+    keys = jax.vmap(jax.random.fold_in, (0, None))(c.keys, c.t) if env.draws_turns(env_params) else None
     nxt, r, term, info = env.vector_step_env(c.state, action, env_params, keys)
     live = ~c.done
     keep = lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b)
@@ -66,7 +66,7 @@ def _start(key: jax.Array, env_params: env.EnvParams, n: int, starts: env.EnvSta
     centres = jnp.zeros((rows,) + state.obstacles.pos.shape, jnp.float32)
     if record:
         path, centres = path.at[0].set(state.pos), centres.at[0].set(state.obstacles.pos)
-    keys = (jax.random.split(jax.random.fold_in(key, env.TURN_STREAM), n) if env_params.obstacle_turn
+    keys = (jax.random.split(jax.random.fold_in(key, env.TURN_STREAM), n) if env.draws_turns(env_params)
             else jnp.zeros((n, 0), jnp.uint32))
     return _Carry(state=state, done=no, ep=ep, t=jnp.int32(0), path=path, centres=centres, keys=keys)
 

@@ -161,30 +161,38 @@ def test_a_run_at_some_densities_keeps_every_other_setting_in_the_table_order():
 
 
 
-def test_the_wandering_study_evaluates_every_row_under_wandering_discs_with_pictures_of_its_own(monkeypatch):
-    """The wandering study compares the 24-disc agent (trained on straight courses) with one trained on
-    wandering discs, every row under the same wandering discs (the obstacles study: straight courses,
-    whatever a run trained on); its pictures do not overwrite the obstacles study's pictures of the same
-    agent."""
+def test_the_wandering_and_tumbling_studies_evaluate_every_row_under_their_discs_with_pictures_of_their_own(
+        monkeypatch):
+    """The wandering and tumbling studies compare the 24-disc agent (trained on straight courses) with one
+    trained on wandering discs, every row under the same wandering (tumbling) discs, whatever a run
+    trained on (the obstacles study: straight courses); their pictures do not overwrite the obstacles
+    study's pictures of the same agent."""
     from jaxnav import evaluate, experiments as ex
+    from jaxnav.config import TrainConfig
     scenes = []
     fake = lambda loaded, name, n, max_steps, seed, scene, **kw: scenes.append(scene) or evaluate.Evaluation(
         name, scene.guidance, "follow", [{"success": {"mean": 1.0}}], [], 1.0, [], None, None)
     monkeypatch.setattr(evaluate, "evaluate", fake)
-    for study in ("wandering", "obstacles"):
-        ex.evaluate_all(study, "row", None, "follow", "geodesic", 4, "", {}, {}, "follow", pictures=False)
-    wandering, straight = [(8, 0.5), (24, 0.5)] * 5, [(8, 0.0), (24, 0.0), (48, 0.0)] * 5  # map by map
-    assert [(s.obstacles, s.obstacle_turn) for s in scenes] == wandering + straight
-    from jaxnav.config import TrainConfig
-    run = TrainConfig(obstacles=2, obstacle_turn=0.3)
-    assert evaluate.Scene.of(run).obstacle_turn == 0.3 and evaluate.Scene.of(run, obstacles=0).obstacle_turn == 0.0
-    assert list(ex.chosen_variants("wandering", "")) == [ex.DENSE, ex.WANDER]
-    assert ex.STUDIES["wandering"][ex.DENSE] == ex.STUDIES["obstacles"][ex.DENSE]  # the same runs, --reuse
-    assert ex.STUDIES["wandering"][ex.WANDER]["obstacle_turn"] == ex.TURNS["wandering"] > 0
-    assert ex.scenes("wandering") == [8, 24] and "obstacles" not in ex.TURNS
-    assert ex.picture_tag("wandering", "dense") == "dense-wandering" and ex.picture_tag("obstacles", "dense") == "dense"
-    foresee = ex.chosen_baselines("wandering", "local-foresee")[0]
-    assert foresee.horizon == ex.REPLAN_HORIZON["wandering"] and str(foresee.horizon) in foresee.label
+    wander_run = ex.STUDIES["wandering"][ex.WANDER]  # its config: scenes default to its wandering
+    loaded = type("Loaded", (), {"config": TrainConfig(**wander_run)})()
+    for study in ("wandering", "tumbling", "obstacles"):
+        ex.evaluate_all(study, "row", loaded, "policy", "geodesic", 4, "", {}, {}, "wander", pictures=False)
+    courses = [(s.obstacles, s.obstacle_turn, s.obstacle_tumble) for s in scenes]
+    wandering, tumbling = [(8, 0.5, 0.0), (24, 0.5, 0.0)] * 5, [(8, 0.0, 0.1), (24, 0.0, 0.1)] * 5  # map by map
+    assert courses == wandering + tumbling + [(8, 0.0, 0.0), (24, 0.0, 0.0), (48, 0.0, 0.0)] * 5
+    run = TrainConfig(obstacles=2, obstacle_turn=0.3, obstacle_tumble=0.2)
+    assert (evaluate.Scene.of(run).obstacle_turn, evaluate.Scene.of(run).obstacle_tumble) == (0.3, 0.2)
+    empty = evaluate.Scene.of(run, obstacles=0)
+    assert (empty.obstacle_turn, empty.obstacle_tumble) == (0.0, 0.0)
+    for study in ("wandering", "tumbling"):
+        assert list(ex.chosen_variants(study, "")) == [ex.DENSE, ex.WANDER]
+        assert ex.STUDIES[study][ex.DENSE] == ex.STUDIES["obstacles"][ex.DENSE]  # the same runs, --reuse
+        assert ex.scenes(study) == [8, 24] and ex.picture_tag(study, "dense") == f"dense-{study}"
+        foresee = ex.chosen_baselines(study, "local-foresee")[0]
+        assert foresee.horizon == ex.REPLAN_HORIZON[study] and str(foresee.horizon) in foresee.label
+    assert wander_run["obstacle_turn"] == ex.MOTION["wandering"]["obstacle_turn"] > 0
+    assert ex.MOTION["tumbling"]["obstacle_tumble"] == ex.TUMBLE_RATE > 0
+    assert "obstacles" not in ex.MOTION and ex.picture_tag("obstacles", "dense") == "dense"
 
 
 def test_the_path_strip_leaves_settings_not_evaluated_blank(tmp_path):

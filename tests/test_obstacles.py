@@ -1,4 +1,4 @@
-"""Moving obstacles: bouncing off walls, wandering, exact collision over a step, the patch's channels, resets."""
+"""Moving obstacles: bouncing off walls, wandering, tumbling, exact collision over a step, the patch's channels, resets."""
 import functools
 
 import jax
@@ -20,22 +20,25 @@ def padded(blocked):
 
 
 @functools.partial(jax.jit, static_argnames="steps")
-def _walk(grid, pos, vel, turn=0.0, steps=40):
+def _walk(grid, pos, vel, turn=0.0, tumble=0.0, steps=40):
     """`steps` steps of obstacles on a padded centre grid, each turned first by up to `turn` radians
-    (`obstacles.wander`; 0: straight): their centres, velocities and knots after every step."""
+    (`obstacles.wander`) and then given a new heading with probability `tumble` (`obstacles.tumble`; 0
+    and 0: straight): their centres, velocities and knots after every step."""
     def body(o, t):
-        o, _, points = obstacles.advance(grid, obstacles.wander(o, turn, jax.random.fold_in(jax.random.PRNGKey(0), t)))
+        key = jax.random.fold_in(jax.random.PRNGKey(0), t)
+        o = obstacles.tumble(obstacles.wander(o, turn, key), tumble, jax.random.fold_in(key, 1))
+        o, _, points = obstacles.advance(grid, o)
         return o, (o.pos, o.vel, points)
     return jax.lax.scan(body, obstacles.Obstacles(pos=pos, vel=vel, prev=pos), jnp.arange(steps))[1]
 
 
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), density=st.floats(0.0, 0.3), speed=st.floats(0.1, 2.0),
-       turn=st.sampled_from([0.0, 0.5, np.pi]))
-def test_discs_never_touch_static_walls(seed, density, speed, turn):
+       turn=st.sampled_from([0.0, 0.5, np.pi]), tumble=st.sampled_from([0.0, 0.3]))
+def test_discs_never_touch_static_walls(seed, density, speed, turn, tumble):
     """On random maps, every obstacle centre at every step and every knot of its motion (the bounce points)
-    stays at least a radius from every blocked square, so no disc overlaps a wall: on straight courses
-    and wandering ones."""
+    stays at least a radius from every blocked square, so no disc overlaps a wall: on straight courses,
+    wandering and tumbling ones."""
     blocked = mapgen.scattered(24, 24, seed % 10_000, target=density, r_min=1.0, r_max=2.5)
     radius = 1.0
     ok = obstacles.centre_grid(wall_distance(blocked), radius)
@@ -46,7 +49,7 @@ def test_discs_never_touch_static_walls(seed, density, speed, turn):
     pos = jnp.asarray(cells + rng.uniform(0.05, 0.95, (16, 2)), jnp.float32)
     angle = rng.uniform(0, 2 * np.pi, 16)
     vel = jnp.asarray(speed * np.stack([np.sin(angle), np.cos(angle)], 1), jnp.float32)
-    centres, _, points = _walk(padded(~ok), pos, vel, turn)
+    centres, _, points = _walk(padded(~ok), pos, vel, turn, tumble)
     pts = np.concatenate([np.asarray(centres).reshape(-1, 2), np.asarray(points).reshape(-1, 2)])
     assert evaluate.clearance(blocked, pts).min() >= radius - 1e-4
     assert np.all(ok[tuple(np.floor(pts).astype(int).T)])  # and every centre is on the centre grid
@@ -71,13 +74,35 @@ def test_wandering_discs_turn_by_at_most_their_bound_at_their_speed():
     np.testing.assert_array_equal(_walk(grid, pos, vel, 0.0, steps=10)[1], np.broadcast_to(vel, (10, 16, 2)))
 
 
-def test_every_controller_meets_the_same_wandering_discs(room_map):
-    """The discs ignore the agent, and an evaluation draws their turns from its key per episode and step:
+def test_tumbling_discs_take_new_headings_from_the_whole_circle_at_their_rate_and_speed():
+    """On an open map, 16 discs for 10 steps, tumbling with probability 0.3 a step: about 30% of the 160
+    steps change a heading (binomial: 48 expected, sd 5.8; asserted within 3 sd), the new headings'
+    changes spread over the whole circle (beyond the wandering bound of 0.5 rad, both ways), and the
+    speed stays. With probability 1 every step changes every heading."""
+    grid = padded(np.zeros((41, 41), bool))
+    rng = np.random.default_rng(1)
+    pos = jnp.asarray(rng.uniform(17, 24, (16, 2)), jnp.float32)
+    angle = rng.uniform(0, 2 * np.pi, 16)
+    vel = jnp.asarray(0.5 * np.stack([np.sin(angle), np.cos(angle)], 1), jnp.float32)
+    headings = lambda rate: (lambda v: np.arctan2(v[..., 0], v[..., 1]))(
+        np.concatenate([np.asarray(vel)[None], np.asarray(_walk(grid, pos, vel, 0.0, rate, steps=10)[1])]))
+    turns = np.angle(np.exp(1j * np.diff(headings(0.3), axis=0)))
+    new = np.abs(turns) > 1e-6
+    assert 48 - 3 * 5.8 < new.sum() < 48 + 3 * 5.8
+    assert np.mean(np.abs(turns[new]) > 0.5) > 0.6 and 0.3 < np.mean(turns[new] > 0) < 0.7
+    assert np.all(np.abs(np.diff(headings(1.0), axis=0)) > 1e-6)
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(_walk(grid, pos, vel, 0.0, 0.3, steps=10)[1]), axis=-1), 0.5,
+                               rtol=1e-5)
+
+
+def test_every_controller_meets_the_same_wandering_and_tumbling_discs(room_map):
+    """The discs ignore the agent, and an evaluation draws their turns (wandering by up to 0.5 rad and
+    tumbling with probability 0.2 a step) from its key per episode and step:
     so a follower and an agent that stands still meet the same wandering discs while both episodes run
     (two programs: to a few units in the last place, `same_floats`), also where the follower's last
     episodes run on alone (the rollout's tail, gathered into other rows), and those discs leave the
-    straight courses they take without turns. A step without the key is refused."""
-    wandering = env.make_params(room_map, n_obstacles=4, obstacle_turn=0.5, max_steps=30)
+    straight courses they take without turns. A step without the key is refused, tumbling alone too."""
+    wandering = env.make_params(room_map, n_obstacles=4, obstacle_turn=0.5, obstacle_tumble=0.2, max_steps=30)
     straight = env.make_params(room_map, n_obstacles=4, max_steps=30)
     starts = reset(jax.random.PRNGKey(4), wandering, 16)[1]
     still = lambda _, obs, state: jnp.zeros_like(obs.goal)
@@ -92,8 +117,13 @@ def test_every_controller_meets_the_same_wandering_discs(room_map):
     for e in range(16):
         same_floats(c_f[: both[e] + 1, e], c_s[: both[e] + 1, e])
     assert np.abs(np.asarray(c_s) - np.asarray(c_0))[5].max() > 0.1  # off the straight course within 5 steps
-    with pytest.raises(ValueError, match="needs a key"):
-        env.vector_step_env(starts, jnp.zeros((16, 2)), wandering)
+    for params in (wandering, env.make_params(room_map, n_obstacles=4, obstacle_tumble=0.2, max_steps=30)):
+        with pytest.raises(ValueError, match="needs a key"):
+            env.vector_step_env(starts, jnp.zeros((16, 2)), params)
+    for bad in ({"obstacle_turn": 3.5}, {"obstacle_tumble": 1.5}, {"obstacle_tumble": -0.1}):
+        with pytest.raises(ValueError, match=f"{next(iter(bad))} must be"):
+            env.make_params(room_map, n_obstacles=4, **bad)
+    assert env.make_params(room_map, obstacle_turn=0.5, obstacle_tumble=0.2).obstacle_tumble == 0.0  # no discs
 
 
 def test_bounce_reflects_off_a_wall():
