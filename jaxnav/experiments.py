@@ -18,8 +18,9 @@ geodesic guidance; the obstacles study trains that agent with 8 moving obstacles
 of 4 to 24 per episode and with 48, and evaluates each on the held-out maps with 8, 24 and 48 of them;
 the wandering study evaluates the 24-disc agent and one trained on wandering discs (each turning by up
 to WANDER_TURN radians a step, `--obstacle-turn`) on the held-out maps with 8 and 24 wandering discs;
-the tumbling study evaluates the same two agents with 8 and 24 tumbling discs (each taking a new heading
-anywhere on the circle with probability TUMBLE_RATE a step, `--obstacle-tumble`).
+the tumbling study evaluates those two agents and one trained on tumbling discs (each taking a new
+heading anywhere on the circle with probability TUMBLE_RATE a step, `--obstacle-tumble`) with 8 and 24
+tumbling discs.
 Every table also has the baselines of `jaxnav.controllers` (`follow` under each guidance the study
 uses, and `replan`), on the same episodes. `--baselines-only` skips training and adds the baseline
 rows to the study's existing JSON under --docs; `--variants` trains (or with --reuse evaluates) only
@@ -52,6 +53,7 @@ DENSE = "bank + 24 moving obstacles (geodesic, action-reg 0.01)"
 MIXED = "bank + 4-24 moving obstacles (geodesic, action-reg 0.01)"
 DENSER = "bank + 48 moving obstacles (geodesic, action-reg 0.01)"
 WANDER = "bank + 24 wandering obstacles (geodesic, action-reg 0.01)"
+TUMBLE = "bank + 24 tumbling obstacles (geodesic, action-reg 0.01)"
 WANDER_TURN = 0.5  # radians a wandering disc may turn per step (--obstacle-turn)
 TUMBLE_RATE = 0.1  # chance per step that a tumbling disc takes a new heading (--obstacle-tumble)
 BANK_CFG = {"procedural": 32, "guidance": "geodesic", "action_reg": 0.01}
@@ -63,7 +65,8 @@ STUDIES = {
     "wandering": {DENSE: {**BANK_CFG, "obstacles": 24},
                   WANDER: {**BANK_CFG, "obstacles": 24, "obstacle_turn": WANDER_TURN}},
     "tumbling": {DENSE: {**BANK_CFG, "obstacles": 24},
-                 WANDER: {**BANK_CFG, "obstacles": 24, "obstacle_turn": WANDER_TURN}},
+                 WANDER: {**BANK_CFG, "obstacles": 24, "obstacle_turn": WANDER_TURN},
+                 TUMBLE: {**BANK_CFG, "obstacles": 24, "obstacle_tumble": TUMBLE_RATE}},
 }
 MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, "obstacles": HELDOUT, "wandering": HELDOUT, "tumbling": HELDOUT}
 DENSITIES = {"obstacles": (8, 24, 48), "wandering": (8, 24), "tumbling": (8, 24)}  # discs per episode at evaluation
@@ -74,7 +77,7 @@ FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"
                    "wandering": ("geodesic",), "tumbling": ("geodesic",)}
 TAGS = {"with r_margin": "margin", "without r_margin": "no-margin", "paper (train.png, euclidean)": "paper",
         BANK: "bank-geodesic", MOVING: "moving", DENSE: "dense", MIXED: "mixed",
-        DENSER: "dense48", WANDER: "wander"}
+        DENSER: "dense48", WANDER: "wander", TUMBLE: "tumble"}
 COLUMNS = [("success", "success", "{:.1%}"), ("collision", "collision", "{:.1%}"),
            ("length_ratio", "length / shortest", "{:.3f}"), ("contact", "wall contact", "{:.3f}"),
            ("min_clearance", "min clearance", "{:.2f}"), ("smoothness", "heading change (rad/step)", "{:.3f}"),

@@ -164,9 +164,9 @@ def test_a_run_at_some_densities_keeps_every_other_setting_in_the_table_order():
 def test_the_wandering_and_tumbling_studies_evaluate_every_row_under_their_discs_with_pictures_of_their_own(
         monkeypatch):
     """The wandering and tumbling studies compare the 24-disc agent (trained on straight courses) with one
-    trained on wandering discs, every row under the same wandering (tumbling) discs, whatever a run
-    trained on (the obstacles study: straight courses); their pictures do not overwrite the obstacles
-    study's pictures of the same agent."""
+    trained on wandering discs (and one on tumbling discs), every row under the same wandering (tumbling)
+    discs whatever a run trained on (the obstacles study: straight courses); their pictures do not
+    overwrite the obstacles study's pictures of the same agent."""
     from jaxnav import evaluate, experiments as ex
     from jaxnav.config import TrainConfig
     scenes = []
@@ -184,8 +184,10 @@ def test_the_wandering_and_tumbling_studies_evaluate_every_row_under_their_discs
     assert (evaluate.Scene.of(run).obstacle_turn, evaluate.Scene.of(run).obstacle_tumble) == (0.3, 0.2)
     empty = evaluate.Scene.of(run, obstacles=0)
     assert (empty.obstacle_turn, empty.obstacle_tumble) == (0.0, 0.0)
+    assert list(ex.chosen_variants("wandering", "")) == [ex.DENSE, ex.WANDER]
+    assert list(ex.chosen_variants("tumbling", "")) == [ex.DENSE, ex.WANDER, ex.TUMBLE]
+    assert ex.STUDIES["tumbling"][ex.TUMBLE]["obstacle_tumble"] == ex.TUMBLE_RATE
     for study in ("wandering", "tumbling"):
-        assert list(ex.chosen_variants(study, "")) == [ex.DENSE, ex.WANDER]
         assert ex.STUDIES[study][ex.DENSE] == ex.STUDIES["obstacles"][ex.DENSE]  # the same runs, --reuse
         assert ex.scenes(study) == [8, 24] and ex.picture_tag(study, "dense") == f"dense-{study}"
         foresee = ex.chosen_baselines(study, "local-foresee")[0]
