@@ -91,7 +91,7 @@ def follow_name(guidance: str) -> str:
 REPLAN = "classical: replan the shortest path every step"
 REPLAN_WINDOW = 12  # the local replanner's window: (2 x 12 + 1)^2 cells around the agent
 LOCAL = f"classical: replan on the {2 * REPLAN_WINDOW + 1}x{2 * REPLAN_WINDOW + 1} cells around the agent"
-REPLAN_HORIZON = {"obstacles": 16, "wandering": 16, "tumbling": 16}  # the foreseeing replanner's, chosen on maps/validation/
+REPLAN_HORIZON = {"obstacles": 16, "wandering": 16, "tumbling": 8}  # the foreseeing replanner's, chosen on maps/validation/
                                                     # for each study's discs (docs/experiments.md)
 
 
