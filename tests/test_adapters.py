@@ -11,7 +11,8 @@ import gymnasium  # noqa: E402  (after the skips above)
 
 @pytest.mark.parametrize("flatten", [False, True])
 def test_gymnax_spaces_contain_what_reset_and_step_return(flatten):
-    env = gymnax_env.NavEnv.from_map("room16.png", flatten=flatten, n_obstacles=2, max_steps=20)
+    """Also with discs that tumble at every step: the adapter passes its step key to their draws."""
+    env = gymnax_env.NavEnv.from_map("room16.png", flatten=flatten, n_obstacles=2, max_steps=20, obstacle_tumble=1.0)
     params = env.default_params
     obs, state = env.reset(jax.random.PRNGKey(0), params)
     space = env.observation_space(params)
@@ -20,6 +21,12 @@ def test_gymnax_spaces_contain_what_reset_and_step_return(flatten):
     assert bool(env.action_space(params).contains(action))
     obs, state, reward, terminated, truncated, info = env.step(jax.random.PRNGKey(2), state, action, params)
     assert bool(space.contains(obs)) and reward.shape == () and "final_observation" in info
+    straight = gymnax_env.NavEnv.from_map("room16.png", flatten=flatten, n_obstacles=2, max_steps=20)
+    _, s0 = straight.reset(jax.random.PRNGKey(0), straight.default_params)
+    s1 = straight.step(jax.random.PRNGKey(2), s0, action, straight.default_params)[1]
+    speed = lambda s: np.linalg.norm(np.asarray(s.obstacles.vel), axis=1)
+    assert np.abs(np.asarray(state.obstacles.vel) - np.asarray(s1.obstacles.vel)).max() > 1e-3  # a new heading
+    np.testing.assert_allclose(speed(state), speed(s1), rtol=1e-5)
     if flatten:
         assert obs.shape == (11 * 11 * 2 + 2,)
 
@@ -66,7 +73,8 @@ def test_gymnasium_env_passes_the_env_checker():
 
 def test_gymnasium_vector_env_steps_every_env_at_once():
     envs = gymnasium.make_vec("jaxnav/Nav-v0", num_envs=32, vectorization_mode="vector_entry_point",
-                              map="room16.png", max_steps=20, flatten=True, n_obstacles=1)
+                              map="room16.png", max_steps=20, flatten=True, n_obstacles=1, obstacle_turn=0.5,
+                              obstacle_tumble=0.2)  # the vector env passes its keys to the discs' draws
     obs, _ = envs.reset(seed=0)
     assert obs.shape == (32, 11 * 11 * 2 + 2) and envs.observation_space.contains(obs)
     ended = 0
