@@ -374,8 +374,8 @@ def step_env(state: EnvState, action: jax.Array, params: EnvParams,
     """One step without auto-reset: returns (next state, reward, terminated, info).
 
     `terminated` is set when the goal is reached or an obstacle is hit (`info["collision"]`); a hit
-    takes precedence over reaching the goal in the same step. `key` draws the turns of wandering
-    obstacles (needed only with `obstacle_turn` or `obstacle_tumble` > 0; `step` passes its own).
+    takes precedence over reaching the goal in the same step. `key` draws the turns of wandering or
+    tumbling obstacles (needed only with `obstacle_turn` or `obstacle_tumble` > 0; `step` passes its own).
     """
     mo = motion(state, action, params, key)
     collision = None
@@ -447,7 +447,7 @@ def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams, keys:
     """
     if not params.n_obstacles:
         return jax.vmap(step_env, (0, 0, None))(state, action, params)
-    discs = jax.vmap(turned, (0, None, 0))(state.obstacles, params, keys)  # as they are unless wandering
+    discs = jax.vmap(turned, (0, None, 0))(state.obstacles, params, keys)  # as they are unless random
     new_pos, bend, contact, times, points = jax.vmap(agent_motion, (0, 0, None))(state, action, params)
     size = max(1, action.shape[0] * params.n_obstacles // SPARSE_DISCS)
     moved, o_times, o_points, collision = obstacles.batch_step(params.obstacle_grid, discs, times, points,

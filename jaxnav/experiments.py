@@ -70,9 +70,9 @@ STUDIES = {
 }
 MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, "obstacles": HELDOUT, "wandering": HELDOUT, "tumbling": HELDOUT}
 DENSITIES = {"obstacles": (8, 24, 48), "wandering": (8, 24), "tumbling": (8, 24)}  # discs per episode at evaluation
-STRAIGHT = {"obstacle_turn": 0.0, "obstacle_tumble": 0.0}  # the discs' courses at evaluation, for every row,
-MOTION = {"wandering": {**STRAIGHT, "obstacle_turn": WANDER_TURN},  # whatever a run trained on (the other
-          "tumbling": {**STRAIGHT, "obstacle_tumble": TUMBLE_RATE}}  # studies: STRAIGHT)
+# the discs' courses at evaluation, the same for every row whatever a run trained on (other studies: STRAIGHT)
+STRAIGHT = {"obstacle_turn": 0.0, "obstacle_tumble": 0.0}
+MOTION = {"wandering": {**STRAIGHT, "obstacle_turn": WANDER_TURN}, "tumbling": {**STRAIGHT, "obstacle_tumble": TUMBLE_RATE}}
 FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"), "obstacles": ("geodesic",),
                    "wandering": ("geodesic",), "tumbling": ("geodesic",)}
 TAGS = {"with r_margin": "margin", "without r_margin": "no-margin", "paper (train.png, euclidean)": "paper",
@@ -91,8 +91,8 @@ def follow_name(guidance: str) -> str:
 REPLAN = "classical: replan the shortest path every step"
 REPLAN_WINDOW = 12  # the local replanner's window: (2 x 12 + 1)^2 cells around the agent
 LOCAL = f"classical: replan on the {2 * REPLAN_WINDOW + 1}x{2 * REPLAN_WINDOW + 1} cells around the agent"
-REPLAN_HORIZON = {"obstacles": 16, "wandering": 16, "tumbling": 8}  # the foreseeing replanner's, chosen on maps/validation/
-                                                    # for each study's discs (docs/experiments.md)
+# the foreseeing replanner's horizon, chosen on maps/validation/ for each study's discs (docs/experiments.md)
+REPLAN_HORIZON = {"obstacles": 16, "wandering": 16, "tumbling": 8}
 
 
 def foresee_name(horizon: int) -> str:
