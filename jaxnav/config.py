@@ -45,6 +45,8 @@ class TrainConfig:
                                   "in [-this, this] (0: straight courses, bouncing off walls)")
     obstacle_tumble: float = _f(0.0, "chance per step that a moving obstacle sets off on a new heading, drawn uniformly "
                                      "from the whole circle, at its speed (0: never)")
+    obstacle_stop: float = _f(0.0, "chance per step that a moving obstacle halts, and that a halted one sets off again on "
+                                   "a fresh course drawn as at reset (0: never)")
     collision_penalty: float = _f(25.0, "a collision ends the episode as a failure and pays -this; the learner "
                                         "bootstraps through it, so a collision never ends the goal distance's cost")
     # learner
@@ -122,6 +124,10 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--obstacle-tumble must be a probability per step in [0, 1], got {cfg.obstacle_tumble}")
     if cfg.obstacle_tumble and not cfg.obstacles:
         raise ConfigError("--obstacle-tumble turns the moving obstacles: add --obstacles")
+    if not 0 <= cfg.obstacle_stop <= 1:
+        raise ConfigError(f"--obstacle-stop must be a probability per step in [0, 1], got {cfg.obstacle_stop}")
+    if cfg.obstacle_stop and not cfg.obstacles:
+        raise ConfigError("--obstacle-stop stops the moving obstacles: add --obstacles")
     if not cfg.collision_penalty >= 0:
         raise ConfigError(f"--collision-penalty must be >= 0, got {cfg.collision_penalty}")
     for name in positive:

@@ -27,7 +27,9 @@ draws how many of its K discs take part, uniformly in [k0, K]; the others are pa
 wander: each turns its heading by up to that many radians before every step (`obstacles.wander`), so
 their straight-line courses no longer tell where they will be; with `obstacle_tumble` > 0 they tumble:
 before every step each disc takes, with that probability, a new heading anywhere on the circle
-(`obstacles.tumble`, after any wandering turn).
+(`obstacles.tumble`, after any wandering turn); with `obstacle_stop` > 0 they stop and go: before every
+step each moving disc halts, and each halted one sets off on a fresh course, with that probability
+(`obstacles.stop_and_go`, last).
 """
 from __future__ import annotations
 
@@ -83,6 +85,7 @@ class EnvParams:
     min_obstacles: int = struct.field(pytree_node=False, default=-1)  # fewest per episode, drawn in [this, K] (-1: K)
     obstacle_turn: float = struct.field(pytree_node=False, default=0.0)  # radians a disc may turn per step (0: straight)
     obstacle_tumble: float = struct.field(pytree_node=False, default=0.0)  # chance per step of a new heading (0: never)
+    obstacle_stop: float = struct.field(pytree_node=False, default=0.0)  # chance per step of halting / setting off (0: never)
 
 
 @struct.dataclass
@@ -145,15 +148,16 @@ def _centre_tables(maps: list[MapData], h: int, w: int, radius: float) -> tuple[
 
 def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: int = PATCH_SIZE,
                      guidance: str = "euclidean", n_obstacles: int = 0, min_obstacles: int = -1,
-                     obstacle_turn: float = 0.0, obstacle_tumble: float = 0.0, **consts) -> EnvParams:
+                     obstacle_turn: float = 0.0, obstacle_tumble: float = 0.0, obstacle_stop: float = 0.0,
+                     **consts) -> EnvParams:
     """EnvParams for a bank of maps, each with its start/goal table (local cells, int[P_m, 4]).
 
     Maps are padded with blocked cells to a common shape. Under geodesic guidance one distance field is
     built per distinct goal cell of each table. With `n_obstacles` > 0 each map also gets the grid its
     obstacles' centres move on (ValueError naming a map that has no room for one); `min_obstacles` in
     [0, n_obstacles) makes each episode draw how many of them take part (-1: all of them, always), and
-    `obstacle_turn` in [0, pi] makes them wander and `obstacle_tumble` in [0, 1] makes them tumble (0 and
-    0: straight courses, the same program as before).
+    `obstacle_turn` in [0, pi] makes them wander, `obstacle_tumble` in [0, 1] makes them tumble and
+    `obstacle_stop` in [0, 1] makes them stop and go (all 0: straight courses, the same program as before).
     """
     if guidance not in GUIDANCE:
         raise ValueError(f"guidance must be one of {GUIDANCE}, got {guidance!r}")
@@ -165,6 +169,8 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
         raise ValueError(f"obstacle_turn must be in [0, pi] radians per step, got {obstacle_turn}")
     if not 0.0 <= obstacle_tumble <= 1.0:
         raise ValueError(f"obstacle_tumble must be a probability per step in [0, 1], got {obstacle_tumble}")
+    if not 0.0 <= obstacle_stop <= 1.0:
+        raise ValueError(f"obstacle_stop must be a probability per step in [0, 1], got {obstacle_stop}")
     h = max(m.blocked.shape[0] for m in maps)
     w = max(m.blocked.shape[1] for m in maps)
     fit = lambda a, v: np.pad(a, ((0, h - a.shape[0]), (0, w - a.shape[1])), constant_values=v)
@@ -199,7 +205,8 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
                      obstacle_count=jnp.asarray(count), patch_size=patch_size, guidance=guidance, map_hw=(h, w),
                      n_obstacles=n_obstacles, min_obstacles=-1 if min_obstacles == n_obstacles else min_obstacles,
                      obstacle_turn=float(obstacle_turn) if n_obstacles else 0.0,
-                     obstacle_tumble=float(obstacle_tumble) if n_obstacles else 0.0, **scalars)
+                     obstacle_tumble=float(obstacle_tumble) if n_obstacles else 0.0,
+                     obstacle_stop=float(obstacle_stop) if n_obstacles else 0.0, **scalars)
 
 
 def num_maps(params: EnvParams) -> int:
@@ -311,18 +318,21 @@ def agent_motion(state: EnvState, action: jax.Array, params: EnvParams) -> tuple
 
 TURN_STREAM = 9  # a step's key, folded with this, draws the wandering discs' turns (its reset uses others)
 TUMBLE_STREAM = 10  # and folded with this, the tumbling discs' new headings
-NEEDS_KEY = "wandering or tumbling obstacles (obstacle_turn, obstacle_tumble > 0) draw their turns: the step needs a key"
+STOP_STREAM = 11  # and with this, which discs halt or set off and their fresh courses
+NEEDS_KEY = ("wandering, tumbling or stop-and-go obstacles (obstacle_turn, obstacle_tumble, obstacle_stop > 0) draw "
+             "their turns: the step needs a key")
 
 
 def draws_turns(params: EnvParams) -> bool:
-    """Whether the discs' courses are random (wandering or tumbling), so a step needs a key."""
-    return bool(params.obstacle_turn or params.obstacle_tumble)
+    """Whether the discs' courses are random (wandering, tumbling or stop-and-go), so a step needs a key."""
+    return bool(params.obstacle_turn or params.obstacle_tumble or params.obstacle_stop)
 
 
 def turned(obs: obstacles.Obstacles, params: EnvParams, key: jax.Array | None) -> obstacles.Obstacles:
-    """The discs as they set off this step: wandering ones turned (`obstacles.wander`) and tumbling ones
-    given their new headings (`obstacles.tumble`), each from the step's `key` folded with its own stream;
-    else as they are (and `key` unused: it may be None)."""
+    """The discs as they set off this step: wandering ones turned (`obstacles.wander`), tumbling ones
+    given their new headings (`obstacles.tumble`) and stop-and-go ones halted or set off
+    (`obstacles.stop_and_go`), in that order, each from the step's `key` folded with its own stream; else
+    as they are (and `key` unused: it may be None)."""
     if not draws_turns(params):
         return obs
     if key is None:
@@ -331,6 +341,8 @@ def turned(obs: obstacles.Obstacles, params: EnvParams, key: jax.Array | None) -
         obs = obstacles.wander(obs, params.obstacle_turn, jax.random.fold_in(key, TURN_STREAM))
     if params.obstacle_tumble:
         obs = obstacles.tumble(obs, params.obstacle_tumble, jax.random.fold_in(key, TUMBLE_STREAM))
+    if params.obstacle_stop:
+        obs = obstacles.stop_and_go(obs, params.obstacle_stop, params.obstacle_speed, jax.random.fold_in(key, STOP_STREAM))
     return obs
 
 
@@ -374,8 +386,8 @@ def step_env(state: EnvState, action: jax.Array, params: EnvParams,
     """One step without auto-reset: returns (next state, reward, terminated, info).
 
     `terminated` is set when the goal is reached or an obstacle is hit (`info["collision"]`); a hit
-    takes precedence over reaching the goal in the same step. `key` draws the turns of wandering or
-    tumbling obstacles (needed only with `obstacle_turn` or `obstacle_tumble` > 0; `step` passes its own).
+    takes precedence over reaching the goal in the same step. `key` draws the turns of wandering,
+    tumbling or stop-and-go obstacles (needed only when `draws_turns(params)`; `step` passes its own).
     """
     mo = motion(state, action, params, key)
     collision = None
@@ -439,7 +451,7 @@ given_states = jax.jit(states_at)  # `states_at` as one compiled program
 
 def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams, keys: jax.Array | None = None):
     """`step_env` for a batch of environments (leading axis of `state` and `action`; `keys` [n], one per
-    environment, for wandering obstacles).
+    environment, for obstacles whose courses are random: `draws_turns`).
 
     With moving obstacles the costly parts (bounce, exact collision test) run only for the discs that
     may meet a wall this step or come close enough to touch the agent (`obstacles.batch_step`); the

@@ -40,6 +40,8 @@ def parser() -> argparse.ArgumentParser:
                    "step, uniformly in [-this, this] (default: the checkpoint's, 0 without one: straight courses)")
     p.add_argument("--obstacle-tumble", type=float, default=None, help="chance per step that an obstacle takes a new "
                    "heading, uniform on the circle (default: the checkpoint's, 0 without one: never)")
+    p.add_argument("--obstacle-stop", type=float, default=None, help="chance per step that a moving obstacle halts, "
+                   "and that a halted one sets off on a fresh course (default: the checkpoint's, 0 without one: never)")
     p.add_argument("--replan-window", type=int, default=0, help="replan on the (2R+1)^2 cells around the agent, "
                    "leaving them at the static distance; 0 = the whole map (default: %(default)s)")
     p.add_argument("--replan-horizon", type=int, default=0, help="the replanner plans in time: it avoids the "
@@ -95,6 +97,8 @@ def check(ns: argparse.Namespace) -> None:
         raise ValueError(f"--obstacle-turn must be in [0, pi] radians per step, got {ns.obstacle_turn}")
     if ns.obstacle_tumble is not None and not 0 <= ns.obstacle_tumble <= 1:
         raise ValueError(f"--obstacle-tumble must be a probability per step in [0, 1], got {ns.obstacle_tumble}")
+    if ns.obstacle_stop is not None and not 0 <= ns.obstacle_stop <= 1:
+        raise ValueError(f"--obstacle-stop must be a probability per step in [0, 1], got {ns.obstacle_stop}")
     if ns.replan_window < 0:
         raise ValueError(f"--replan-window must be >= 0, got {ns.replan_window}")
     if not 0 <= ns.replan_horizon <= 64:
@@ -142,10 +146,12 @@ def main(argv: list[str] | None = None) -> int:
         cfg = loaded.config if loaded is not None else TrainConfig()
         scene = evaluate.Scene.of(cfg, guidance=ns.guidance, obstacles=ns.obstacles,
                                   obstacle_radius=ns.obstacle_radius, obstacle_speed=ns.obstacle_speed,
-                                  obstacle_turn=ns.obstacle_turn, obstacle_tumble=ns.obstacle_tumble)
-        for flag in ("obstacle_turn", "obstacle_tumble"):
+                                  obstacle_turn=ns.obstacle_turn, obstacle_tumble=ns.obstacle_tumble,
+                                  obstacle_stop=ns.obstacle_stop)
+        for flag in ("obstacle_turn", "obstacle_tumble", "obstacle_stop"):
             if getattr(ns, flag) and not scene.obstacles:
-                raise ValueError(f"--{flag.replace('_', '-')} turns the moving obstacles: there are none (add --obstacles)")
+                raise ValueError(f"--{flag.replace('_', '-')} changes the moving obstacles' courses: there are none "
+                                 "(add --obstacles)")
         ev = evaluate.evaluate(loaded, map_name, n, ns.max_steps, ns.seed, pairs=pairs, blocked=blocked,
                                n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window,
                                horizon=ns.replan_horizon)
@@ -156,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "guidance": scene.guidance,
                   "obstacles": scene.obstacles, "obstacle_radius": scene.obstacle_radius,
                   "obstacle_speed": scene.obstacle_speed, "obstacle_turn": scene.obstacle_turn,
-                  "obstacle_tumble": scene.obstacle_tumble,
+                  "obstacle_tumble": scene.obstacle_tumble, "obstacle_stop": scene.obstacle_stop,
                   "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,
                   "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
                   "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}

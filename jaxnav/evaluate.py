@@ -117,15 +117,17 @@ class Scene:
     obstacle_speed: float = 0.5
     obstacle_turn: float = 0.0  # radians a disc may turn per step (`obstacles.wander`)
     obstacle_tumble: float = 0.0  # chance per step of a disc's new heading (`obstacles.tumble`)
+    obstacle_stop: float = 0.0  # chance per step of a disc's halting or setting off (`obstacles.stop_and_go`)
 
     @classmethod
     def of(cls, cfg: TrainConfig, **changes) -> "Scene":
         """A config's scene, with `changes` (None values keep the config's); without obstacles nothing
-        wanders or tumbles (a wandering run's scene with 0 of them has no turn)."""
+        wanders, tumbles or stops (a wandering run's scene with 0 of them has no turn)."""
         base = cls(cfg.guidance, cfg.obstacles, cfg.obstacle_radius, cfg.obstacle_speed, cfg.obstacle_turn,
-                   cfg.obstacle_tumble)
+                   cfg.obstacle_tumble, cfg.obstacle_stop)
         scene = dataclasses.replace(base, **{k: v for k, v in changes.items() if v is not None})
-        return scene if scene.obstacles else dataclasses.replace(scene, obstacle_turn=0.0, obstacle_tumble=0.0)
+        return scene if scene.obstacles else dataclasses.replace(scene, obstacle_turn=0.0, obstacle_tumble=0.0,
+                                                                  obstacle_stop=0.0)
 
 
 @dataclasses.dataclass
@@ -160,7 +162,8 @@ def guided(m: MapData, starts: env.EnvState, params: env.EnvParams, guidance: st
     cells = np.floor(np.concatenate([np.asarray(starts.pos), np.asarray(starts.goal)], axis=1)).astype(np.int32)
     consts = {k: getattr(params, k) for k in env.SCALARS}
     geo = env.make_bank_params([m], [cells], params.patch_size, guidance, params.n_obstacles,
-                               obstacle_turn=params.obstacle_turn, obstacle_tumble=params.obstacle_tumble, **consts)
+                               obstacle_turn=params.obstacle_turn, obstacle_tumble=params.obstacle_tumble,
+                               obstacle_stop=params.obstacle_stop, **consts)
     return geo, starts.replace(slot=geo.pair_slot)
 
 
@@ -175,7 +178,7 @@ def episodes_for(cfg: TrainConfig, scene: Scene, map_path: str, blocked: np.ndar
         params = env.make_params(m, n_obstacles=scene.obstacles, use_margin=0.0 if cfg.no_margin else 1.0,
                                  max_steps=max_steps, obstacle_radius=scene.obstacle_radius,
                                  obstacle_speed=scene.obstacle_speed, obstacle_turn=scene.obstacle_turn,
-                                 obstacle_tumble=scene.obstacle_tumble,
+                                 obstacle_tumble=scene.obstacle_tumble, obstacle_stop=scene.obstacle_stop,
                                  collision_penalty=cfg.collision_penalty)
     except ValueError as e:
         raise MapError(str(e)) from None

@@ -9,6 +9,7 @@ evaluated, and next to it the controllers that learn nothing, on the same episod
     python -m jaxnav.experiments --study obstacles --baselines-only --baselines local-foresee --docs docs
     python -m jaxnav.experiments --study wandering --seeds 3 --episodes 250 --out runs/obstacles --docs docs
     python -m jaxnav.experiments --study tumbling --reuse --seeds 3 --episodes 250 --out runs/obstacles --docs docs
+    python -m jaxnav.experiments --study stopping --reuse --seeds 3 --episodes 250 --out runs/obstacles --docs docs
     python -m jaxnav.experiments --study guidance --baselines-only --docs docs           # add baselines only
     python -m jaxnav.experiments --study training --seeds 3 --docs docs   # baselines on train.py's final evaluation
 
@@ -20,7 +21,9 @@ the wandering study evaluates the 24-disc agent and one trained on wandering dis
 to WANDER_TURN radians a step, `--obstacle-turn`) on the held-out maps with 8 and 24 wandering discs;
 the tumbling study evaluates those two agents and one trained on tumbling discs (each taking a new
 heading anywhere on the circle with probability TUMBLE_RATE a step, `--obstacle-tumble`) with 8 and 24
-tumbling discs.
+tumbling discs; the stopping study evaluates those three agents and one trained on discs that stop and
+go (each halting, or setting off again on a fresh course, with probability STOP_RATE a step,
+`--obstacle-stop`) with 8 and 24 such discs.
 Every table also has the baselines of `jaxnav.controllers` (`follow` under each guidance the study
 uses, and `replan`), on the same episodes. `--baselines-only` skips training and adds the baseline
 rows to the study's existing JSON under --docs; `--variants` trains (or with --reuse evaluates) only
@@ -54,8 +57,10 @@ MIXED = "bank + 4-24 moving obstacles (geodesic, action-reg 0.01)"
 DENSER = "bank + 48 moving obstacles (geodesic, action-reg 0.01)"
 WANDER = "bank + 24 wandering obstacles (geodesic, action-reg 0.01)"
 TUMBLE = "bank + 24 tumbling obstacles (geodesic, action-reg 0.01)"
+STOP = "bank + 24 stop-and-go obstacles (geodesic, action-reg 0.01)"
 WANDER_TURN = 0.5  # radians a wandering disc may turn per step (--obstacle-turn)
 TUMBLE_RATE = 0.1  # chance per step that a tumbling disc takes a new heading (--obstacle-tumble)
+STOP_RATE = 0.1  # chance per step that a moving disc halts, and that a halted one sets off (--obstacle-stop)
 BANK_CFG = {"procedural": 32, "guidance": "geodesic", "action_reg": 0.01}
 STUDIES = {
     "paper": {"with r_margin": {}, "without r_margin": {"no_margin": True}},
@@ -68,16 +73,20 @@ STUDIES = {
                  WANDER: {**BANK_CFG, "obstacles": 24, "obstacle_turn": WANDER_TURN},
                  TUMBLE: {**BANK_CFG, "obstacles": 24, "obstacle_tumble": TUMBLE_RATE}},
 }
-MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, "obstacles": HELDOUT, "wandering": HELDOUT, "tumbling": HELDOUT}
-DENSITIES = {"obstacles": (8, 24, 48), "wandering": (8, 24), "tumbling": (8, 24)}  # discs per episode at evaluation
+STUDIES["stopping"] = {**STUDIES["tumbling"], STOP: {**BANK_CFG, "obstacles": 24, "obstacle_stop": STOP_RATE}}
+MOVING_STUDIES = ("obstacles", "wandering", "tumbling", "stopping")
+MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, **{study: HELDOUT for study in MOVING_STUDIES}}
+# discs per episode at evaluation (the static studies: none)
+DENSITIES = {"obstacles": (8, 24, 48), "wandering": (8, 24), "tumbling": (8, 24), "stopping": (8, 24)}
 # the discs' courses at evaluation, the same for every row whatever a run trained on (other studies: STRAIGHT)
-STRAIGHT = {"obstacle_turn": 0.0, "obstacle_tumble": 0.0}
-MOTION = {"wandering": {**STRAIGHT, "obstacle_turn": WANDER_TURN}, "tumbling": {**STRAIGHT, "obstacle_tumble": TUMBLE_RATE}}
-FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"), "obstacles": ("geodesic",),
-                   "wandering": ("geodesic",), "tumbling": ("geodesic",)}
+STRAIGHT = {"obstacle_turn": 0.0, "obstacle_tumble": 0.0, "obstacle_stop": 0.0}
+MOTION = {"wandering": {**STRAIGHT, "obstacle_turn": WANDER_TURN}, "tumbling": {**STRAIGHT, "obstacle_tumble": TUMBLE_RATE},
+          "stopping": {**STRAIGHT, "obstacle_stop": STOP_RATE}}
+FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"),
+                   **{study: ("geodesic",) for study in MOVING_STUDIES}}
 TAGS = {"with r_margin": "margin", "without r_margin": "no-margin", "paper (train.png, euclidean)": "paper",
         BANK: "bank-geodesic", MOVING: "moving", DENSE: "dense", MIXED: "mixed",
-        DENSER: "dense48", WANDER: "wander", TUMBLE: "tumble"}
+        DENSER: "dense48", WANDER: "wander", TUMBLE: "tumble", STOP: "stop"}
 COLUMNS = [("success", "success", "{:.1%}"), ("collision", "collision", "{:.1%}"),
            ("length_ratio", "length / shortest", "{:.3f}"), ("contact", "wall contact", "{:.3f}"),
            ("min_clearance", "min clearance", "{:.2f}"), ("smoothness", "heading change (rad/step)", "{:.3f}"),
@@ -92,7 +101,7 @@ REPLAN = "classical: replan the shortest path every step"
 REPLAN_WINDOW = 12  # the local replanner's window: (2 x 12 + 1)^2 cells around the agent
 LOCAL = f"classical: replan on the {2 * REPLAN_WINDOW + 1}x{2 * REPLAN_WINDOW + 1} cells around the agent"
 # the foreseeing replanner's horizon, chosen on maps/validation/ for each study's discs (docs/experiments.md)
-REPLAN_HORIZON = {"obstacles": 16, "wandering": 16, "tumbling": 8}
+REPLAN_HORIZON = {"obstacles": 16, "wandering": 16, "tumbling": 8, "stopping": 8}
 
 
 def foresee_name(horizon: int) -> str:

@@ -79,7 +79,7 @@ class NavEnv(gymnasium.Env):
         return as_numpy(obs, self.flatten), {}
 
     def step(self, action):
-        self._key, k = jax.random.split(self._key)  # the turns of wandering or tumbling obstacles
+        self._key, k = jax.random.split(self._key)  # the turns of wandering, tumbling or stop-and-go obstacles
         action = jnp.asarray(action, jnp.float32)
         obs, self._state, reward, terminated, truncated, info = self._step(k, self._state, action)
         info = {k: np.asarray(v) for k, v in info.items()}

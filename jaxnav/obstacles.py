@@ -12,7 +12,10 @@ Wandering discs (`wander`): before each step every disc turns its heading by an 
 in [-max_turn, max_turn], at unchanged speed, so a straight-line forecast of its course goes wrong
 within a few steps. Tumbling discs (`tumble`): before each step every disc, with a given probability,
 sets off on a new heading drawn uniformly from the whole circle, at unchanged speed: a sudden change of
-course that neither its last two positions nor its velocity foretell.
+course that neither its last two positions nor its velocity foretell. Stop-and-go discs (`stop_and_go`):
+before each step every moving disc, with a given probability, halts where it is, and every halted one,
+with the same probability, sets off again on a fresh course drawn as at reset: a still disc that
+suddenly moves, which nothing observed foretells either.
 """
 from __future__ import annotations
 
@@ -69,10 +72,14 @@ def spawn(key: jax.Array, cells: jax.Array, m: jax.Array, count: jax.Array, star
     ok = room >= clear
     pick = jnp.where(jnp.any(ok, axis=1), jnp.argmax(ok, axis=1), jnp.argmax(room, axis=1))
     pos = jnp.take_along_axis(cand, pick[:, None, None], axis=1)[:, 0]
+    return Obstacles(pos=pos, vel=course(k_dir, k_speed, n, speed), prev=pos)
+
+
+def course(k_dir: jax.Array, k_speed: jax.Array, n: int, speed: jax.Array) -> jax.Array:
+    """float32[n, 2]: n velocities with headings uniform on the circle and speeds uniform in [0, speed]."""
     angle = jax.random.uniform(k_dir, (n,), jnp.float32, 0.0, 2 * jnp.pi)
-    vel = jax.random.uniform(k_speed, (n, 1), jnp.float32, 0.0, 1.0) * speed * jnp.stack(
+    return jax.random.uniform(k_speed, (n, 1), jnp.float32, 0.0, 1.0) * speed * jnp.stack(
         [jnp.sin(angle), jnp.cos(angle)], axis=1)
-    return Obstacles(pos=pos, vel=vel, prev=pos)
 
 
 def park(obs: Obstacles, count: jax.Array) -> Obstacles:
@@ -137,6 +144,19 @@ def tumble(obs: Obstacles, rate: float, key: jax.Array) -> Obstacles:
     speed = jnp.sqrt(jnp.sum(obs.vel * obs.vel, axis=1, keepdims=True))
     heading = speed * jnp.concatenate([jnp.sin(angle), jnp.cos(angle)], axis=1)
     return obs.replace(vel=jnp.where(new, heading, obs.vel))
+
+
+def stop_and_go(obs: Obstacles, rate: float, speed: jax.Array, key: jax.Array) -> Obstacles:
+    """The discs with, each with probability `rate` (drawn from `key`), a moving one halted (no velocity)
+    and a halted one set off on a fresh `course` (heading uniform, speed uniform in [0, speed], as at
+    reset); a parked disc stays parked and still. A disc is halted when its velocity is exactly zero."""
+    k_when, k_dir, k_speed = jax.random.split(key, 3)
+    n = obs.vel.shape[0]
+    flip = jax.random.uniform(k_when, (n, 1), jnp.float32) < rate
+    halted = jnp.all(obs.vel == 0.0, axis=1, keepdims=True)
+    parked = obs.pos[:, :1] <= PARKED / 2
+    fresh = course(k_dir, k_speed, n, speed)
+    return obs.replace(vel=jnp.where(flip, jnp.where(halted & ~parked, fresh, 0.0), obs.vel))
 
 
 def advance(grid: jax.Array, obs: Obstacles) -> tuple[Obstacles, jax.Array, jax.Array]:

@@ -33,7 +33,7 @@ class _Carry:
     t: jax.Array
     path: jax.Array  # float32[T + 1, n, 2]: positions after each step ([0, n, 2] when not recording)
     centres: jax.Array  # float32[T + 1, n, K, 2]: obstacle centres likewise
-    keys: jax.Array  # uint32[n, 2]: each episode's key for its obstacles' turns and tumbles ([n, 0] without)
+    keys: jax.Array  # uint32[n, 2]: each episode's key for its obstacles' random courses ([n, 0] without)
 
 
 def _advance(c: _Carry, act: Callable, params, env_params: env.EnvParams) -> _Carry:

@@ -74,7 +74,7 @@ def test_gymnasium_env_passes_the_env_checker():
 def test_gymnasium_vector_env_steps_every_env_at_once():
     envs = gymnasium.make_vec("jaxnav/Nav-v0", num_envs=32, vectorization_mode="vector_entry_point",
                               map="room16.png", max_steps=20, flatten=True, n_obstacles=1, obstacle_turn=0.5,
-                              obstacle_tumble=0.2)  # the vector env passes its keys to the discs' draws
+                              obstacle_tumble=0.2, obstacle_stop=0.2)  # the vector env passes its keys to the discs' draws
     obs, _ = envs.reset(seed=0)
     assert obs.shape == (32, 11 * 11 * 2 + 2) and envs.observation_space.contains(obs)
     ended = 0

@@ -100,9 +100,11 @@ def test_baseline_needs_no_checkpoint_and_bad_eval_flags(tmp_path):
                           (["--replan-horizon", "99"], "--replan-horizon must be in [0, 64]"),
                           (["--obstacle-radius", "40", "--obstacles", "1"], "--obstacle-radius"),
                           (["--obstacle-turn", "4", "--obstacles", "1"], "--obstacle-turn must be in [0, pi]"),
-                          (["--obstacle-turn", "0.5"], "--obstacle-turn turns the moving obstacles"),
+                          (["--obstacle-turn", "0.5"], "--obstacle-turn changes the moving obstacles' courses"),
                           (["--obstacle-tumble", "1.5", "--obstacles", "1"], "--obstacle-tumble must be a probability"),
-                          (["--obstacle-tumble", "0.1"], "--obstacle-tumble turns the moving obstacles")):
+                          (["--obstacle-tumble", "0.1"], "--obstacle-tumble changes the moving obstacles' courses"),
+                          (["--obstacle-stop", "-0.5", "--obstacles", "1"], "--obstacle-stop must be a probability"),
+                          (["--obstacle-stop", "0.1"], "--obstacle-stop changes the moving obstacles' courses")):
         assert_clean_error(inproc("eval.py", "--controller", "replan", "--map", "room16.png", *flags, cwd=str(tmp_path)),
                            needle)
     assert not os.path.exists(tmp_path / "x.png")
@@ -165,7 +167,8 @@ def test_bad_maps(tmp_path, case):
     (["--obstacle-speed", "9"], "--obstacle-speed"), (["--obstacles", "8", "--obstacles-min", "9"], "--obstacles-min"),
     (["--obstacles-min", "-2"], "--obstacles-min"), (["--obstacles", "2", "--obstacle-turn", "-0.1"], "--obstacle-turn"),
     (["--obstacle-turn", "0.5"], "add --obstacles"), (["--obstacles", "2", "--obstacle-tumble", "-0.1"], "--obstacle-tumble"),
-    (["--obstacle-tumble", "0.1"], "add --obstacles"),
+    (["--obstacle-tumble", "0.1"], "add --obstacles"), (["--obstacles", "2", "--obstacle-stop", "1.5"], "--obstacle-stop"),
+    (["--obstacle-stop", "0.1"], "add --obstacles"),
     (["--map", "room16.png", "--obstacles", "1", "--obstacle-radius", "6"], "no room for a moving obstacle"),
 ])
 def test_bad_flags(tmp_path, flags, needle):

@@ -25,7 +25,7 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
                                      str(folder / "m.map"), "--procedural", "1", "--procedural-size", "24",
                                      "--guidance", "geodesic", "--goals-per-map", "4", "--total-steps", "800",
                                      "--obstacles", "2", "--obstacles-min", "1", "--obstacle-turn", "0.3",
-                                     "--obstacle-tumble", "0.2"]
+                                     "--obstacle-tumble", "0.2", "--obstacle-stop", "0.1"]
     proc = inproc("train.py", *flags, "--out", out)  # train.py's main() here (test_cli.py runs it as a process)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "map bank: 7 map(s) of 24x24, 28 distance fields" in proc.stderr
@@ -35,7 +35,7 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert len(open(os.path.join(out, "metrics.csv")).read().splitlines()) == 1 + 10
     cfg = checkpoint.load(out).config
-    assert cfg.obstacles_min == 1 and cfg.obstacle_turn == 0.3 and cfg.obstacle_tumble == 0.2  # kept through the resume
+    assert cfg.obstacles_min == 1 and (cfg.obstacle_turn, cfg.obstacle_tumble, cfg.obstacle_stop) == (0.3, 0.2, 0.1)  # resumed
     assert_clean_error(inproc("eval.py", "--checkpoint", out), "bank of 7 maps", "--map")
     assert_clean_error(inproc("eval.py", "--checkpoint", out, "--map", "room16.png", "--obstacles", "0"),
                        "--obstacles", "trained with")
@@ -45,7 +45,7 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "m.json"))
     assert res["guidance"] == "geodesic" and res["episodes"] == 8
-    assert res["obstacles"] == 2 and res["obstacle_turn"] == 0.3 and res["obstacle_tumble"] == 0.2
+    assert res["obstacles"] == 2 and (res["obstacle_turn"], res["obstacle_tumble"], res["obstacle_stop"]) == (0.3, 0.2, 0.1)
     s = res["per_seed"][0]
     assert s["success"]["mean"] + s["collision"]["mean"] + s["timeout"]["mean"] == pytest.approx(1.0)
     gif = Image.open(tmp_path / "a.gif")
@@ -54,5 +54,5 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "m-replan.json"))
     assert res["controller"] == "replan" and res["decision_ms"] > 0
-    assert res["obstacles"] == 2 and res["obstacle_turn"] == 0.3 and res["obstacle_tumble"] == 0.2
+    assert res["obstacles"] == 2 and (res["obstacle_turn"], res["obstacle_tumble"], res["obstacle_stop"]) == (0.3, 0.2, 0.1)
     assert "controller replan" in proc.stdout

@@ -161,12 +161,12 @@ def test_a_run_at_some_densities_keeps_every_other_setting_in_the_table_order():
 
 
 
-def test_the_wandering_and_tumbling_studies_evaluate_every_row_under_their_discs_with_pictures_of_their_own(
-        monkeypatch):
-    """The wandering and tumbling studies compare the 24-disc agent (trained on straight courses) with one
-    trained on wandering discs (and one on tumbling discs), every row under the same wandering (tumbling)
-    discs whatever a run trained on (the obstacles study: straight courses); their pictures do not
-    overwrite the obstacles study's pictures of the same agent."""
+def test_the_moving_disc_studies_evaluate_every_row_under_their_discs_with_pictures_of_their_own(monkeypatch):
+    """The wandering, tumbling and stopping studies compare the 24-disc agent (trained on straight
+    courses) with one trained on wandering discs (and one on tumbling discs, and one on stop-and-go
+    discs), every row under the same wandering (tumbling, stop-and-go) discs whatever a run trained on
+    (the obstacles study: straight courses); their pictures do not overwrite the obstacles study's
+    pictures of the same agent."""
     from jaxnav import evaluate, experiments as ex
     from jaxnav.config import TrainConfig
     scenes = []
@@ -175,25 +175,30 @@ def test_the_wandering_and_tumbling_studies_evaluate_every_row_under_their_discs
     monkeypatch.setattr(evaluate, "evaluate", fake)
     wander_run = ex.STUDIES["wandering"][ex.WANDER]  # its config: scenes default to its wandering
     loaded = type("Loaded", (), {"config": TrainConfig(**wander_run)})()
-    for study in ("wandering", "tumbling", "obstacles"):
+    for study in ("wandering", "tumbling", "stopping", "obstacles"):
         ex.evaluate_all(study, "row", loaded, "policy", "geodesic", 4, "", {}, {}, "wander", pictures=False)
-    courses = [(s.obstacles, s.obstacle_turn, s.obstacle_tumble) for s in scenes]
-    wandering, tumbling = [(8, 0.5, 0.0), (24, 0.5, 0.0)] * 5, [(8, 0.0, 0.1), (24, 0.0, 0.1)] * 5  # map by map
-    assert courses == wandering + tumbling + [(8, 0.0, 0.0), (24, 0.0, 0.0), (48, 0.0, 0.0)] * 5
-    run = TrainConfig(obstacles=2, obstacle_turn=0.3, obstacle_tumble=0.2)
+    courses = [(s.obstacles, s.obstacle_turn, s.obstacle_tumble, s.obstacle_stop) for s in scenes]
+    wandering, tumbling = [(8, 0.5, 0.0, 0.0), (24, 0.5, 0.0, 0.0)] * 5, [(8, 0.0, 0.1, 0.0), (24, 0.0, 0.1, 0.0)] * 5
+    stopping = [(8, 0.0, 0.0, 0.1), (24, 0.0, 0.0, 0.1)] * 5  # map by map
+    assert courses == wandering + tumbling + stopping + [(8, 0.0, 0.0, 0.0), (24, 0.0, 0.0, 0.0), (48, 0.0, 0.0, 0.0)] * 5
+    run = TrainConfig(obstacles=2, obstacle_turn=0.3, obstacle_tumble=0.2, obstacle_stop=0.4)
     assert (evaluate.Scene.of(run).obstacle_turn, evaluate.Scene.of(run).obstacle_tumble) == (0.3, 0.2)
+    assert evaluate.Scene.of(run).obstacle_stop == 0.4 and evaluate.Scene.of(run, obstacle_stop=0.0).obstacle_stop == 0.0
     empty = evaluate.Scene.of(run, obstacles=0)
-    assert (empty.obstacle_turn, empty.obstacle_tumble) == (0.0, 0.0)
+    assert (empty.obstacle_turn, empty.obstacle_tumble, empty.obstacle_stop) == (0.0, 0.0, 0.0)
     assert list(ex.chosen_variants("wandering", "")) == [ex.DENSE, ex.WANDER]
     assert list(ex.chosen_variants("tumbling", "")) == [ex.DENSE, ex.WANDER, ex.TUMBLE]
+    assert list(ex.chosen_variants("stopping", "")) == [ex.DENSE, ex.WANDER, ex.TUMBLE, ex.STOP]
     assert ex.STUDIES["tumbling"][ex.TUMBLE]["obstacle_tumble"] == ex.TUMBLE_RATE
-    for study in ("wandering", "tumbling"):
+    assert ex.STUDIES["stopping"][ex.STOP]["obstacle_stop"] == ex.STOP_RATE
+    for study in ("wandering", "tumbling", "stopping"):
         assert ex.STUDIES[study][ex.DENSE] == ex.STUDIES["obstacles"][ex.DENSE]  # the same runs, --reuse
         assert ex.scenes(study) == [8, 24] and ex.picture_tag(study, "dense") == f"dense-{study}"
         foresee = ex.chosen_baselines(study, "local-foresee")[0]
         assert foresee.horizon == ex.REPLAN_HORIZON[study] and str(foresee.horizon) in foresee.label
     assert wander_run["obstacle_turn"] == ex.MOTION["wandering"]["obstacle_turn"] > 0
     assert ex.MOTION["tumbling"]["obstacle_tumble"] == ex.TUMBLE_RATE > 0
+    assert ex.MOTION["stopping"]["obstacle_stop"] == ex.STOP_RATE > 0
     assert "obstacles" not in ex.MOTION and ex.picture_tag("obstacles", "dense") == "dense"
 
 

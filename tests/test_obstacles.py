@@ -20,13 +20,15 @@ def padded(blocked):
 
 
 @functools.partial(jax.jit, static_argnames="steps")
-def _walk(grid, pos, vel, turn=0.0, tumble=0.0, steps=40):
+def _walk(grid, pos, vel, turn=0.0, tumble=0.0, stop=0.0, top=0.5, steps=40):
     """`steps` steps of obstacles on a padded centre grid, each turned first by up to `turn` radians
-    (`obstacles.wander`) and then given a new heading with probability `tumble` (`obstacles.tumble`; 0
-    and 0: straight): their centres, velocities and knots after every step."""
+    (`obstacles.wander`), then given a new heading with probability `tumble` (`obstacles.tumble`), then
+    halted or set off at up to `top` cells a step with probability `stop` (`obstacles.stop_and_go`; all
+    0: straight): their centres, velocities and knots after every step."""
     def body(o, t):
         key = jax.random.fold_in(jax.random.PRNGKey(0), t)
         o = obstacles.tumble(obstacles.wander(o, turn, key), tumble, jax.random.fold_in(key, 1))
+        o = obstacles.stop_and_go(o, stop, top, jax.random.fold_in(key, 2))
         o, _, points = obstacles.advance(grid, o)
         return o, (o.pos, o.vel, points)
     return jax.lax.scan(body, obstacles.Obstacles(pos=pos, vel=vel, prev=pos), jnp.arange(steps))[1]
@@ -34,11 +36,11 @@ def _walk(grid, pos, vel, turn=0.0, tumble=0.0, steps=40):
 
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), density=st.floats(0.0, 0.3), speed=st.floats(0.1, 2.0),
-       turn=st.sampled_from([0.0, 0.5, np.pi]), tumble=st.sampled_from([0.0, 0.3]))
-def test_discs_never_touch_static_walls(seed, density, speed, turn, tumble):
+       turn=st.sampled_from([0.0, 0.5, np.pi]), tumble=st.sampled_from([0.0, 0.3]), stop=st.sampled_from([0.0, 0.3]))
+def test_discs_never_touch_static_walls(seed, density, speed, turn, tumble, stop):
     """On random maps, every obstacle centre at every step and every knot of its motion (the bounce points)
     stays at least a radius from every blocked square, so no disc overlaps a wall: on straight courses,
-    wandering and tumbling ones."""
+    wandering, tumbling and stop-and-go ones (setting off again at up to the same speed)."""
     blocked = mapgen.scattered(24, 24, seed % 10_000, target=density, r_min=1.0, r_max=2.5)
     radius = 1.0
     ok = obstacles.centre_grid(wall_distance(blocked), radius)
@@ -49,7 +51,7 @@ def test_discs_never_touch_static_walls(seed, density, speed, turn, tumble):
     pos = jnp.asarray(cells + rng.uniform(0.05, 0.95, (16, 2)), jnp.float32)
     angle = rng.uniform(0, 2 * np.pi, 16)
     vel = jnp.asarray(speed * np.stack([np.sin(angle), np.cos(angle)], 1), jnp.float32)
-    centres, _, points = _walk(padded(~ok), pos, vel, turn, tumble)
+    centres, _, points = _walk(padded(~ok), pos, vel, turn, tumble, stop, speed)
     pts = np.concatenate([np.asarray(centres).reshape(-1, 2), np.asarray(points).reshape(-1, 2)])
     assert evaluate.clearance(blocked, pts).min() >= radius - 1e-4
     assert np.all(ok[tuple(np.floor(pts).astype(int).T)])  # and every centre is on the centre grid
@@ -95,14 +97,49 @@ def test_tumbling_discs_take_new_headings_from_the_whole_circle_at_their_rate_an
                                rtol=1e-5)
 
 
+def test_stop_and_go_discs_halt_and_set_off_at_their_rate_on_fresh_courses():
+    """3,000 discs, one step of `stop_and_go` at rate 0.1: of 2,000 moving ones about 200 halt (binomial sd
+    13.4; asserted within 3 sd) and the others keep their velocities bit for bit; of 500 halted ones about
+    50 set off (sd 6.7; measured 229 and 55) on fresh courses drawn as at reset (speeds in (0, 0.4],
+    headings on both sides);
+    the 500 parked ones stay parked and still. At rate 1 every moving disc halts and every halted one sets
+    off. Over 20 steps of a walk a halted disc stays exactly where it is (integer draws against the rate
+    and a zero motion: the same on any machine)."""
+    rng = np.random.default_rng(2)
+    angle = rng.uniform(0, 2 * np.pi, 2000)
+    vel = np.concatenate([0.3 * np.stack([np.sin(angle), np.cos(angle)], 1), np.zeros((1000, 2))])
+    pos = np.concatenate([rng.uniform(5, 15, (2500, 2)), np.full((500, 2), obstacles.PARKED)])
+    o = obstacles.Obstacles(pos=jnp.asarray(pos, jnp.float32), vel=jnp.asarray(vel, jnp.float32),
+                            prev=jnp.asarray(pos, jnp.float32))
+    step = jax.jit(obstacles.stop_and_go)
+    for rate, halts, starts in ((0.1, (200, 13.4), (50, 6.7)), (1.0, (2000, 0.0), (500, 0.0))):
+        new = np.asarray(step(o, rate, 0.4, jax.random.PRNGKey(3)).vel)
+        speed = np.linalg.norm(new, axis=1)
+        halted = speed[:2000] == 0
+        assert abs(halted.sum() - halts[0]) <= 3 * halts[1], halted.sum()
+        np.testing.assert_array_equal(new[:2000][~halted], np.asarray(o.vel)[:2000][~halted])
+        off = speed[2000:2500] > 0
+        assert abs(off.sum() - starts[0]) <= 3 * starts[1], off.sum()
+        assert speed[2000:2500].max() <= 0.4 + 1e-6 and 0.2 < np.mean(new[2000:2500][off, 0] > 0) < 0.8
+        assert np.all(new[2500:] == 0.0)
+    grid = padded(np.zeros((41, 41), bool))
+    centres, vels, _ = _walk(grid, jnp.asarray(rng.uniform(17, 24, (16, 2)), jnp.float32),
+                             jnp.asarray(vel[:16], jnp.float32), 0.0, 0.0, 0.3, 0.4, steps=20)
+    centres, still = np.asarray(centres), np.all(np.asarray(vels) == 0.0, axis=-1)[1:]
+    assert 0 < still.sum() < still.size  # discs halt and set off during the walk
+    np.testing.assert_array_equal(centres[1:][still], centres[:-1][still])
+
+
 def test_every_controller_meets_the_same_wandering_and_tumbling_discs(room_map):
     """The discs ignore the agent, and an evaluation draws their turns (wandering by up to 0.5 rad and
     tumbling with probability 0.2 a step) from its key per episode and step:
     so a follower and an agent that stands still meet the same wandering discs while both episodes run
     (two programs: to a few units in the last place, `same_floats`), also where the follower's last
     episodes run on alone (the rollout's tail, gathered into other rows), and those discs leave the
-    straight courses they take without turns. A step without the key is refused, tumbling alone too."""
-    wandering = env.make_params(room_map, n_obstacles=4, obstacle_turn=0.5, obstacle_tumble=0.2, max_steps=30)
+    straight courses they take without turns. They also stop and go (probability 0.2 a step). A step
+    without the key is refused, tumbling or stopping alone too."""
+    wandering = env.make_params(room_map, n_obstacles=4, obstacle_turn=0.5, obstacle_tumble=0.2, obstacle_stop=0.2,
+                                max_steps=30)
     straight = env.make_params(room_map, n_obstacles=4, max_steps=30)
     starts = reset(jax.random.PRNGKey(4), wandering, 16)[1]
     still = lambda _, obs, state: jnp.zeros_like(obs.goal)
@@ -117,13 +154,15 @@ def test_every_controller_meets_the_same_wandering_and_tumbling_discs(room_map):
     for e in range(16):
         same_floats(c_f[: both[e] + 1, e], c_s[: both[e] + 1, e])
     assert np.abs(np.asarray(c_s) - np.asarray(c_0))[5].max() > 0.1  # off the straight course within 5 steps
-    for params in (wandering, env.make_params(room_map, n_obstacles=4, obstacle_tumble=0.2, max_steps=30)):
+    for alone in ({}, {"obstacle_tumble": 0.2}, {"obstacle_stop": 0.2}):
         with pytest.raises(ValueError, match="needs a key"):
-            env.vector_step_env(starts, jnp.zeros((16, 2)), params)
-    for bad in ({"obstacle_turn": 3.5}, {"obstacle_tumble": 1.5}, {"obstacle_tumble": -0.1}):
+            env.vector_step_env(starts, jnp.zeros((16, 2)), env.make_params(room_map, n_obstacles=4, max_steps=30, **alone)
+                                if alone else wandering)
+    for bad in ({"obstacle_turn": 3.5}, {"obstacle_tumble": 1.5}, {"obstacle_tumble": -0.1}, {"obstacle_stop": 1.5}):
         with pytest.raises(ValueError, match=f"{next(iter(bad))} must be"):
             env.make_params(room_map, n_obstacles=4, **bad)
-    assert env.make_params(room_map, obstacle_turn=0.5, obstacle_tumble=0.2).obstacle_tumble == 0.0  # no discs
+    none = env.make_params(room_map, obstacle_turn=0.5, obstacle_tumble=0.2, obstacle_stop=0.2)
+    assert none.obstacle_tumble == none.obstacle_stop == 0.0  # no discs
 
 
 def test_bounce_reflects_off_a_wall():
