@@ -101,7 +101,7 @@ REPLAN = "classical: replan the shortest path every step"
 REPLAN_WINDOW = 12  # the local replanner's window: (2 x 12 + 1)^2 cells around the agent
 LOCAL = f"classical: replan on the {2 * REPLAN_WINDOW + 1}x{2 * REPLAN_WINDOW + 1} cells around the agent"
 # the foreseeing replanner's horizon, chosen on maps/validation/ for each study's discs (docs/experiments.md)
-REPLAN_HORIZON = {"obstacles": 16, "wandering": 16, "tumbling": 8, "stopping": 8}
+REPLAN_HORIZON = {"obstacles": 16, "wandering": 16, "tumbling": 8, "stopping": 4}
 
 
 def foresee_name(horizon: int) -> str:
