@@ -319,13 +319,15 @@ def agent_motion(state: EnvState, action: jax.Array, params: EnvParams) -> tuple
 TURN_STREAM = 9  # a step's key, folded with this, draws the wandering discs' turns (its reset uses others)
 TUMBLE_STREAM = 10  # and folded with this, the tumbling discs' new headings
 STOP_STREAM = 11  # and with this, which discs halt or set off and their fresh courses
-NEEDS_KEY = ("wandering, tumbling or stop-and-go obstacles (obstacle_turn, obstacle_tumble, obstacle_stop > 0) draw "
-             "their turns: the step needs a key")
+# the fields that make the discs' courses random, each 0 for straight courses (EnvParams, TrainConfig and
+# evaluate.Scene all name them so)
+COURSES = ("obstacle_turn", "obstacle_tumble", "obstacle_stop")
+NEEDS_KEY = f"wandering, tumbling or stop-and-go obstacles ({', '.join(COURSES)} > 0) draw their turns: the step needs a key"
 
 
 def draws_turns(params: EnvParams) -> bool:
     """Whether the discs' courses are random (wandering, tumbling or stop-and-go), so a step needs a key."""
-    return bool(params.obstacle_turn or params.obstacle_tumble or params.obstacle_stop)
+    return any(getattr(params, name) for name in COURSES)
 
 
 def turned(obs: obstacles.Obstacles, params: EnvParams, key: jax.Array | None) -> obstacles.Obstacles:

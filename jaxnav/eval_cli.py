@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 
-from jaxnav import checkpoint, compiler, controllers, evaluate, plot, scenarios
+from jaxnav import checkpoint, compiler, controllers, env, evaluate, plot, scenarios
 from jaxnav.config import TrainConfig
 from jaxnav import rosmap
 from jaxnav.maps import ROS_SUFFIXES, MapError, read_blocked, resolve_map_path
@@ -146,9 +146,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = loaded.config if loaded is not None else TrainConfig()
         scene = evaluate.Scene.of(cfg, guidance=ns.guidance, obstacles=ns.obstacles,
                                   obstacle_radius=ns.obstacle_radius, obstacle_speed=ns.obstacle_speed,
-                                  obstacle_turn=ns.obstacle_turn, obstacle_tumble=ns.obstacle_tumble,
-                                  obstacle_stop=ns.obstacle_stop)
-        for flag in ("obstacle_turn", "obstacle_tumble", "obstacle_stop"):
+                                  **{k: getattr(ns, k) for k in env.COURSES})
+        for flag in env.COURSES:
             if getattr(ns, flag) and not scene.obstacles:
                 raise ValueError(f"--{flag.replace('_', '-')} changes the moving obstacles' courses: there are none "
                                  "(add --obstacles)")
@@ -161,8 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         os.makedirs(out, exist_ok=True)
         result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "guidance": scene.guidance,
                   "obstacles": scene.obstacles, "obstacle_radius": scene.obstacle_radius,
-                  "obstacle_speed": scene.obstacle_speed, "obstacle_turn": scene.obstacle_turn,
-                  "obstacle_tumble": scene.obstacle_tumble, "obstacle_stop": scene.obstacle_stop,
+                  "obstacle_speed": scene.obstacle_speed, **{k: getattr(scene, k) for k in env.COURSES},
                   "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,
                   "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
                   "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}

@@ -126,8 +126,7 @@ class Scene:
         base = cls(cfg.guidance, cfg.obstacles, cfg.obstacle_radius, cfg.obstacle_speed, cfg.obstacle_turn,
                    cfg.obstacle_tumble, cfg.obstacle_stop)
         scene = dataclasses.replace(base, **{k: v for k, v in changes.items() if v is not None})
-        return scene if scene.obstacles else dataclasses.replace(scene, obstacle_turn=0.0, obstacle_tumble=0.0,
-                                                                  obstacle_stop=0.0)
+        return scene if scene.obstacles else dataclasses.replace(scene, **dict.fromkeys(env.COURSES, 0.0))
 
 
 @dataclasses.dataclass
@@ -161,9 +160,8 @@ def guided(m: MapData, starts: env.EnvState, params: env.EnvParams, guidance: st
         return params, starts
     cells = np.floor(np.concatenate([np.asarray(starts.pos), np.asarray(starts.goal)], axis=1)).astype(np.int32)
     consts = {k: getattr(params, k) for k in env.SCALARS}
-    geo = env.make_bank_params([m], [cells], params.patch_size, guidance, params.n_obstacles,
-                               obstacle_turn=params.obstacle_turn, obstacle_tumble=params.obstacle_tumble,
-                               obstacle_stop=params.obstacle_stop, **consts)
+    courses = {k: getattr(params, k) for k in env.COURSES}
+    geo = env.make_bank_params([m], [cells], params.patch_size, guidance, params.n_obstacles, **courses, **consts)
     return geo, starts.replace(slot=geo.pair_slot)
 
 
@@ -177,9 +175,8 @@ def episodes_for(cfg: TrainConfig, scene: Scene, map_path: str, blocked: np.ndar
     try:
         params = env.make_params(m, n_obstacles=scene.obstacles, use_margin=0.0 if cfg.no_margin else 1.0,
                                  max_steps=max_steps, obstacle_radius=scene.obstacle_radius,
-                                 obstacle_speed=scene.obstacle_speed, obstacle_turn=scene.obstacle_turn,
-                                 obstacle_tumble=scene.obstacle_tumble, obstacle_stop=scene.obstacle_stop,
-                                 collision_penalty=cfg.collision_penalty)
+                                 obstacle_speed=scene.obstacle_speed, collision_penalty=cfg.collision_penalty,
+                                 **{k: getattr(scene, k) for k in env.COURSES})
     except ValueError as e:
         raise MapError(str(e)) from None
     starts = episode_starts(m, pairs, episodes, jax.random.PRNGKey(seed), params)

@@ -44,7 +44,7 @@ from typing import NamedTuple
 import numpy as np
 from PIL import Image
 
-from jaxnav import checkpoint, evaluate, plot, run
+from jaxnav import checkpoint, env, evaluate, plot, run
 from jaxnav.config import TrainConfig
 
 MAPS = ["train.png", "shapes.png", "corridor.png", "maze2.png"]
@@ -79,7 +79,7 @@ MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, **{study: HELDOUT for stud
 # discs per episode at evaluation (the static studies: none)
 DENSITIES = {"obstacles": (8, 24, 48), "wandering": (8, 24), "tumbling": (8, 24), "stopping": (8, 24)}
 # the discs' courses at evaluation, the same for every row whatever a run trained on (other studies: STRAIGHT)
-STRAIGHT = {"obstacle_turn": 0.0, "obstacle_tumble": 0.0, "obstacle_stop": 0.0}
+STRAIGHT = dict.fromkeys(env.COURSES, 0.0)
 MOTION = {"wandering": {**STRAIGHT, "obstacle_turn": WANDER_TURN}, "tumbling": {**STRAIGHT, "obstacle_tumble": TUMBLE_RATE},
           "stopping": {**STRAIGHT, "obstacle_stop": STOP_RATE}}
 FOLLOW_GUIDANCE = {"paper": ("euclidean",), "guidance": ("euclidean", "geodesic"),
@@ -225,7 +225,7 @@ def training_baselines(seeds: int, docs: str) -> dict:
     last chunk. No training."""
     import jax
 
-    from jaxnav import controllers, env, rollout
+    from jaxnav import controllers, rollout
     out = {}
     for seed in range(seeds):
         cfg = TrainConfig(seed=seed)

@@ -96,8 +96,7 @@ def env_consts(cfg: TrainConfig) -> dict:
     """The environment constants a config sets (keywords of `env.make_bank_params`)."""
     return dict(use_margin=0.0 if cfg.no_margin else 1.0, max_steps=cfg.max_steps, n_obstacles=cfg.obstacles,
                 min_obstacles=cfg.obstacles_min, obstacle_radius=cfg.obstacle_radius, obstacle_speed=cfg.obstacle_speed,
-                obstacle_turn=cfg.obstacle_turn, obstacle_tumble=cfg.obstacle_tumble, obstacle_stop=cfg.obstacle_stop,
-                collision_penalty=cfg.collision_penalty)
+                collision_penalty=cfg.collision_penalty, **{k: getattr(cfg, k) for k in env.COURSES})
 
 
 def env_params_for(maps: list[MapData], cfg: TrainConfig, seed: int = 0, n_goals: int | None = None) -> env.EnvParams:
