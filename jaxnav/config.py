@@ -26,7 +26,7 @@ class TrainConfig:
                                     "(along the shortest path; d_goal is the shortest-path distance)")
     goals_per_map: int = _f(64, "distinct goal cells per map under geodesic guidance (one distance field each)")
     num_envs: int = _f(512, "environments stepped in parallel")
-    total_steps: int = _f(2_048_000, "environment steps in total (all envs together, per seed)")
+    total_steps: int = _f(2_048_000, "environment steps in total (all envs together, per seed; rounded up to whole chunks)")
     seed: int = _f(0, "random seed (seed i of --num-seeds uses seed + i)")
     num_seeds: int = _f(1, "independent agents trained at once, vmapped in one program")
     devices: int = _f(0, "devices to use, 0 = all (1: the one-device program exactly); --num-seeds > 1 spreads the "

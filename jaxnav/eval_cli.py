@@ -107,6 +107,8 @@ def check(ns: argparse.Namespace) -> None:
         raise ValueError(f"--gif {ns.gif}: the file name must end in .gif")
     if ns.gif is not None and not os.path.isdir(os.path.dirname(os.path.abspath(ns.gif))):
         raise ValueError(f"--gif {ns.gif}: its folder does not exist")
+    if ns.out is not None and os.path.exists(ns.out) and not os.path.isdir(ns.out):
+        raise ValueError(f"--out {ns.out}: exists and is not a folder")
 
 
 def find_checkpoint(ns: argparse.Namespace) -> tuple[str | None, checkpoint.Loaded | None]:

@@ -282,12 +282,17 @@ def seed_keys(cfg: TrainConfig) -> jax.Array:
     return jnp.stack([jax.random.PRNGKey(cfg.seed + i) for i in range(cfg.num_seeds)])
 
 
+def figure(value: float, spec: str) -> str:
+    """`value` formatted by `spec`, or a dash as wide where it is NaN (no training episode ended in the chunk)."""
+    return format(value, spec) if math.isfinite(value) else "-".rjust(len(format(0.0, spec)))
+
+
 def progress_line(steps: int, total: int, rate: float, row: dict, width: int = 24) -> str:
     """The progress bar text: steps, steps per second, success rates, return."""
     done = min(1.0, steps / total)
     bar = "#" * int(done * width) + "." * (width - int(done * width))
     return (f"[{bar}] {steps:>11,}/{total:,} steps  {rate / 1e3:6.1f}k steps/s  greedy {row['greedy_success']:6.1%}"
-            f"  train {row['success_rate']:6.1%}  return {row['ep_return']:8.2f}")
+            f"  train {figure(row['success_rate'], '6.1%')}  return {figure(row['ep_return'], '8.2f')}")
 
 
 def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = None, log=None,
@@ -339,6 +344,9 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
           file=log, flush=True)
     n_chunks = math.ceil(cfg.iterations / cfg.chunk_iters)
     total = n_chunks * cfg.chunk_iters * cfg.num_envs
+    if total != cfg.total_steps:
+        print(f"--total-steps {cfg.total_steps:,} rounds up to {total:,}: whole chunks of --chunk-iters "
+              f"{cfg.chunk_iters} iterations of --num-envs {cfg.num_envs} steps", file=log, flush=True)
     status = "finished"
     state = parallel.gather(ts)  # the state on the host, after every chunk: checks, rows, checkpoint
     with Stop() as stop:

@@ -95,6 +95,8 @@ def test_baseline_needs_no_checkpoint_and_bad_eval_flags(tmp_path):
     assert res["checkpoint"] is None and res["obstacles"] == 2 and res["guidance"] == "euclidean"
     assert_clean_error(inproc("eval.py", "--map", "room16.png", cwd=str(tmp_path)), "no checkpoint under runs/")
     assert_clean_error(inproc("eval.py", "--controller", "follow", cwd=str(tmp_path)), "--map")
+    taken = tmp_path / "taken"  # a file where --out names a folder
+    taken.write_text("kept")
     for flags, needle in ((["--obstacles", "-1"], "--obstacles"), (["--gif", "x.png"], "--gif"),
                           (["--gif", str(tmp_path / "no" / "x.gif")], "folder"), (["--replan-window", "-2"], "window"),
                           (["--replan-horizon", "99"], "--replan-horizon must be in [0, 64]"),
@@ -104,10 +106,11 @@ def test_baseline_needs_no_checkpoint_and_bad_eval_flags(tmp_path):
                           (["--obstacle-tumble", "1.5", "--obstacles", "1"], "--obstacle-tumble must be a probability"),
                           (["--obstacle-tumble", "0.1"], "--obstacle-tumble changes the moving obstacles' courses"),
                           (["--obstacle-stop", "-0.5", "--obstacles", "1"], "--obstacle-stop must be a probability"),
-                          (["--obstacle-stop", "0.1"], "--obstacle-stop changes the moving obstacles' courses")):
+                          (["--obstacle-stop", "0.1"], "--obstacle-stop changes the moving obstacles' courses"),
+                          (["--out", str(taken)], "exists and is not a folder")):
         assert_clean_error(inproc("eval.py", "--controller", "replan", "--map", "room16.png", *flags, cwd=str(tmp_path)),
                            needle)
-    assert not os.path.exists(tmp_path / "x.png")
+    assert not os.path.exists(tmp_path / "x.png") and taken.read_text() == "kept"
 
 
 def write_bad_map(tmp_path, case):
@@ -184,6 +187,17 @@ def test_unknown_flag_and_unwritable_out(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     assert_clean_error(inproc("train.py", *TINY, "--out", str(blocker / "sub")), "--out", "cannot write")
+    assert_clean_error(inproc("train.py", *TINY, "--out", str(blocker)), "--out", "exists and is not a folder")
+    assert blocker.read_text() == "x"
+
+
+def test_progress_line_shows_a_dash_where_no_training_episode_ended():
+    from jaxnav.run import progress_line
+    row = {"greedy_success": 0.5, "success_rate": 0.25, "ep_return": -3.5}
+    line = progress_line(100, 1000, 5000.0, row)
+    assert "greedy  50.0%  train  25.0%  return    -3.50" in line
+    blank = progress_line(100, 1000, 5000.0, {**row, "success_rate": float("nan"), "ep_return": float("nan")})
+    assert "nan" not in blank and blank.endswith("train      -  return        -") and len(blank) == len(line)
 
 
 def test_memory_estimate_refuses_huge_runs(tmp_path):

@@ -31,8 +31,10 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     assert "map bank: 7 map(s) of 24x24, 28 distance fields" in proc.stderr
     header = open(os.path.join(out, "metrics.csv")).readline().strip()
     assert header.endswith("q_mean,greedy_collision,collision_rate")
-    proc = inproc("train.py", "--resume", out, "--total-steps", "1600")  # the program from the compilation cache
+    proc = inproc("train.py", "--resume", out, "--total-steps", "1500")  # the program from the compilation cache
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert ("--total-steps 1,500 rounds up to 1,600: whole chunks of --chunk-iters 10 iterations of --num-envs 16"
+            in proc.stderr)
     assert len(open(os.path.join(out, "metrics.csv")).read().splitlines()) == 1 + 10
     cfg = checkpoint.load(out).config
     assert cfg.obstacles_min == 1 and (cfg.obstacle_turn, cfg.obstacle_tumble, cfg.obstacle_stop) == (0.3, 0.2, 0.1)  # resumed
