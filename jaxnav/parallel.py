@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any
+from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
@@ -77,6 +78,30 @@ def local_config(cfg: TrainConfig, layout: Layout) -> TrainConfig:
     return dataclasses.replace(cfg, num_envs=cfg.num_envs // n, batch_size=cfg.batch_size // n,
                                buffer_size=cfg.buffer_size // n, warmup_steps=cfg.warmup_steps // n,
                                total_steps=-(-cfg.total_steps // n))
+
+
+def replica_map(fn: Callable, layout: Layout) -> Callable:
+    """`fn(ts, params) -> (ts, metrics)` on one replica (leaves [1, ...] of the state, the params whole) as a
+    function of the whole data-parallel state, in `shard_map` over the layout's devices.
+
+    The state's zero-size leaves (the obstacle arrays of a run without obstacles) go round it: they hold
+    nothing, so `fn` gets zeros of their shape and its own are dropped. JAX 0.11.2's CPU compiler crashes
+    (a segmentation fault) on a `shard_map` whose outputs hold a zero-size array beside others."""
+    def run(ts, params):
+        leaves, tree = jax.tree_util.tree_flatten(ts)
+        empty = [x.size == 0 for x in leaves]
+        refill = lambda full, rows: tree.unflatten([
+            jnp.zeros((rows,) + x.shape[1:], x.dtype) if e else next(full) for x, e in zip(leaves, empty)])
+        keep = lambda t: [x for x, e in zip(jax.tree_util.tree_leaves(t), empty) if not e]
+
+        def one(full, params):
+            ts, m = fn(refill(iter(full), 1), params)
+            return keep(ts), m
+
+        full, m = jax.shard_map(one, mesh=layout.mesh, in_specs=(P(AXIS), P()), out_specs=(P(AXIS), P(AXIS)),
+                                check_vma=False)([x for x, e in zip(leaves, empty) if not e], params)
+        return refill(iter(full), leaves[0].shape[0]), m
+    return run
 
 
 def gather(tree: Any) -> Any:

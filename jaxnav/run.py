@@ -22,7 +22,6 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from jax.sharding import PartitionSpec as P
 
 from jaxnav import buffer, checkpoint, compiler, ddpg, env, mapgen, obstacles, parallel, physics, plot, rollout, trainer
 from jaxnav.config import TrainConfig
@@ -133,8 +132,7 @@ def make_setup(cfg: TrainConfig, maps: list[MapData]) -> Setup:
             ts, m = trainer.run_iterations(jax.tree_util.tree_map(lambda x: x[0], ts), p, nets, local, cfg.chunk_iters)
             return jax.tree_util.tree_map(lambda x: x[None], (ts, m))
 
-        chunk = jax.shard_map(one_device, mesh=layout.mesh, in_specs=(P(parallel.AXIS), P()),
-                              out_specs=(P(parallel.AXIS), P(parallel.AXIS)), check_vma=False)
+        chunk = parallel.replica_map(one_device, layout)
     else:
         nets = ddpg.make_networks(cfg)
         init = jax.vmap(lambda k: trainer.init_state(k, params, cfg))
