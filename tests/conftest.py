@@ -34,7 +34,8 @@ def room_map():
 # compute the same functions, rounded differently, as another CPU would: the tests are written to hold
 # across that (see README, "Tests and what is promised"). `JAXNAV_TEST_XLA_FLAGS= pytest` (empty)
 # compiles as a user's run does.
-FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+FAST_LEVEL = "--xla_backend_optimization_level=0"
+FAST_COMPILE = f"{FAST_LEVEL} --xla_cpu_use_fusion_emitters=false"
 LEARNING_LEVEL = 1  # the learning programs' LLVM level under FAST_COMPILE (`helpers.learning_options`)
 
 
@@ -47,13 +48,16 @@ def accepted(xla_flags: str) -> bool:
 
 def suite_xla_flags() -> tuple[str, str]:
     """The XLA_FLAGS the suite runs under (the user's own plus the fast-compile ones) and the fast-compile
-    ones it added: none, with a warning, if this XLA does not know them."""
-    extra = os.environ.get("JAXNAV_TEST_XLA_FLAGS", FAST_COMPILE).strip()
-    flags = f"{os.environ.get('XLA_FLAGS', '')} {extra}".strip()
-    if extra and not accepted(flags):
-        warnings.warn(f"this XLA does not accept {extra!r}: the tests compile with its defaults")
-        return os.environ.get("XLA_FLAGS", ""), ""
-    return flags, extra
+    ones it added: those this XLA knows, with a warning naming any it does not (JAX 0.11.2's XLA has no
+    --xla_cpu_use_fusion_emitters, and keeps -O0)."""
+    own = os.environ.get("XLA_FLAGS", "")
+    extra = os.environ.get("JAXNAV_TEST_XLA_FLAGS", FAST_COMPILE).split()
+    if extra and not accepted(" ".join([own, *extra])):
+        known = [f for f in extra if accepted(f"{own} {f}")]
+        unknown = " ".join(f for f in extra if f not in known)
+        warnings.warn(f"this XLA does not accept {unknown}: the tests compile without it")
+        extra = known
+    return f"{own} {' '.join(extra)}".strip(), " ".join(extra)
 
 
 def set_suite_xla_flags() -> None:

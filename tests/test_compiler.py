@@ -139,12 +139,25 @@ def test_the_learning_programs_compile_at_their_own_level(monkeypatch):
     """Under conftest.py's fast-compile flags (LLVM -O0) the learning tests' programs compile at -O1, as
     their margins were measured, with the project's options (or none, for the follower's); under any
     other flags (a user's compile, or flags of one's own), as everything else."""
-    from conftest import FAST_COMPILE
+    from conftest import FAST_COMPILE, FAST_LEVEL
     from helpers import learning_options
     level = {"xla_backend_optimization_level": 1}
-    monkeypatch.setenv("JAXNAV_TEST_XLA_FLAGS", FAST_COMPILE)
-    assert learning_options() == {**compiler.options(), **level}
-    assert learning_options(project_options=False) == level
+    for fast in (FAST_COMPILE, FAST_LEVEL):  # all of them, or the level alone (an XLA that knows only it)
+        monkeypatch.setenv("JAXNAV_TEST_XLA_FLAGS", fast)
+        assert learning_options() == {**compiler.options(), **level}
+        assert learning_options(project_options=False) == level
     for other in ("", "--xla_backend_optimization_level=1"):
         monkeypatch.setenv("JAXNAV_TEST_XLA_FLAGS", other)
         assert learning_options() == compiler.options() and learning_options(project_options=False) == {}
+
+
+def test_the_suite_keeps_the_fast_compile_flags_this_xla_knows(monkeypatch):
+    """A flag this XLA does not know (as JAX 0.11.2's XLA does not know --xla_cpu_use_fusion_emitters) is
+    dropped with a warning naming it, and the others stay: an unknown flag in XLA_FLAGS would abort every
+    worker. The probes run in child processes."""
+    from conftest import FAST_LEVEL, suite_xla_flags
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=AVX2")
+    monkeypatch.setenv("JAXNAV_TEST_XLA_FLAGS", f"{FAST_LEVEL} --xla_no_such_flag=true")
+    with pytest.warns(UserWarning, match="does not accept --xla_no_such_flag=true: the tests compile without it"):
+        flags, added = suite_xla_flags()
+    assert (flags, added) == (f"--xla_cpu_max_isa=AVX2 {FAST_LEVEL}", FAST_LEVEL)
