@@ -5,7 +5,8 @@ quote what this printed under both compiler settings:
     python tests/learning_margins.py --seeds 16
     JAXNAV_XLA_DEFAULTS=1 python tests/learning_margins.py --seeds 16
 
-`--only room` (or `trap`, `straight`, `obstacles`) measures one test."""
+`--only room` (or `trap`, `straight`, `obstacles`) measures one test. `XLA_FLAGS=--xla_cpu_max_isa=AVX2` in
+front of either holds XLA's generated code to AVX2, as on a CPU without AVX-512."""
 import argparse
 import os
 import sys

@@ -162,7 +162,8 @@ def test_u_trap_learning_with_geodesic_guidance():
     about 0.0007 (at least 2 of 6 seeds would fail with about 0.0005, for half as much training again). This
     test's own program (seeds 0-3, four at a time; another program than the 16 at a time above, so other
     roundings) gives 4 x 100% with the project's options and with XLA's defaults, as the suite compiles
-    (`learning_margins.py --only trap --seeds 4`)."""
+    (`learning_margins.py --only trap --seeds 4`), and again with XLA's generated code held to AVX2, as on a
+    CPU without AVX-512 (`XLA_FLAGS=--xla_cpu_max_isa=AVX2`; the 16 seeds gave the figures above again)."""
     rates = trap_success("geodesic", range(4))
     assert np.sum(rates >= ESCAPED) >= 1, f"geodesic guidance: trap success per seed {np.round(rates, 3)}"
 
@@ -170,6 +171,7 @@ def test_u_trap_learning_with_geodesic_guidance():
 def test_u_trap_defeats_straight_line_guidance():
     """The paper's straight-line guidance, trained the same way, stays in the trap: two seeds, both below
     30%; measured 0% in all 64 runs above (seeds 0-15, both compiler settings, as the suite and as a
-    user's run compile)."""
+    user's run compile), and in this test's own program under both settings with XLA's generated code held
+    to AVX2 (`XLA_FLAGS=--xla_cpu_max_isa=AVX2`)."""
     rates = trap_success("euclidean", range(2))
     assert np.all(rates <= 0.3), f"euclidean guidance escaped the trap: success per seed {np.round(rates, 3)}"

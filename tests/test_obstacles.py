@@ -442,7 +442,10 @@ def test_learned_agent_collides_less_than_the_follower():
     learned seeds, as the suite compiles, in 0-3.1% (median 0.8%) with the project's options and 0-5.9%
     (median 1.4%) with XLA's defaults; as a user's run compiles (JAXNAV_TEST_XLA_FLAGS=; measured after the
     collision test moved to piece overlaps), 0-8.2% (median 1.0%) and 0-6.6% (median 1.2%). All 64 runs
-    below the follower."""
+    below the follower. With XLA's generated code held to AVX2, as on a CPU without AVX-512
+    (`XLA_FLAGS=--xla_cpu_max_isa=AVX2`), the 16 seeds gave those figures again, and this
+    test's own program (seeds 0-2) 0%, 0.4%, 0.4% with the project's options and 1.2%, 0.8%, 0% with XLA's
+    defaults."""
     learned, followed = obstacle_collisions((0, 1, 2))
     assert followed >= 0.05, f"the follower collided in only {followed:.1%}: the test map is too easy"
     assert np.all(learned < followed), f"learned collision rates {np.round(learned, 3)}, follower {followed:.3f}"

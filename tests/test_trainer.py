@@ -97,7 +97,9 @@ def test_learns_the_tiny_room(room_map):
     user's run compiles (JAXNAV_TEST_XLA_FLAGS=): all 32 >= 90%. None of the 64 falls below 70%, so a seed
     does with probability under about 1/64, and two of three with under about 0.001. This test's own program
     (seeds 0-2) gives 99.6%, 100%, 100% with the project's options and 98.6%, 99.6%, 100% with XLA's
-    defaults, as the suite compiles (`learning_margins.py --only room --seeds 3`)."""
+    defaults, as the suite compiles (`learning_margins.py --only room --seeds 3`). With XLA's generated code
+    held to AVX2, as on a CPU without AVX-512 (`XLA_FLAGS=--xla_cpu_max_isa=AVX2`): 96.6%, 99.8%, 100% and
+    98.6%, 99.6%, 100%; the 16 seeds gave the figures above again."""
     rates = room_success(room_map, (0, 1, 2))
     assert np.median(rates) >= 0.7, f"greedy success per seed {np.round(rates, 3)} after training"
 
