@@ -63,3 +63,25 @@ def test_device_benchmark_on_two_devices(checks):
     b = checks["bench"]
     assert b["devices"] == 2 and b["data"]["env_steps_per_s"] > 0 and b["data"]["updates_per_s"] > 0
     assert b["seeds"]["num_seeds"] == 2 and b["seeds"]["chunk_s"] > 0
+
+
+def test_replica_map_keeps_zero_size_leaves_out_of_the_shard_map():
+    """`parallel.replica_map` (here on this process's first device): the function sees one replica, with
+    zeros of the right shape where the state has a zero-size leaf; what it returns comes back whole, the
+    empty leaf rebuilt with its shape and dtype (JAX 0.11.2 crashes compiling a shard_map with such an
+    output beside others: the two-device tests above run through it)."""
+    import jax
+    import jax.numpy as jnp
+    from jaxnav import parallel
+    layout = parallel.Layout("data", tuple(jax.devices()[:1]), 1)
+    ts = {"pos": jnp.arange(16.0).reshape(1, 8, 2), "discs": jnp.zeros((1, 8, 0, 2)), "steps": jnp.ones(1, jnp.int32)}
+    seen = {}
+
+    def step(t, p):
+        seen.update({k: (v.shape, v.dtype) for k, v in t.items()})
+        return {**t, "pos": t["pos"] + p, "steps": t["steps"] + 1}, t["pos"].sum()[None]
+
+    out, m = jax.jit(parallel.replica_map(step, layout))(ts, jnp.float32(1.0))
+    assert seen == {"pos": ((1, 8, 2), jnp.float32), "discs": ((1, 8, 0, 2), jnp.float32), "steps": ((1,), jnp.int32)}
+    assert out["discs"].shape == (1, 8, 0, 2) and out["discs"].dtype == jnp.float32
+    assert out["pos"].tolist() == (ts["pos"] + 1).tolist() and out["steps"].tolist() == [2] and m.tolist() == [120.0]
