@@ -81,26 +81,28 @@ def local_config(cfg: TrainConfig, layout: Layout) -> TrainConfig:
 
 
 def replica_map(fn: Callable, layout: Layout) -> Callable:
-    """`fn(ts, params) -> (ts, metrics)` on one replica (leaves [1, ...] of the state, the params whole) as a
-    function of the whole data-parallel state, in `shard_map` over the layout's devices.
+    """`fn(ts, params) -> (ts, metrics)` on one replica's state as a function of the data-parallel state
+    (leaves [R, ...], one replica per device), in `shard_map` over the layout's devices; the params are
+    whole on every device and the metrics gain the replica axis.
 
     The state's zero-size leaves (the obstacle arrays of a run without obstacles) go round it: they hold
     nothing, so `fn` gets zeros of their shape and its own are dropped. JAX 0.11.2's CPU compiler crashes
     (a segmentation fault) on a `shard_map` whose outputs hold a zero-size array beside others."""
     def run(ts, params):
         leaves, tree = jax.tree_util.tree_flatten(ts)
-        empty = [x.size == 0 for x in leaves]
-        refill = lambda full, rows: tree.unflatten([
-            jnp.zeros((rows,) + x.shape[1:], x.dtype) if e else next(full) for x, e in zip(leaves, empty)])
-        keep = lambda t: [x for x, e in zip(jax.tree_util.tree_leaves(t), empty) if not e]
 
-        def one(full, params):
-            ts, m = fn(refill(iter(full), 1), params)
-            return keep(ts), m
+        def whole(arrays, lead):  # the state from its non-empty leaves, zeros of shape lead + [...] for the rest
+            given = iter(arrays)
+            return tree.unflatten([next(given) if x.size else jnp.zeros(lead + x.shape[1:], x.dtype) for x in leaves])
 
-        full, m = jax.shard_map(one, mesh=layout.mesh, in_specs=(P(AXIS), P()), out_specs=(P(AXIS), P(AXIS)),
-                                check_vma=False)([x for x, e in zip(leaves, empty) if not e], params)
-        return refill(iter(full), leaves[0].shape[0]), m
+        def one(arrays, params):
+            ts, m = fn(whole([a[0] for a in arrays], ()), params)
+            stacked = lambda t: jax.tree_util.tree_map(lambda x: x[None], t)
+            return [x for x in jax.tree_util.tree_leaves(stacked(ts)) if x.size], stacked(m)
+
+        arrays, m = jax.shard_map(one, mesh=layout.mesh, in_specs=(P(AXIS), P()), out_specs=(P(AXIS), P(AXIS)),
+                                  check_vma=False)([x for x in leaves if x.size], params)
+        return whole(arrays, leaves[0].shape[:1]), m
     return run
 
 

@@ -22,7 +22,6 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-
 from jaxnav import buffer, checkpoint, compiler, ddpg, env, mapgen, obstacles, parallel, physics, plot, rollout, trainer
 from jaxnav.config import TrainConfig
 from jaxnav.maps import MAX_PAIRS, MapData, MapError, build_map, goal_pairs, load_map, resolve_map_path
@@ -127,12 +126,7 @@ def make_setup(cfg: TrainConfig, maps: list[MapData]) -> Setup:
         nets = ddpg.make_networks(local, axis_name=parallel.AXIS)
         replicas = jnp.arange(layout.replicas)
         init = lambda keys: jax.vmap(lambda r: trainer.init_state(keys[0], params, local, replica=r))(replicas)
-
-        def one_device(ts, p):
-            ts, m = trainer.run_iterations(jax.tree_util.tree_map(lambda x: x[0], ts), p, nets, local, cfg.chunk_iters)
-            return jax.tree_util.tree_map(lambda x: x[None], (ts, m))
-
-        chunk = parallel.replica_map(one_device, layout)
+        chunk = parallel.replica_map(lambda ts, p: trainer.run_iterations(ts, p, nets, local, cfg.chunk_iters), layout)
     else:
         nets = ddpg.make_networks(cfg)
         init = jax.vmap(lambda k: trainer.init_state(k, params, cfg))

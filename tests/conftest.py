@@ -36,7 +36,7 @@ def room_map():
 # compiles as a user's run does.
 FAST_LEVEL = "--xla_backend_optimization_level=0"
 FAST_COMPILE = f"{FAST_LEVEL} --xla_cpu_use_fusion_emitters=false"
-LEARNING_LEVEL = 1  # the learning programs' LLVM level under FAST_COMPILE (`helpers.learning_options`)
+LEARNING_LEVEL = 1  # the learning programs' LLVM level under FAST_LEVEL (`helpers.learning_options`)
 
 
 def accepted(xla_flags: str) -> bool:

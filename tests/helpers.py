@@ -30,8 +30,9 @@ CACHE = os.environ.get("JAXNAV_TEST_CACHE") or os.path.join(tempfile.gettempdir(
 def learning_options(project_options: bool = True) -> dict:
     """The compiler options of a learning test's programs: the project's (`compiler.options()`, unless
     `project_options=False`) and, when the suite compiles at conftest.py's FAST_LEVEL (LLVM -O0: with the
-    rest of FAST_COMPILE, or what this XLA knows of it), its LEARNING_LEVEL (-O1: their programs run long). A per-program option: the same program as with that
-    level in XLA_FLAGS (measured: bit-identical parameters after the room's learning run)."""
+    rest of FAST_COMPILE, or what this XLA knows of it), its LEARNING_LEVEL (-O1: their programs run long).
+    A per-program option: the same program as with that level in XLA_FLAGS (measured: bit-identical
+    parameters after the room's learning run)."""
     from conftest import FAST_LEVEL, LEARNING_LEVEL
     from jaxnav import compiler
     fast = FAST_LEVEL in os.environ.get("JAXNAV_TEST_XLA_FLAGS", "").split()

@@ -66,10 +66,11 @@ def test_device_benchmark_on_two_devices(checks):
 
 
 def test_replica_map_keeps_zero_size_leaves_out_of_the_shard_map():
-    """`parallel.replica_map` (here on this process's first device): the function sees one replica, with
-    zeros of the right shape where the state has a zero-size leaf; what it returns comes back whole, the
-    empty leaf rebuilt with its shape and dtype (JAX 0.11.2 crashes compiling a shard_map with such an
-    output beside others: the two-device tests above run through it)."""
+    """`parallel.replica_map` (here on this process's first device): the function sees one replica's state,
+    with zeros of the right shape where the state has a zero-size leaf; what it returns comes back whole,
+    the empty leaf rebuilt with its shape and dtype and the metrics with the replica axis (JAX 0.11.2
+    crashes compiling a shard_map with such an output beside others: the two-device tests above run
+    through it)."""
     import jax
     import jax.numpy as jnp
     from jaxnav import parallel
@@ -79,9 +80,9 @@ def test_replica_map_keeps_zero_size_leaves_out_of_the_shard_map():
 
     def step(t, p):
         seen.update({k: (v.shape, v.dtype) for k, v in t.items()})
-        return {**t, "pos": t["pos"] + p, "steps": t["steps"] + 1}, t["pos"].sum()[None]
+        return {**t, "pos": t["pos"] + p, "steps": t["steps"] + 1}, t["pos"].sum()
 
     out, m = jax.jit(parallel.replica_map(step, layout))(ts, jnp.float32(1.0))
-    assert seen == {"pos": ((1, 8, 2), jnp.float32), "discs": ((1, 8, 0, 2), jnp.float32), "steps": ((1,), jnp.int32)}
+    assert seen == {"pos": ((8, 2), jnp.float32), "discs": ((8, 0, 2), jnp.float32), "steps": ((), jnp.int32)}
     assert out["discs"].shape == (1, 8, 0, 2) and out["discs"].dtype == jnp.float32
     assert out["pos"].tolist() == (ts["pos"] + 1).tolist() and out["steps"].tolist() == [2] and m.tolist() == [120.0]
