@@ -86,6 +86,7 @@ def pytest_configure(config):
         set_suite_xla_flags()
     os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ["JAXNAV_TEST_CACHE"]  # as helpers.cli_env gives the children
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    pin_worker()
 
 
 MAX_WORKERS = 6  # past this the heaviest file (about 75 s of the 2-core machine's 4 minutes) bounds the run
@@ -100,6 +101,25 @@ def available_bytes() -> int:
             return next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
     except (OSError, StopIteration):
         return 1 << 62
+
+
+def worker_cpus(worker: int, workers: int, cpus: list[int]) -> list[int]:
+    """The CPUs of test worker `worker` (0 .. workers - 1): every `workers`-th of `cpus`, so that no two
+    workers share one while there are CPUs enough (2 CPUs, 2 workers: one each)."""
+    return cpus[worker % len(cpus)::workers]
+
+
+def pin_worker() -> None:
+    """Keep this pytest-xdist worker, and the processes it starts, on CPUs of its own (`worker_cpus`; Linux,
+    before JAX starts). XLA:CPU sizes its thread pool by the CPUs a process may use, and every worker's
+    pool spanning every core only makes the workers' threads take turns: on the 2-core Intel Xeon, the
+    obstacle learning test's training program runs in 9.4 s of CPU on one core against 17.8 s (11.6 s
+    wall) on both, and compiles in 10.1 s against 14.0 s. The programs and their results are the same
+    (that test's three collision rates, and the room's three success rates, to the last digit)."""
+    worker, workers = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if worker and workers and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, worker_cpus(int(worker.removeprefix("gw")), int(workers),
+                                            sorted(os.sched_getaffinity(0))))
 
 
 def pytest_xdist_auto_num_workers(config):
