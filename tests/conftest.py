@@ -109,17 +109,23 @@ def worker_cpus(worker: int, workers: int, cpus: list[int]) -> list[int]:
     return cpus[worker % len(cpus)::workers]
 
 
+PIN_ERROR = "JAXNAV_TEST_PIN_ERROR"  # why this worker could not be pinned (test_compiler.py skips on it)
+
+
 def pin_worker() -> None:
     """Keep this pytest-xdist worker, and the processes it starts, on CPUs of its own (`worker_cpus`; Linux,
     before JAX starts). XLA:CPU sizes its thread pool by the CPUs a process may use, and every worker's
     pool spanning every core only makes the workers' threads take turns: on the 2-core Intel Xeon, the
     obstacle learning test's training program runs in 9.4 s of CPU on one core against 17.8 s (11.6 s
-    wall) on both, and compiles in 10.1 s against 14.0 s. The programs and their results are the same
-    (that test's three collision rates, and the room's three success rates, to the last digit)."""
+    wall) on both, and compiles in 10.1 s against 14.0 s. The results are the same (checked: that test's
+    three collision rates, and the room learning test's three success rates)."""
     worker, workers = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get("PYTEST_XDIST_WORKER_COUNT")
     if worker and workers and hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, worker_cpus(int(worker.removeprefix("gw")), int(workers),
-                                            sorted(os.sched_getaffinity(0))))
+        try:
+            os.sched_setaffinity(0, worker_cpus(int(worker.removeprefix("gw")), int(workers),
+                                                sorted(os.sched_getaffinity(0))))
+        except OSError as e:  # a sandbox that refuses: the workers share the CPUs, as without this
+            os.environ[PIN_ERROR] = str(e)
 
 
 def pytest_xdist_auto_num_workers(config):

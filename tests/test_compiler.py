@@ -174,8 +174,11 @@ def test_workers_get_cpus_of_their_own():
     assert [worker_cpus(w, 3, [0, 1]) for w in range(3)] == [[0], [1], [0]]  # more workers than CPUs: shared
     assert worker_cpus(0, 1, [2, 3]) == [2, 3]
     worker, workers = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    from conftest import PIN_ERROR
     if not (worker and workers and hasattr(os, "sched_getaffinity")):
         pytest.skip("not a pytest-xdist worker on Linux")
+    if PIN_ERROR in os.environ:
+        pytest.skip(f"this system refused to pin the worker: {os.environ[PIN_ERROR]}")
     mine = os.sched_getaffinity(0)
     given = sorted(os.sched_getaffinity(os.getppid()))  # pytest's own process, which starts the workers
     assert sorted(mine) == worker_cpus(int(worker.removeprefix("gw")), int(workers), given)
