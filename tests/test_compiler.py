@@ -168,13 +168,12 @@ def test_the_suite_keeps_the_fast_compile_flags_this_xla_knows(monkeypatch):
 def test_workers_get_cpus_of_their_own():
     """conftest.py gives each test worker every n-th CPU, none shared while there are enough, and this
     worker (and so its subprocesses) runs on its share only."""
-    from conftest import worker_cpus
+    from conftest import PIN_ERROR, worker_cpus
     assert [worker_cpus(w, 2, [0, 1]) for w in range(2)] == [[0], [1]]
     assert [worker_cpus(w, 6, list(range(16))) for w in (0, 5)] == [[0, 6, 12], [5, 11]]
     assert [worker_cpus(w, 3, [0, 1]) for w in range(3)] == [[0], [1], [0]]  # more workers than CPUs: shared
     assert worker_cpus(0, 1, [2, 3]) == [2, 3]
     worker, workers = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get("PYTEST_XDIST_WORKER_COUNT")
-    from conftest import PIN_ERROR
     if not (worker and workers and hasattr(os, "sched_getaffinity")):
         pytest.skip("not a pytest-xdist worker on Linux")
     if PIN_ERROR in os.environ:
