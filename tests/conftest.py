@@ -109,6 +109,12 @@ def worker_cpus(worker: int, workers: int, cpus: list[int]) -> list[int]:
     return cpus[worker % len(cpus)::workers]
 
 
+def xdist_worker() -> tuple[int, int] | None:
+    """(this pytest-xdist worker's index, the number of workers), or None outside a worker."""
+    worker, workers = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    return (int(worker.removeprefix("gw")), int(workers)) if worker and workers else None
+
+
 PIN_ERROR = "JAXNAV_TEST_PIN_ERROR"  # why this worker could not be pinned (test_compiler.py skips on it)
 
 
@@ -119,11 +125,10 @@ def pin_worker() -> None:
     obstacle learning test's training program runs in 9.4 s of CPU on one core against 17.8 s (11.6 s
     wall) on both, and compiles in 10.1 s against 14.0 s. The results are the same (checked: that test's
     three collision rates, and the room learning test's three success rates)."""
-    worker, workers = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get("PYTEST_XDIST_WORKER_COUNT")
-    if worker and workers and hasattr(os, "sched_setaffinity"):
+    me = xdist_worker()
+    if me and hasattr(os, "sched_setaffinity"):
         try:
-            os.sched_setaffinity(0, worker_cpus(int(worker.removeprefix("gw")), int(workers),
-                                                sorted(os.sched_getaffinity(0))))
+            os.sched_setaffinity(0, worker_cpus(*me, sorted(os.sched_getaffinity(0))))
         except OSError as e:  # a sandbox that refuses: the workers share the CPUs, as without this
             os.environ[PIN_ERROR] = str(e)
 

@@ -168,18 +168,18 @@ def test_the_suite_keeps_the_fast_compile_flags_this_xla_knows(monkeypatch):
 def test_workers_get_cpus_of_their_own():
     """conftest.py gives each test worker every n-th CPU, none shared while there are enough, and this
     worker (and so its subprocesses) runs on its share only."""
-    from conftest import PIN_ERROR, worker_cpus
+    from conftest import PIN_ERROR, worker_cpus, xdist_worker
     assert [worker_cpus(w, 2, [0, 1]) for w in range(2)] == [[0], [1]]
     assert [worker_cpus(w, 6, list(range(16))) for w in (0, 5)] == [[0, 6, 12], [5, 11]]
     assert [worker_cpus(w, 3, [0, 1]) for w in range(3)] == [[0], [1], [0]]  # more workers than CPUs: shared
     assert worker_cpus(0, 1, [2, 3]) == [2, 3]
-    worker, workers = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get("PYTEST_XDIST_WORKER_COUNT")
-    if not (worker and workers and hasattr(os, "sched_getaffinity")):
+    me = xdist_worker()
+    if not (me and hasattr(os, "sched_getaffinity")):
         pytest.skip("not a pytest-xdist worker on Linux")
     if PIN_ERROR in os.environ:
         pytest.skip(f"this system refused to pin the worker: {os.environ[PIN_ERROR]}")
     mine = os.sched_getaffinity(0)
     given = sorted(os.sched_getaffinity(os.getppid()))  # pytest's own process, which starts the workers
-    assert sorted(mine) == worker_cpus(int(worker.removeprefix("gw")), int(workers), given)
+    assert sorted(mine) == worker_cpus(*me, given)
     probe = "import os; print(sorted(os.sched_getaffinity(0)))"
     assert subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True).stdout.strip() == str(sorted(mine))
