@@ -71,16 +71,26 @@ def _start(key: jax.Array, env_params: env.EnvParams, n: int, starts: env.EnvSta
     return _Carry(state=state, done=no, ep=ep, t=jnp.int32(0), path=path, centres=centres, keys=keys)
 
 
+# Episodes from which `_run` finishes the last few on their own (a second compiled copy of the step).
+# On the 2-core Intel Xeon, the trained 24-disc policy on room16 (one core): 250 episodes ran in 0.37 s
+# with the tail against 0.73 s without, 128 in 40 ms against 76 ms; the second copy costs 4-7 s of
+# compile at XLA's defaults, repaid only by an evaluation of many episodes run many times (train.py's
+# 1000 after every chunk). The replanner ran no faster with it at 16-64 episodes.
+TAIL_MIN_EPISODES = 256
+
+
 def _run(act: Callable, params, env_params: env.EnvParams, key: jax.Array, n: int, starts: env.EnvState | None,
          record: int) -> _Carry:
-    """Every episode until it ends. Once at most n // 8 are still running, those few are gathered and
-    finish on their own, so one slow episode does not keep all n stepping (and a planner planning) to
+    """Every episode until it ends. Of `TAIL_MIN_EPISODES` or more, once at most n // 8 are still running,
+    those few are gathered and finish on their own, so one slow episode does not keep all n stepping to
     `max_steps` (the periodic evaluation was then about 40% of a default training run). Each episode's
     steps are the same either way."""
     c = _start(key, env_params, n, starts, record)
     n = c.done.shape[0]
-    m = max(1, n // 8)
     step = lambda c: _advance(c, act, params, env_params)
+    if n < TAIL_MIN_EPISODES:
+        return jax.lax.while_loop(lambda c: ~jnp.all(c.done), step, c)
+    m = n // 8
     c = jax.lax.while_loop(lambda c: jnp.sum(~c.done) > m, step, c)
     idx = jnp.nonzero(~c.done, size=m, fill_value=n)[0]  # the live episodes; n marks an empty slot
     take = lambda x: x[jnp.minimum(idx, n - 1)]

@@ -245,8 +245,8 @@ def test_numpy_oracle_agrees(train_map):
 
 
 def test_greedy_rollout_tail_equals_stepping_everyone(room_map):
-    """run_greedy finishes its last few episodes on their own; each episode's outcome is the same as
-    when all n keep stepping until the last has ended."""
+    """run_greedy finishes the last few of `TAIL_MIN_EPISODES` or more episodes on their own; each
+    episode's outcome is the same as when all n keep stepping until the last has ended."""
     from jaxnav import rollout
     params = env.make_params(room_map, max_steps=60)
     act = lambda p, obs, state: jnp.clip(p * obs.goal, -1.0, 1.0)  # head straight for the goal: can get stuck
@@ -256,10 +256,13 @@ def test_greedy_rollout_tail_equals_stepping_everyone(room_map):
                                rollout._start(key, params, n, None, 0))
         return c.ep
 
-    key, p = jax.random.PRNGKey(5), jnp.float32(5.0)
-    fast = jax.jit(lambda p: rollout.run_greedy(act, p, params, key, 96))(p)
-    ref = jax.jit(lambda p: everyone(p, key, 96))(p)
-    assert 1 <= int(jnp.sum(ref.length == 60)) <= 96 // 8  # a timeout, left to the tail with a few others
+    key, p, n = jax.random.PRNGKey(5), jnp.float32(5.0), rollout.TAIL_MIN_EPISODES
+    jaxpr = lambda n: jax.make_jaxpr(lambda p: rollout.run_greedy(act, p, params, key, n))(p)
+    loops = lambda n: [e.primitive.name for e in jaxpr(n).eqns].count("while")  # at the top level
+    assert (loops(n), loops(n - 1)) == (2, 1)  # fewer episodes have no tail: the step is compiled once
+    fast = jax.jit(lambda p: rollout.run_greedy(act, p, params, key, n))(p)
+    ref = jax.jit(lambda p: everyone(p, key, n))(p)
+    assert 1 <= int(jnp.sum(ref.length == 60)) <= n // 8  # a timeout, left to the tail with a few others
     for name in ("success", "length", "contacts"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name))
     np.testing.assert_allclose(fast.ret, ref.ret, rtol=1e-5)
