@@ -130,7 +130,7 @@ def test_stop_and_go_discs_halt_and_set_off_at_their_rate_on_fresh_courses():
     np.testing.assert_array_equal(centres[1:][still], centres[:-1][still])
 
 
-def test_every_controller_meets_the_same_wandering_and_tumbling_discs(room_map):
+def test_every_controller_meets_the_same_wandering_and_tumbling_discs(room_map, monkeypatch):
     """The discs ignore the agent, and an evaluation draws their turns (wandering by up to 0.5 rad and
     tumbling with probability 0.2 a step) from its key per episode and step:
     so a follower and an agent that stands still meet the same wandering discs while both episodes run
@@ -145,8 +145,10 @@ def test_every_controller_meets_the_same_wandering_and_tumbling_discs(room_map):
     still = lambda _, obs, state: jnp.zeros_like(obs.goal)
     record = lambda act, p: jax.jit(lambda s: rollout.record_paths(act, None, p, jax.random.PRNGKey(1), 16, 30,
                                                                    starts=s))(starts)
-    (ep_f, _, _, c_f), (ep_s, _, _, c_s), (_, _, _, c_0) = (record(controllers.follow_act, wandering),
-                                                              record(still, wandering), record(still, straight))
+    with monkeypatch.context() as m:
+        m.setattr(rollout, "TAIL_MIN_EPISODES", 16)  # the follower's 16 episodes with a tail (read when traced)
+        ep_f, _, _, c_f = record(controllers.follow_act, wandering)
+    (ep_s, _, _, c_s), (_, _, _, c_0) = record(still, wandering), record(still, straight)
     ends = np.sort(np.asarray(ep_f.length))
     assert ends[-1] > ends[-3]  # the last runs on in the tail (at most 16 // 8 live; measured: 12 steps against 9)
     both = np.minimum(np.asarray(ep_f.length), np.asarray(ep_s.length))
