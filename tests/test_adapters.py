@@ -21,14 +21,15 @@ def test_gymnax_spaces_contain_what_reset_and_step_return(flatten):
     assert bool(env.action_space(params).contains(action))
     obs, state, reward, terminated, truncated, info = env.step(jax.random.PRNGKey(2), state, action, params)
     assert bool(space.contains(obs)) and reward.shape == () and "final_observation" in info
-    straight = gymnax_env.NavEnv.from_map("room16.png", flatten=flatten, n_obstacles=2, max_steps=20)
+    if flatten:
+        assert obs.shape == (11 * 11 * 2 + 2,)
+        return  # the discs' motion does not depend on the observation's shape: checked once, below
+    straight = gymnax_env.NavEnv.from_map("room16.png", n_obstacles=2, max_steps=20)  # the same step, no tumbling
     _, s0 = straight.reset(jax.random.PRNGKey(0), straight.default_params)
     s1 = straight.step(jax.random.PRNGKey(2), s0, action, straight.default_params)[1]
     speed = lambda s: np.linalg.norm(np.asarray(s.obstacles.vel), axis=1)
     assert np.abs(np.asarray(state.obstacles.vel) - np.asarray(s1.obstacles.vel)).max() > 1e-3  # a new heading
     np.testing.assert_allclose(speed(state), speed(s1), rtol=1e-5)
-    if flatten:
-        assert obs.shape == (11 * 11 * 2 + 2,)
 
 
 def test_gymnax_loop_in_the_style_of_purejaxrl():
