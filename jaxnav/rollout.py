@@ -72,10 +72,10 @@ def _start(key: jax.Array, env_params: env.EnvParams, n: int, starts: env.EnvSta
 
 
 # Episodes from which `_run` finishes the last few on their own (a second compiled copy of the step).
-# On the 2-core Intel Xeon, the trained 24-disc policy on room16 (one core): 250 episodes ran in 0.37 s
-# with the tail against 0.73 s without, 128 in 40 ms against 76 ms; the second copy costs 4-7 s of
-# compile at XLA's defaults, repaid only by an evaluation of many episodes run many times (train.py's
-# 1000 after every chunk). The replanner ran no faster with it at 16-64 episodes.
+# On one core of the 2-core Intel Xeon, XLA's defaults, the trained 24-disc policy on room16: 1000
+# episodes ran in 0.65 s with the tail against 2.33 s without, 250 in 0.10 s against 0.18 s, 128 in 42 ms
+# against 77 ms, and the tail added 5-8 s of compile: it pays where many episodes are evaluated many
+# times (train.py's 1000 after every chunk). The replanner ran no faster with it at 16-64 episodes.
 TAIL_MIN_EPISODES = 256
 
 
