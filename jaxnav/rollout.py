@@ -88,8 +88,9 @@ def _run(act: Callable, params, env_params: env.EnvParams, key: jax.Array, n: in
     c = _start(key, env_params, n, starts, record)
     n = c.done.shape[0]
     step = lambda c: _advance(c, act, params, env_params)
+    unfinished = lambda c: ~jnp.all(c.done)
     if n < TAIL_MIN_EPISODES:
-        return jax.lax.while_loop(lambda c: ~jnp.all(c.done), step, c)
+        return jax.lax.while_loop(unfinished, step, c)
     m = n // 8
     c = jax.lax.while_loop(lambda c: jnp.sum(~c.done) > m, step, c)
     idx = jnp.nonzero(~c.done, size=m, fill_value=n)[0]  # the live episodes; n marks an empty slot
@@ -98,7 +99,7 @@ def _run(act: Callable, params, env_params: env.EnvParams, key: jax.Array, n: in
     tail = _Carry(state=jax.tree_util.tree_map(take, c.state), done=take(c.done) | (idx == n),
                   ep=jax.tree_util.tree_map(take, c.ep), t=c.t, path=take_rows(c.path), centres=take_rows(c.centres),
                   keys=take(c.keys))
-    tail = jax.lax.while_loop(lambda c: ~jnp.all(c.done), step, tail)
+    tail = jax.lax.while_loop(unfinished, step, tail)
     put = lambda full, part: full.at[idx].set(part, mode="drop")
     put_rows = lambda full, part: full.at[:, idx].set(part, mode="drop")
     return c.replace(ep=jax.tree_util.tree_map(put, c.ep, tail.ep), path=put_rows(c.path, tail.path),
