@@ -1,7 +1,7 @@
 """Evaluate a trained jaxnav agent: `python eval.py --map maze2.png` (see --help)."""
 import sys
 
-from jaxnav.eval_cli import main
+from jaxnav.cli.eval import main
 
 if __name__ == "__main__":
     sys.exit(main())

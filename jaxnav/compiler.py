@@ -3,8 +3,7 @@ train.py and eval.py keep what they compiled on disk (`use_cache`).
 
 On CPU, XLA hands dots (and some element-wise work) to the YNNPACK library by default. For this
 project's small matrices (rows: a batch of 256; columns: at most 288) its kernels are slower than
-XLA's own: on a 2-core AMD EPYC the learner's update takes 13.3 ms with them and 10.3 ms without, and
-the whole training loop runs 25% faster without (`python -m jaxnav.bench` measures both). Other
+XLA's own (docs/speed.md#design-choices-measured; `python -m jaxnav.studies.bench` measures both). Other
 backends get plain `jax.jit`, as does an XLA that does not know the option. `JAXNAV_XLA_DEFAULTS=1`
 in the environment keeps XLA's defaults everywhere (to compare).
 
@@ -16,7 +15,7 @@ from __future__ import annotations
 
 import functools
 import os
-from typing import Callable, Mapping
+from collections.abc import Callable, Mapping
 
 import jax
 import jax.numpy as jnp

@@ -3,8 +3,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 from typing import Any
+
+from jaxnav.discs import DiscError, Discs
+
+# The paper's configuration (`train.py --paper`): its one map and straight-line guidance, no action penalty.
+# The defaults differ from it only here; a checkpoint from before they did, missing one of these, had it.
+PAPER = {"procedural": 0, "guidance": "euclidean", "action_reg": 0.0}
+DEFAULT_PROCEDURAL = 32  # generated maps in the default bank (the guidance study's)
 
 
 def _f(default: Any, help: str) -> Any:
@@ -16,14 +22,15 @@ class TrainConfig:
     """Everything a training run depends on. Shape-setting fields are static in the compiled program;
     the learner's scalars (gamma, tau, noise, reward scale, learning rates) become traced leaves."""
 
-    map: str = _f("", "training map: a name in maps/ or a path (an image, a Moving AI .map or a ROS .yaml); repeat the flag or "
-                      "use a glob for a bank of maps (default: train.png, or none with --procedural)")
+    map: str = _f("", "training map: a name in maps/ or a path (an image, a Moving AI .map or a ROS .yaml); repeat the "
+                      "flag or use a glob for a bank of maps (default: train.png, or none with --procedural)")
     unknown_free: bool = _f(False, "ROS map_server maps (.yaml): treat unknown cells as free, not as untraversable")
-    procedural: int = _f(0, "generated maps added to the bank (scattered shapes, rooms, corridors, U-traps, mazes)")
+    procedural: int = _f(-1, "generated maps added to the bank (scattered shapes, rooms, corridors, U-traps, mazes) "
+                             "(default: -1, 32 without --map and none with it)")
     procedural_size: int = _f(64, "side of the generated maps, in cells")
     procedural_seed: int = _f(0, "generated map i uses seed procedural_seed + i")
-    guidance: str = _f("euclidean", "goal guidance: euclidean (straight line, the paper's) or geodesic "
-                                    "(along the shortest path; d_goal is the shortest-path distance)")
+    guidance: str = _f("geodesic", "goal guidance: geodesic (along the shortest path; d_goal is the shortest-path "
+                                   "distance) or euclidean (the straight line, the paper's)")
     goals_per_map: int = _f(64, "distinct goal cells per map under geodesic guidance (one distance field each)")
     num_envs: int = _f(512, "environments stepped in parallel")
     total_steps: int = _f(2_048_000, "environment steps in total (all envs together, per seed; rounded up to whole chunks)")
@@ -41,6 +48,7 @@ class TrainConfig:
                                 "densities (default: -1, always --obstacles)")
     obstacle_radius: float = _f(1.0, "radius of the moving obstacles, in cells")
     obstacle_speed: float = _f(0.5, "maximum obstacle speed in cells per step (each draws its own per episode)")
+    obstacle_clearance: float = _f(4.0, "at reset the moving obstacles' centres are this far from the start and the goal")
     obstacle_turn: float = _f(0.0, "radians a moving obstacle may turn its heading by before each step, drawn uniformly "
                                   "in [-this, this] (0: straight courses, bouncing off walls)")
     obstacle_tumble: float = _f(0.0, "chance per step that a moving obstacle sets off on a new heading, drawn uniformly "
@@ -61,7 +69,7 @@ class TrainConfig:
     expl_noise: float = _f(0.2, "std of the Gaussian exploration noise (actions clipped to [-1, 1])")
     reward_scale: float = _f(0.1, "rewards are multiplied by this before the TD target")
     lr_decay: float = _f(0.1, "learning rates decay linearly to this fraction of their start by the last update")
-    action_reg: float = _f(0.0, "weight of the actor's pre-tanh penalty (keeps the tanh out of saturation)")
+    action_reg: float = _f(0.01, "weight of the actor's pre-tanh penalty (keeps the tanh out of saturation)")
     max_grad_norm: float = _f(10.0, "global gradient-norm clip for both networks")
     conv: str = _f("8x4x1,16x2x2", "convolutions as features x kernel x stride, comma-separated")
     hidden: str = _f("128,128", "dense layer widths after the convolutions")
@@ -89,7 +97,19 @@ class TrainConfig:
     def map_names(self) -> list[str]:
         """The map files named by --map (globs not yet expanded); train.png when none and no --procedural."""
         names = [n for n in self.map.split(",") if n]
-        return names or ([] if self.procedural else ["train.png"])
+        return names or ([] if self.procedural_maps else ["train.png"])
+
+    @property
+    def procedural_maps(self) -> int:
+        """How many generated maps join the bank: --procedural, or for -1 32 without --map and none with it."""
+        return self.procedural if self.procedural >= 0 else (0 if self.map else DEFAULT_PROCEDURAL)
+
+    @property
+    def discs(self) -> Discs:
+        """The moving obstacles of the training episodes (the --obstacle* flags)."""
+        return Discs(count=self.obstacles, min_count=self.obstacles_min, radius=self.obstacle_radius,
+                     speed=self.obstacle_speed, clearance=self.obstacle_clearance, turn=self.obstacle_turn,
+                     tumble=self.obstacle_tumble, stop=self.obstacle_stop)
 
     @property
     def iterations(self) -> int:
@@ -107,34 +127,17 @@ def validate(cfg: TrainConfig) -> TrainConfig:
                 "buffer_size", "chunk_iters", "eval_episodes", "goal_features", "policy_delay", "goals_per_map"]
     if cfg.devices < 0:
         raise ConfigError(f"--devices must be >= 0 (0: all), got {cfg.devices}")
-    if not 0 <= cfg.obstacles <= 256:
-        raise ConfigError(f"--obstacles must be in [0, 256], got {cfg.obstacles}")
-    if cfg.obstacles_min != -1 and not 0 <= cfg.obstacles_min <= cfg.obstacles:
-        raise ConfigError(f"--obstacles-min must be -1 (always --obstacles) or in [0, --obstacles = {cfg.obstacles}], "
-                          f"got {cfg.obstacles_min}")
-    if not 0 < cfg.obstacle_radius <= 8:
-        raise ConfigError(f"--obstacle-radius must be in (0, 8], got {cfg.obstacle_radius}")
-    if not 0 <= cfg.obstacle_speed <= 4:
-        raise ConfigError(f"--obstacle-speed must be in [0, 4], got {cfg.obstacle_speed}")
-    if not 0 <= cfg.obstacle_turn <= math.pi:
-        raise ConfigError(f"--obstacle-turn must be in [0, pi] radians per step, got {cfg.obstacle_turn}")
-    if cfg.obstacle_turn and not cfg.obstacles:
-        raise ConfigError("--obstacle-turn turns the moving obstacles: add --obstacles")
-    if not 0 <= cfg.obstacle_tumble <= 1:
-        raise ConfigError(f"--obstacle-tumble must be a probability per step in [0, 1], got {cfg.obstacle_tumble}")
-    if cfg.obstacle_tumble and not cfg.obstacles:
-        raise ConfigError("--obstacle-tumble turns the moving obstacles: add --obstacles")
-    if not 0 <= cfg.obstacle_stop <= 1:
-        raise ConfigError(f"--obstacle-stop must be a probability per step in [0, 1], got {cfg.obstacle_stop}")
-    if cfg.obstacle_stop and not cfg.obstacles:
-        raise ConfigError("--obstacle-stop stops the moving obstacles: add --obstacles")
+    try:
+        cfg.discs.strict()
+    except DiscError as e:
+        raise ConfigError(str(e)) from None
     if not cfg.collision_penalty >= 0:
         raise ConfigError(f"--collision-penalty must be >= 0, got {cfg.collision_penalty}")
     for name in positive:
         if getattr(cfg, name) <= 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(cfg, name)}")
-    if not 0 <= cfg.procedural <= 100_000:
-        raise ConfigError(f"--procedural must be in [0, 100000], got {cfg.procedural}")
+    if not -1 <= cfg.procedural <= 100_000:
+        raise ConfigError(f"--procedural must be -1 (the default bank) or in [0, 100000], got {cfg.procedural}")
     if not 16 <= cfg.procedural_size <= 1024:
         raise ConfigError(f"--procedural-size must be in [16, 1024], got {cfg.procedural_size}")
     if cfg.guidance not in ("euclidean", "geodesic"):
@@ -159,7 +162,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         size = (size - k) // s + 1
         if size < 1:
             raise ConfigError(f"--conv {cfg.conv}: the convolutions shrink the 11x11 patch to nothing")
-    return cfg
+    return dataclasses.replace(cfg, procedural=cfg.procedural_maps)  # stored as the count it stands for
 
 
 def _int(text: str) -> int:

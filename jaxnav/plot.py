@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import io
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from PIL import Image, ImageDraw
@@ -77,7 +77,7 @@ def line_plot(x: np.ndarray, series: dict[str, np.ndarray], title: str, size=(56
     """A simple line plot with axes, ticks and a legend; `series` maps label -> y values (NaN = gap)."""
     colors = [(30, 110, 220), (220, 40, 40), (20, 160, 60), (240, 150, 0), (120, 60, 180)]
     w, h = size
-    l, r, t, b = 60, 10, 22, 30
+    left, r, t, b = 60, 10, 22, 30
     img = Image.new("RGB", size, (255, 255, 255))
     d = ImageDraw.Draw(img)
     ys = np.concatenate([np.asarray(v, float).ravel() for v in series.values()])
@@ -88,17 +88,17 @@ def line_plot(x: np.ndarray, series: dict[str, np.ndarray], title: str, size=(56
     x0, x1 = float(np.min(x)), float(np.max(x)) if len(x) else 1.0
     if x1 <= x0:
         x1 = x0 + 1
-    px = lambda v: l + (v - x0) / (x1 - x0) * (w - l - r)
+    px = lambda v: left + (v - x0) / (x1 - x0) * (w - left - r)
     py = lambda v: h - b - (v - y0) / (y1 - y0) * (h - t - b)
-    d.rectangle([l, t, w - r, h - b], outline=(0, 0, 0))
+    d.rectangle([left, t, w - r, h - b], outline=(0, 0, 0))
     for v in _nice_ticks(y0, y1):
-        d.line([(l - 4, py(v)), (l, py(v))], fill=(0, 0, 0))
-        d.line([(l, py(v)), (w - r, py(v))], fill=(230, 230, 230))
+        d.line([(left - 4, py(v)), (left, py(v))], fill=(0, 0, 0))
+        d.line([(left, py(v)), (w - r, py(v))], fill=(230, 230, 230))
         d.text((4, py(v) - 6), _label(v), fill=(0, 0, 0))
     for v in _nice_ticks(x0, x1):
         d.line([(px(v), h - b), (px(v), h - b + 4)], fill=(0, 0, 0))
         d.text((px(v) - 12, h - b + 6), _label(v), fill=(0, 0, 0))
-    d.text((l, 4), title, fill=(0, 0, 0))
+    d.text((left, 4), title, fill=(0, 0, 0))
     for k, (label, yv) in enumerate(series.items()):
         c = colors[k % len(colors)]
         yv = np.asarray(yv, float)
@@ -141,41 +141,50 @@ def side_by_side(images: Sequence[Image.Image], gap: int = 8) -> Image.Image:
 OBSTACLE = (120, 60, 180)
 
 
+def map_image(blocked: np.ndarray, scale: int) -> Image.Image:
+    """The map in black and white, each cell `scale` pixels wide."""
+    h, w = blocked.shape
+    return Image.fromarray(np.where(blocked, 0, 255).astype(np.uint8)).resize((w * scale, h * scale), Image.NEAREST)
+
+
+def scene_panel(base: Image.Image, path: np.ndarray, centres: np.ndarray, goal: np.ndarray, radius: float,
+                scale: int, label: str, failed: bool = False, top: int = 14) -> Image.Image:
+    """One agent's scene: the map (`map_image`), its path so far [k+1, 2] (blue; red once it failed), the
+    agent at its end, its goal and the obstacle discs at `centres` [K, 2], under a line of text."""
+    img = Image.new("RGB", (base.width, base.height + top), (255, 255, 255))
+    img.paste(base.convert("RGB"), (0, top))
+    d = ImageDraw.Draw(img)
+    xy = lambda p: (float(p[1]) * scale, float(p[0]) * scale + top)
+    d.text((2, 1), label, fill=(0, 0, 0))
+    for c in centres:
+        x, y = xy(c)
+        rr = radius * scale
+        d.ellipse([x - rr, y - rr, x + rr, y + rr], fill=OBSTACLE)
+    gx, gy = xy(goal)
+    d.rectangle([gx - 3, gy - 3, gx + 3, gy + 3], fill=GOAL, outline=(0, 0, 0))
+    pts = [xy(p) for p in path]
+    if len(pts) > 1:
+        d.line(pts, fill=FAILURE if failed else SUCCESS, width=2)
+    x, y = pts[-1]
+    d.ellipse([x - 3, y - 3, x + 3, y + 3], fill=START, outline=(0, 0, 0))
+    return img
+
+
 def animation_frames(blocked: np.ndarray, paths: np.ndarray, centres: np.ndarray, lengths: np.ndarray,
                      goals: np.ndarray, outcome: Sequence[str], radius: float, scale: int = 4,
                      titles: Sequence[str] | None = None) -> list[Image.Image]:
-    """Frames of a few episodes side by side: paths [T+1, e, 2], obstacle centres [T+1, e, K, 2]. Each
-    panel shows the map, the path so far (blue; red once the episode has failed), the agent, the goal and
-    the obstacle discs at that step; a finished episode stays on its last frame with its outcome."""
-    h, w = blocked.shape
-    top = 14
-    base = Image.fromarray(np.where(blocked, 0, 255).astype(np.uint8)).resize((w * scale, h * scale), Image.NEAREST)
-    n_frames = int(np.max(lengths)) + 1
+    """Frames of a few episodes side by side: paths [T+1, e, 2], obstacle centres [T+1, e, K, 2], each panel
+    a `scene_panel`; a finished episode stays on its last frame with its outcome."""
+    base = map_image(blocked, scale)
     frames = []
-    for t in range(n_frames):
+    for t in range(int(np.max(lengths)) + 1):
         panels = []
         for e in range(paths.shape[1]):
             k = min(t, int(lengths[e]))
-            img = Image.new("RGB", (w * scale, h * scale + top), (255, 255, 255))
-            img.paste(base.convert("RGB"), (0, top))
-            d = ImageDraw.Draw(img)
-            xy = lambda p: (float(p[1]) * scale, float(p[0]) * scale + top)
             done = k == int(lengths[e]) and t >= int(lengths[e])
             label = (titles[e] + ": " if titles else "") + (outcome[e] if done else f"step {k}")
-            d.text((2, 1), label, fill=(0, 0, 0))
-            for c in centres[k, e]:
-                x, y = xy(c)
-                rr = radius * scale
-                d.ellipse([x - rr, y - rr, x + rr, y + rr], fill=OBSTACLE)
-            gx, gy = xy(goals[e])
-            d.rectangle([gx - 3, gy - 3, gx + 3, gy + 3], fill=GOAL, outline=(0, 0, 0))
-            color = FAILURE if done and outcome[e] != "success" else SUCCESS
-            pts = [xy(p) for p in paths[: k + 1, e]]
-            if len(pts) > 1:
-                d.line(pts, fill=color, width=2)
-            x, y = pts[-1]
-            d.ellipse([x - 3, y - 3, x + 3, y + 3], fill=START, outline=(0, 0, 0))
-            panels.append(img)
+            panels.append(scene_panel(base, paths[: k + 1, e], centres[k, e], goals[e], radius, scale, label,
+                                      failed=done and outcome[e] != "success"))
         frames.append(side_by_side(panels, gap=4))
     return frames
 

@@ -16,13 +16,13 @@ MAPS = os.path.join(ROOT, "maps")
 
 @pytest.fixture(scope="session")
 def train_map():
-    from jaxnav.maps import load_map
+    from jaxnav.maps.grid import load_map
     return load_map(os.path.join(MAPS, "train.png"))
 
 
 @pytest.fixture(scope="session")
 def room_map():
-    from jaxnav.maps import load_map
+    from jaxnav.maps.grid import load_map
     return load_map(os.path.join(MAPS, "room16.png"), min_goal_dist=4.0)
 
 
@@ -94,7 +94,7 @@ WORKER_BYTES = 3 * 2**30  # a worker's peak resident memory with its subprocesse
 
 
 def available_bytes() -> int:
-    """Physical memory available now (Linux), or a large number where unknown: `jaxnav.run.available_bytes`,
+    """Physical memory available now (Linux), or a large number where unknown: `jaxnav.train.memory.available_bytes`,
     which pytest's controller would import JAX for."""
     try:
         with open("/proc/meminfo") as f:
@@ -151,7 +151,7 @@ def pytest_unconfigure(config):
 # order was set by earlier figures, and sorting by these measured slower (245 s against 236-238 s).
 HEAVIEST_FIRST = ["test_obstacles.py", "test_bank.py", "test_cli_bank.py", "test_parallel.py", "test_cli.py",
                   "test_bench.py", "test_trainer.py", "test_hosts.py", "test_controllers.py", "test_env.py",
-                  "test_adapters.py", "test_learner.py", "test_policy.py"]  # 78, 75, 40, 42, 45, 30, 47, 25, 20, 11, 11, 10, 7 s
+                  "test_adapters.py", "test_learner.py", "test_policy.py"]
 
 
 def pytest_collection_modifyitems(config, items):

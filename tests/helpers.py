@@ -6,20 +6,20 @@ import os
 import subprocess
 import sys
 import tempfile
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from PIL import Image
 
 # the benchmark's compiled reset, shared by every test: one program per params shape and env count (an
 # eager reset compiles each of its operations on first use, about a hundred small programs)
-from jaxnav.bench import reset  # noqa: F401
+from jaxnav.studies.bench import reset  # noqa: F401
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = ["--map", "room16.png", "--num-envs", "16", "--total-steps", "4800", "--batch-size", "32",
         "--updates-per-iter", "1", "--buffer-size", "512", "--warmup-steps", "64", "--conv", "4x3x2",
         "--hidden", "32", "--goal-features", "8", "--chunk-iters", "10", "--eval-episodes", "20",
-        "--min-goal-dist", "4", "--max-steps", "50"]
+        "--min-goal-dist", "4", "--max-steps", "50", "--paper"]  # the tests' runs: the paper's configuration
 
 
 # The session's persistent compilation cache (conftest.py makes and removes it): runs of the same config
@@ -34,6 +34,7 @@ def learning_options(project_options: bool = True) -> dict:
     A per-program option: the same program as with that level in XLA_FLAGS (measured: bit-identical
     parameters after the room's learning run)."""
     from conftest import FAST_LEVEL, LEARNING_LEVEL
+
     from jaxnav import compiler
     fast = FAST_LEVEL in os.environ.get("JAXNAV_TEST_XLA_FLAGS", "").split()
     return {**(compiler.options() if project_options else {}),
@@ -58,7 +59,8 @@ def inproc(script, *args, cwd=ROOT):
     """What `cli` does, in this process: train.py's or eval.py's main() (all the script runs) with its
     output captured, so the many error paths and evaluations need no new interpreter. An exception that
     main() lets through fails the test with its traceback."""
-    from jaxnav import eval_cli, train_cli
+    from jaxnav.cli import eval as eval_cli
+    from jaxnav.cli import train as train_cli
     main = {"train.py": train_cli.main, "eval.py": eval_cli.main}[script]
     out, err = io.StringIO(), io.StringIO()
     here = os.getcwd()
@@ -110,5 +112,6 @@ def write_unusual_maps(folder) -> list[str]:
     Image.fromarray(lum).convert("RGB").save(paths["BMP"])
     paths["MAP"] = os.path.join(folder, "m.map")
     rows = ["".join("@" if v == 0 else "." for v in r) for r in lum]
-    open(paths["MAP"], "w").write(f"type octile\nheight {lum.shape[0]}\nwidth {lum.shape[1]}\nmap\n" + "\n".join(rows) + "\n")
+    head = f"type octile\nheight {lum.shape[0]}\nwidth {lum.shape[1]}\nmap\n"
+    open(paths["MAP"], "w").write(head + "\n".join(rows) + "\n")
     return list(paths.values())

@@ -19,11 +19,11 @@ set_suite_xla_flags()  # before JAX starts
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import numpy as np  # noqa: E402
-
 import test_bank  # noqa: E402
 import test_obstacles  # noqa: E402
 import test_trainer  # noqa: E402
-from jaxnav.maps import load_map  # noqa: E402
+
+from jaxnav.maps.grid import load_map  # noqa: E402
 
 
 def room(seeds):

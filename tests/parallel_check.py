@@ -15,7 +15,11 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 from helpers import TINY  # noqa: E402
 
-from jaxnav import bench, checkpoint, compiler, ddpg, parallel, train_cli  # noqa: E402
+from jaxnav import compiler
+from jaxnav.cli import train as train_cli  # noqa: E402
+from jaxnav.learn import ddpg
+from jaxnav.studies import bench
+from jaxnav.train import checkpoint, parallel
 
 FLAGS = [*TINY, "--total-steps", "640"]
 

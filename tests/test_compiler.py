@@ -114,6 +114,7 @@ def test_use_cache_keeps_a_fresh_process_programs(tmp_path):
     what it compiles to JAXNAV_CACHE_DIR."""
     import subprocess
     import sys
+
     from helpers import ROOT, cli_env
     folder = tmp_path / "cache"
     env = {**cli_env(), "JAXNAV_CACHE_DIR": str(folder), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
@@ -153,6 +154,7 @@ def test_the_learning_programs_compile_at_their_own_level(monkeypatch):
         assert learning_options() == compiler.options() and learning_options(project_options=False) == {}
 
 
+@pytest.mark.slow
 def test_the_suite_keeps_the_fast_compile_flags_this_xla_knows(monkeypatch):
     """A flag this XLA does not know (as JAX 0.11.2's XLA does not know --xla_cpu_use_fusion_emitters) is
     dropped with a warning naming it, and the others stay: an unknown flag in XLA_FLAGS would abort every

@@ -1,0 +1,119 @@
+"""A trained agent for use outside the project (a simulator, a robot, a notebook): NumPy in, NumPy out.
+
+    from jaxnav.adapters import policy
+    pi = policy.load("runs/bank-20261215-101500")       # a run folder or a checkpoint file
+    action = pi(patch, goal)          # patch [11, 11] ([11, 11, 2] with obstacles), goal [2] -> action [2]
+    actions = pi(patches, goals)      # or batched: [n, 11, 11], [n, 2] -> [n, 2]
+    action = pi.act(blocked, position, goal)             # straight from a map (bool[H, W], True = blocked)
+
+`act` builds the observation the way the environment does: the bilinear patch around `position`
+((row, col) in cells), and the goal vector under the run's guidance (the straight line, or the
+geodesic field to the goal's cell, built the first time a goal cell is seen). A run trained with moving
+obstacles also needs their centres now and one step earlier. The observation and the actor are each
+compiled once per input shape.
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import compiler
+from jaxnav.discs import Discs
+from jaxnav.env import nav
+from jaxnav.evaluation import evaluate
+from jaxnav.learn import ddpg
+from jaxnav.maps import geodesic
+from jaxnav.maps.grid import MapData, build_map
+from jaxnav.train import checkpoint
+
+
+class Policy:
+    """The greedy policy of one seed of a checkpoint (its --policy: the target actor by default)."""
+
+    def __init__(self, loaded: checkpoint.Loaded, seed: int = 0):
+        self.config = loaded.config
+        nets = ddpg.make_networks(self.config)
+        actor = evaluate.checked_actor(loaded, nets, nav.PATCH_SIZE)
+        n = jax.tree_util.tree_leaves(actor)[0].shape[0]
+        if not 0 <= seed < n:
+            raise ValueError(f"seed {seed}: the checkpoint holds seeds 0 to {n - 1}")
+        self.params = jax.tree_util.tree_map(lambda x: jnp.asarray(x[seed]), actor)
+        self._apply = compiler.jit(nets.actor_fn)
+        self._maps: dict[bytes, tuple[MapData, nav.EnvParams]] = {}  # by the map's contents
+        self._fields: dict[tuple, jax.Array] = {}
+
+    def __call__(self, patch, goal) -> np.ndarray:
+        """Actions for observations: one ([P, P(, 2)], [2]) or a batch ([n, P, P(, 2)], [n, 2])."""
+        patch, goal = jnp.asarray(patch, jnp.float32), jnp.asarray(goal, jnp.float32)
+        single = goal.ndim == 1
+        want = nav.patch_shape(nav.PATCH_SIZE, self.config.obstacles)
+        lead = () if single else goal.shape[:1]
+        if goal.shape != lead + (2,) or patch.shape != lead + want:
+            raise ValueError(f"policy: expected a patch {list(want)} and a goal [2], or n of each ([n, ...]); got a "
+                             f"patch {list(patch.shape)} and a goal {list(goal.shape)}")
+        action = self._apply(self.params, patch[None] if single else patch, goal[None] if single else goal)
+        return np.asarray(action[0] if single else action)
+
+    def _environment(self, blocked: np.ndarray) -> tuple[bytes, MapData, nav.EnvParams]:
+        key = np.packbits(blocked).tobytes() + bytes(str(blocked.shape), "ascii")
+        if key not in self._maps:
+            m = build_map(blocked, name="map", min_clearance=0.0, min_goal_dist=0.0, max_pairs=1)
+            self._maps[key] = (m, nav.make_params(m, discs=Discs(radius=self.config.obstacle_radius)))
+        return (key,) + self._maps[key]
+
+    def _field(self, key: bytes, m: MapData, goal: np.ndarray) -> jax.Array:
+        """The geodesic field to the goal's cell, [1, H + 4, W + 4], built once per cell."""
+        cell = tuple(int(v) for v in np.floor(goal))
+        if (key, cell) not in self._fields:
+            self._fields[key, cell] = geodesic.field_table(m.blocked, np.array([cell]))
+        return self._fields[key, cell]
+
+    def act(self, blocked, position, goal, centres=None, previous=None) -> np.ndarray:
+        """The action at `position` [2] with `goal` [2] on the map `blocked` (bool[H, W]), or n actions for
+        n agents ([n, 2] each); for a run trained with moving obstacles, their centres `centres` [K, 2] now
+        and `previous` [K, 2] one step earlier ([n, K, 2] for n agents)."""
+        key, m, params = self._environment(np.asarray(blocked, bool))
+        pos, g = np.asarray(position, np.float32), np.asarray(goal, np.float32)
+        single = pos.ndim == 1
+        pos, g = (pos[None], g[None]) if single else (pos, g)
+        if pos.ndim != 2 or pos.shape[1:] != (2,) or g.shape != pos.shape:
+            raise ValueError(f"act: expected a position and a goal of shape [2], or [n, 2] each; got "
+                             f"{list(np.shape(position))} and {list(np.shape(goal))}")
+        if self.config.obstacles and centres is None:
+            raise ValueError("act: this policy was trained with moving obstacles; pass their centres now and "
+                             "one step earlier (centres=, previous=)")
+        n = pos.shape[0]
+        now = np.zeros((n, 0, 2), np.float32) if centres is None else np.asarray(centres, np.float32).reshape(n, -1, 2)
+        prev = now if previous is None else np.asarray(previous, np.float32).reshape(now.shape)
+        params = params.replace(n_obstacles=self.config.obstacles and now.shape[1])
+        stack = bool(self.config.obstacles and not now.shape[1])  # no obstacle in sight: the second channel too
+        geodesic_guided = self.config.guidance == "geodesic"
+        fields = jnp.concatenate([self._field(key, m, row) for row in g]) if geodesic_guided else None
+        patch, goal_vector = observations(params, fields, pos, g, now, prev, stack)
+        actions = self(patch, goal_vector)
+        return actions[0] if single else actions
+
+
+@functools.partial(jax.jit, static_argnums=6)
+def observations(params: nav.EnvParams, fields: jax.Array | None, pos, goal, now, prev, stack: bool):
+    """The environment's observations at positions `pos` [n, 2] (the patch with obstacles `now` and `prev`
+    [n, K, 2], and the goal vector: the straight line, or agent i's field `fields[i]` under geodesic
+    guidance), as one compiled program per shape."""
+    def one(i, p, g, a, b):
+        patch = nav.patch(params, p, a, b)
+        if stack:
+            patch = jnp.stack([patch, patch], axis=-1)
+        if fields is None:
+            return patch, nav.goal_signal(p, g, jnp.int32(0), params)[0]
+        dist, grad = geodesic.sample(fields, i, p)
+        return patch, geodesic.guidance_vector(dist, grad, p, g, params.goal_scale)
+
+    return jax.vmap(one)(jnp.arange(pos.shape[0]), pos, goal, now, prev)
+
+
+def load(path: str, seed: int = 0) -> Policy:
+    """The policy of a run folder or checkpoint file (CheckpointError naming the file if it cannot be)."""
+    return Policy(checkpoint.load(path), seed)

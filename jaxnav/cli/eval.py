@@ -1,0 +1,185 @@
+"""eval.py's logic: find the checkpoint, evaluate a controller on a map, print a table, write JSON and pictures."""
+from __future__ import annotations
+
+import argparse
+import glob
+import io
+import json
+import os
+import sys
+
+import numpy as np
+
+from jaxnav import compiler, plot
+from jaxnav.config import TrainConfig
+from jaxnav.control import controllers
+from jaxnav.discs import MOTION, Discs
+from jaxnav.evaluation import evaluate
+from jaxnav.maps import rosmap, scenarios
+from jaxnav.maps.errors import MapError
+from jaxnav.maps.files import ROS_SUFFIXES, read_blocked, resolve_map_path
+from jaxnav.train import checkpoint
+
+METRICS = ["success", "collision", "timeout", "contact", "length_ratio", "min_clearance", "smoothness", "steps"]
+GIF_STEPS = 200  # the animation shows at most this many steps
+# the disc flags (each None: the checkpoint's) and the `Discs` fields they set
+DISC_FLAGS = {"obstacles": "count", "obstacle_radius": "radius", "obstacle_speed": "speed",
+              "obstacle_clearance": "clearance", "obstacle_turn": "turn", "obstacle_tumble": "tumble",
+              "obstacle_stop": "stop"}
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="eval.py", description="Evaluate a trained jaxnav agent, or a baseline "
+                                "controller, on a map.")
+    p.add_argument("--map", default=None, help="map: a name in maps/ or a path (default: the training map, "
+                                                "when there was one)")
+    p.add_argument("--checkpoint", default=None, help="checkpoint file or run folder (default: latest under runs/)")
+    p.add_argument("--controller", default="policy", choices=controllers.NAMES,
+                   help="policy: the checkpoint's; follow: full speed along the observed goal vector; replan: "
+                        "shortest path on the current occupancy, replanned every step (default: %(default)s)")
+    p.add_argument("--guidance", default=None, choices=("euclidean", "geodesic"),
+                   help="goal guidance (default: the checkpoint's, geodesic without one)")
+    p.add_argument("--obstacles", type=int, default=None, help="moving obstacles per episode (default: the "
+                                                               "checkpoint's, 0 without one)")
+    p.add_argument("--obstacle-radius", type=float, default=None, help="(default: the checkpoint's, 1 without one)")
+    p.add_argument("--obstacle-speed", type=float, default=None, help="maximum obstacle speed, cells per step "
+                                                                      "(default: the checkpoint's, 0.5 without one)")
+    p.add_argument("--obstacle-clearance", type=float, default=None, help="at reset the discs' centres are this far "
+                   "from the start and the goal (default: the checkpoint's, 4 without one)")
+    p.add_argument("--obstacle-turn", type=float, default=None, help="radians an obstacle may turn by before each "
+                   "step, uniformly in [-this, this] (default: the checkpoint's, 0 without one: straight courses)")
+    p.add_argument("--obstacle-tumble", type=float, default=None, help="chance per step that an obstacle takes a new "
+                   "heading, uniform on the circle (default: the checkpoint's, 0 without one: never)")
+    p.add_argument("--obstacle-stop", type=float, default=None, help="chance per step that a moving obstacle halts, "
+                   "and that a halted one sets off on a fresh course (default: the checkpoint's, 0 without one: never)")
+    p.add_argument("--replan-window", type=int, default=0, help="replan on the (2R+1)^2 cells around the agent, "
+                   "leaving them at the static distance; 0 = the whole map (default: %(default)s)")
+    p.add_argument("--replan-horizon", type=int, default=0, help="the replanner plans in time: it avoids the "
+                   "cells an obstacle's straight-line course over the next H steps covers while the agent could be "
+                   "there (default: %(default)s, the obstacles' cells now)")
+    p.add_argument("--episodes", type=int, default=1000, help="greedy episodes from random valid start/goal pairs "
+                                                              "(default: %(default)s)")
+    p.add_argument("--max-steps", type=int, default=500, help="episode time limit (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the start/goal and obstacle draws (default: %(default)s)")
+    p.add_argument("--scenarios", default=None, help="a Moving AI .scen file or a CSV of cell pairs (overrides --episodes)")
+    p.add_argument("--paths", type=int, default=12, help="paths drawn in the picture (default: %(default)s)")
+    p.add_argument("--gif", default=None, metavar="FILE", help=f"also write an animated GIF of the first episodes "
+                                                               f"(their first {GIF_STEPS} steps)")
+    p.add_argument("--gif-episodes", type=int, default=3, help="episodes in the GIF (default: %(default)s)")
+    p.add_argument("--unknown-free", action="store_true", help="ROS map_server maps: unknown cells are free")
+    p.add_argument("--min-clearance", type=float, default=None, help="wall clearance of the start and goal cells drawn, "
+                   "in cells (default: the checkpoint's, 3 without one)")
+    p.add_argument("--min-goal-dist", type=float, default=None, help="start-goal distance of the pairs drawn, in cells "
+                   "(default: the checkpoint's, 10 without one)")
+    p.add_argument("--out", default=None, help="output folder (default: <run folder>/eval, or runs/eval)")
+    return p
+
+
+def latest_run(root: str = "runs") -> str:
+    found = sorted(glob.glob(os.path.join(root, "*", checkpoint.FILENAME)), key=os.path.getmtime)
+    if not found:
+        raise checkpoint.CheckpointError(f"no checkpoint under {root}/: train first or pass --checkpoint")
+    return found[-1]
+
+
+def table(ev: evaluate.Evaluation) -> str:
+    """A text table: one row per seed (mean +- std over episodes), then mean +- std over seeds."""
+    head = f"{'seed' if ev.controller == 'policy' else '':>6} " + " ".join(f"{m:>16}" for m in METRICS)
+    lines = [f"map {ev.map_name} ({ev.guidance} guidance), controller {ev.controller}: one decision for all "
+             f"episodes takes {ev.decision_ms:.3g} ms", head]
+    for s, res in enumerate(ev.per_seed):
+        name = str(s) if ev.controller == "policy" else ev.controller
+        lines.append(f"{name:>6} " + " ".join(f"{res[m]['mean']:>8.3f} ±{res[m]['std']:<6.3f}" for m in METRICS))
+    if len(ev.per_seed) > 1:
+        means = {m: np.array([r[m]["mean"] for r in ev.per_seed]) for m in METRICS}
+        lines.append(f"{'all':>6} " + " ".join(f"{np.nanmean(v):>8.3f} ±{np.nanstd(v):<6.3f}" for v in means.values()))
+    return "\n".join(lines)
+
+
+def check(ns: argparse.Namespace) -> None:
+    for flag in ("episodes", "max_steps", "paths", "gif_episodes"):
+        v = getattr(ns, flag)
+        if v <= 0 and not (flag == "paths" and v == 0):
+            raise ValueError(f"--{flag.replace('_', '-')} must be a positive integer, got {v}")
+    for flag in ("min_clearance", "min_goal_dist"):
+        v = getattr(ns, flag)
+        if v is not None and not 0 <= v <= 1000:
+            raise ValueError(f"--{flag.replace('_', '-')} must be in [0, 1000] cells, got {v}")
+    if ns.replan_window < 0:
+        raise ValueError(f"--replan-window must be >= 0, got {ns.replan_window}")
+    if not 0 <= ns.replan_horizon <= 64:
+        raise ValueError(f"--replan-horizon must be in [0, 64], got {ns.replan_horizon}")
+    if ns.gif is not None and not ns.gif.lower().endswith(".gif"):
+        raise ValueError(f"--gif {ns.gif}: the file name must end in .gif")
+    if ns.gif is not None and not os.path.isdir(os.path.dirname(os.path.abspath(ns.gif))):
+        raise ValueError(f"--gif {ns.gif}: its folder does not exist")
+    if ns.out is not None and os.path.exists(ns.out) and not os.path.isdir(ns.out):
+        raise ValueError(f"--out {ns.out}: exists and is not a folder")
+
+
+def find_checkpoint(ns: argparse.Namespace) -> tuple[str | None, checkpoint.Loaded | None]:
+    """The checkpoint named or the latest run's; a baseline runs without one when there is none."""
+    if ns.checkpoint is None and ns.controller != "policy" and not glob.glob(os.path.join("runs", "*", checkpoint.FILENAME)):
+        return None, None
+    path = ns.checkpoint or latest_run()
+    return path, checkpoint.load(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = parser().parse_args(argv)
+    try:
+        compiler.use_cache()
+        check(ns)
+        path, loaded = find_checkpoint(ns)
+        if loaded is not None and ns.map is None and len(loaded.bank) > 1:
+            raise ValueError(f"--map: the checkpoint was trained on a bank of {len(loaded.bank)} maps; name the map")
+        if loaded is None and ns.map is None:
+            raise ValueError("--map: name the map (there is no checkpoint to take it from)")
+        map_name = ns.map or loaded.map_name
+        blocked = read_blocked(resolve_map_path(map_name), ns.unknown_free) if ns.map else loaded.blocked
+        pairs = scenarios.load(ns.scenarios, blocked) if ns.scenarios else None
+        n = len(pairs) if pairs is not None else ns.episodes
+        cfg = loaded.config if loaded is not None else TrainConfig()
+        changes = {name: getattr(ns, flag) for flag, name in DISC_FLAGS.items()}
+        scene = evaluate.Scene.of(cfg, guidance=ns.guidance, **changes)  # DiscError names a setting out of range
+        Discs(count=scene.discs.count, **{k: changes[k] or 0.0 for k in MOTION}).strict()  # a motion asked of no disc
+        ev = evaluate.on_map(loaded, map_name, n, ns.max_steps, ns.seed, pairs=pairs, blocked=blocked,
+                               n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window,
+                               horizon=ns.replan_horizon,
+                               start_rules={"min_clearance": ns.min_clearance, "min_goal_dist": ns.min_goal_dist})
+        stem = os.path.splitext(os.path.basename(map_name))[0] + ("" if ns.controller == "policy" else f"-{ns.controller}")
+        run_dir = None if path is None else path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
+        out = ns.out or os.path.join(run_dir or "runs", "eval")
+        os.makedirs(out, exist_ok=True)
+        result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "guidance": scene.guidance,
+                  **{flag: getattr(scene.discs, name) for flag, name in DISC_FLAGS.items()},
+                  "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,
+                  "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
+                  "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
+        world = None
+        if map_name.lower().endswith(ROS_SUFFIXES):  # a ROS map: the first episode's path in metres too
+            frame = rosmap.read_ros(resolve_map_path(map_name), ns.unknown_free)[1]
+            ep, paths, _ = ev.recorded[0]
+            world = frame.to_world(paths[: int(ep.length[0]) + 1, 0])
+            result["frame"] = {"resolution": frame.resolution, "origin": list(frame.origin)}
+            result["path_m"] = np.round(world, 3).tolist()
+        buf = io.BytesIO()
+        plot.side_by_side(ev.pictures).save(buf, format="PNG")
+        animation = None
+        if ns.gif:
+            frames = evaluate.episode_frames(ev, ev.recorded[0], ns.gif_episodes, scene.discs.radius, GIF_STEPS)
+            animation = plot.gif_bytes(frames)
+        checkpoint.atomic_write(os.path.join(out, f"{stem}.json"), json.dumps(evaluate.jsonable(result), indent=1).encode())
+        checkpoint.atomic_write(os.path.join(out, f"{stem}.png"), buf.getvalue())
+        if animation is not None:
+            checkpoint.atomic_write(ns.gif, animation)
+    except (MapError, scenarios.ScenarioError, checkpoint.CheckpointError, ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(table(ev))
+    if world is not None:
+        print(f"episode 0 in metres ({rosmap.frame_line(resolve_map_path(map_name))}): "
+              + " -> ".join(f"({x:.2f}, {y:.2f})" for x, y in world))
+    print(f"wrote {os.path.join(out, stem + '.json')} and {os.path.join(out, stem + '.png')}"
+          + (f" and {ns.gif}" if ns.gif else ""))
+    return 0

@@ -1,0 +1,179 @@
+"""train.py's logic: parse flags, check the output folder, run, print a one-line summary."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+
+from jaxnav import compiler, config
+from jaxnav.config import ConfigError, TrainConfig
+from jaxnav.maps import rosmap
+from jaxnav.maps.errors import MapError
+from jaxnav.maps.files import ROS_SUFFIXES
+from jaxnav.train import checkpoint
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="train.py", description="Train a jaxnav DDPG agent on a map.")
+    config.add_arguments(p)
+    p.add_argument("--paper", action="store_true",
+                   help="the paper's configuration: train.png with straight-line guidance and no action penalty "
+                        "(--procedural 0 --guidance euclidean --action-reg 0); flags given beside it still apply")
+    p.add_argument("--resume", metavar="DIR", default=None,
+                   help="continue the run in DIR from its last checkpoint (its stored config is used; "
+                        "--total-steps may extend it)")
+    p.add_argument("--overwrite", action="store_true", help="replace a run already in the output folder")
+    hosts = p.add_argument_group("several hosts (jax.distributed; one process per host, the same command on each)")
+    hosts.add_argument("--coordinator", metavar="HOST:PORT", default=None, help="address of process 0")
+    hosts.add_argument("--num-processes", type=config._int, default=1, help="processes in all (default: %(default)s)")
+    hosts.add_argument("--process-id", type=config._int, default=0, help="this process's index (default: %(default)s)")
+    hosts.add_argument("--distributed", action="store_true",
+                       help="let jax.distributed find the cluster itself (SLURM, Open MPI)")
+    return p
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    """The flags, with the paper's defaults under --paper."""
+    p = parser()
+    ns = p.parse_args(argv)
+    if ns.paper:
+        p.set_defaults(**config.PAPER)
+        ns = p.parse_args(argv)
+    return ns
+
+
+def start_hosts(ns: argparse.Namespace) -> None:
+    """Join the other processes of a multi-host run, before JAX is used (CPU collectives over gloo)."""
+    if ns.coordinator is None and not ns.distributed and ns.num_processes == 1:
+        return
+    if ns.coordinator is not None and not 0 <= ns.process_id < ns.num_processes:
+        raise ConfigError(f"--process-id {ns.process_id} must be in [0, --num-processes {ns.num_processes})")
+    import jax
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    if ns.coordinator is None and ns.num_processes > 1 and not ns.distributed:
+        raise ConfigError("--num-processes needs --coordinator HOST:PORT (or --distributed)")
+    try:
+        if ns.distributed and ns.coordinator is None:
+            jax.distributed.initialize()
+        else:
+            jax.distributed.initialize(ns.coordinator, ns.num_processes, ns.process_id)
+    except (RuntimeError, ValueError) as e:
+        raise ConfigError(f"--coordinator {ns.coordinator}: cannot join the other processes ({e})") from None
+
+
+def default_out(cfg: TrainConfig) -> str:
+    names = cfg.map_names
+    stem = os.path.splitext(os.path.basename(names[0]))[0] if len(names) == 1 and not cfg.procedural_maps else "bank"
+    return os.path.join("runs", f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}")
+
+
+def prepare_out(path: str, overwrite: bool) -> None:
+    """Create the output folder; refuse one holding another run unless told to overwrite."""
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise ConfigError(f"--out {path}: exists and is not a folder")
+    if os.path.exists(os.path.join(path, checkpoint.FILENAME)) and not overwrite:
+        raise ConfigError(f"--out {path}: holds another run; pass --resume {path} to continue it or --overwrite")
+    try:
+        os.makedirs(path, exist_ok=True)
+        probe = os.path.join(path, ".write-test")
+        with open(probe, "w"):
+            pass
+        os.unlink(probe)
+    except OSError as e:
+        raise ConfigError(f"--out {path}: cannot write there ({e.strerror})") from None
+
+
+def given(argv: list[str], field: str) -> bool:
+    """Whether the command line names the flag of a config field."""
+    name = "--" + field.replace("_", "-")
+    return any(a == name or a.startswith(name + "=") for a in argv)
+
+
+def warnings_for(cfg: TrainConfig) -> list[str]:
+    """Settings that work but likely not as meant."""
+    total = -(-cfg.iterations // cfg.chunk_iters) * cfg.chunk_iters * cfg.num_envs
+    if cfg.warmup_steps >= total:
+        return [f"--warmup-steps {cfg.warmup_steps:,} covers the whole run of {total:,} env steps: every action "
+                "is random and the greedy policy is never trained on its own; lower --warmup-steps"]
+    return []
+
+
+def resolve(ns: argparse.Namespace, argv: list[str]) -> tuple[TrainConfig, str, checkpoint.Loaded | None]:
+    """The config, output folder and (when resuming) the loaded checkpoint named by the flags."""
+    if ns.resume:
+        loaded = checkpoint.load(ns.resume)
+        cfg = loaded.config
+        for flag in ("total_steps", "devices"):  # a resumed run may go on longer, or on other devices
+            if given(argv, flag):
+                cfg = dataclasses.replace(cfg, **{flag: getattr(ns, flag)})
+        cfg = dataclasses.replace(cfg, out=ns.resume)
+        import jax
+        if cfg.devices > len(jax.devices()) and not given(argv, "devices"):  # written on more devices than here
+            print(f"resuming on the {len(jax.devices())} device(s) here (the run had --devices {cfg.devices})",
+                  file=sys.stderr)
+            cfg = dataclasses.replace(cfg, devices=0)
+        return config.validate(cfg), ns.resume, loaded
+    cfg = config.validate(config.from_args(ns))
+    out = cfg.out or default_out(cfg)
+    return dataclasses.replace(cfg, out=out), out, None
+
+
+def check_memory(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1) -> None:
+    """Refuse up front a run that cannot fit in the memory available now."""
+    from jaxnav.train.memory import available_bytes, estimate_bytes
+    need, have = estimate_bytes(cfg, map_shape, n_maps), available_bytes()
+    if need["total"] > have:
+        gib = lambda b: f"{b / 2**30:.1f} GiB"
+        raise ConfigError(
+            f"this run needs about {gib(need['total'])} (replay buffer {gib(need['buffer'])} for --buffer-size "
+            f"{cfg.buffer_size:,} x --num-seeds {cfg.num_seeds}, {gib(need['envs'])} for --num-envs "
+            f"{cfg.num_envs:,}, map {gib(need['maps'])}) but only {gib(have)} is available")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    ns = parse(argv)
+    try:
+        compiler.use_cache()  # a later run of the same config loads its programs
+        start_hosts(ns)
+        cfg, out, loaded = resolve(ns, argv)
+        import jax
+        writer = jax.process_index() == 0
+        for line in warnings_for(cfg) if writer else []:
+            print(f"warning: {line}", file=sys.stderr)
+        from jaxnav.train import bank, loop
+        maps = bank.bank_for(cfg, loaded.bank if loaded is not None else None)  # map errors before any write
+        for m in maps if loaded is None and writer else []:
+            if m.name.lower().endswith(ROS_SUFFIXES):
+                print(f"map {m.name}: {rosmap.frame_line(m.name)}", file=sys.stderr)
+        shape = tuple(max(m.blocked.shape[k] for m in maps) for k in (0, 1))
+        check_memory(cfg, shape, len(maps))
+        from jaxnav.train import parallel
+        parallel.layout_for(cfg)  # device errors before any write too
+        if loaded is None and writer:
+            prepare_out(out, ns.overwrite)
+        summary = loop.train(cfg, out, loaded, maps=maps)
+    except (ConfigError, MapError, checkpoint.CheckpointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except Exception as e:  # noqa: BLE001 - the NaN guard and other run failures: one line, not a traceback
+        from jaxnav.train.loop import RunError
+        if isinstance(e, RunError):
+            print(f"error: {e}", file=sys.stderr)
+            return 3
+        raise
+    if not writer:
+        return 0
+    g = summary["greedy_success"]
+    succ = ", ".join(f"{x:.1%}" for x in g)
+    rate = summary["env_steps"] * cfg.num_seeds / max(summary["wall_s"], 1e-9)
+    if summary["status"] == "interrupted":
+        print(f"interrupted at {summary['env_steps']:,} env steps; checkpoint saved. "
+              f"Resume with: python train.py --resume {out}")
+        return 130
+    print(f"done: {summary['env_steps']:,} env steps x {cfg.num_seeds} seed(s) in {summary['wall_s']:.0f} s "
+          f"({rate / 1e3:.1f}k steps/s, compile {summary['compile_s']:.0f} s); greedy success {succ} "
+          f"on {summary['eval_episodes']} fresh start/goal pairs; saved to {out}")
+    return 0

@@ -1,0 +1,207 @@
+"""Controllers for evaluation: the learned policy and two baselines that learn nothing.
+
+Each is a `Controller`: `act(params, obs, state) -> action` over a batch of environments, the signature
+`rollout` runs, so every evaluation path runs all of them unchanged and on the same episodes.
+
+- `policy`: the trained actor; it reads the observation only.
+- `follow`: steer along the observed goal vector at full speed (the guidance with no learning on top).
+- `replan`: the classical answer to moving obstacles. Every step it computes the exact shortest-path
+  distance field to the goal on the current occupancy (the static map plus the cells the obstacles'
+  discs, inflated by `INFLATE`, overlap now) and moves at full speed towards the neighbouring cell that
+  starts the shortest path; with no path it waits. The field is the wavefront of `geodesic.distance_field`
+  (8-connected, never cutting a corner, the collision rule), vmapped over the episodes: every agent plans
+  in the same compiled step, on any device. Without obstacles nothing changes between steps, so it plans
+  once per episode. It reads the full state (obstacle centres) that the learned policy never sees.
+  With a `horizon` H it also knows their velocities and plans in time: a cell is blocked when a disc,
+  on its straight-line course over the next H steps, covers it while the agent could be there.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxnav import compiler
+from jaxnav.env import nav, obstacles
+from jaxnav.maps import geodesic
+
+NAMES = ("policy", "follow", "replan")
+INFLATE = 0.5  # the replanner treats a disc as this much larger (an obstacle moves up to 0.5 cells a step)
+
+
+class Controller(NamedTuple):
+    """A controller and its parameters: `act(params, obs, state) -> action [B, 2]`."""
+
+    name: str
+    act: Callable
+    params: Any
+
+
+def full_speed(direction: jax.Array) -> jax.Array:
+    """The largest action in the [-1, 1]^2 box along `direction` [..., 2] (zero for a zero direction)."""
+    m = jnp.max(jnp.abs(direction), axis=-1, keepdims=True)
+    return jnp.where(m > 1e-9, direction / jnp.maximum(m, 1e-9), 0.0)
+
+
+def follow_act(_, obs: nav.Observation, state: nav.EnvState | None = None) -> jax.Array:
+    """Full speed along the observed goal vector."""
+    return full_speed(obs.goal)
+
+
+def follow() -> Controller:
+    return Controller("follow", follow_act, None)
+
+
+@struct.dataclass
+class ReplanParams:
+    """What the replanner knows: the static map, its distance fields and the obstacles' size (one map)."""
+
+    blocked: jax.Array  # bool[H, W], the static map
+    radius: jax.Array  # obstacle radius + INFLATE: the disc a footprint covers
+    goal_cells: jax.Array  # int32[G, 2], the episodes' goal cells ...
+    static_fields: jax.Array  # float32[G, H, W], ... and their exact distance fields on the static map
+    n_obstacles: int = struct.field(pytree_node=False, default=0)
+    window: int = struct.field(pytree_node=False, default=0)  # 0: plan on the whole map; R: see `replan`
+    horizon: int = struct.field(pytree_node=False, default=0)  # steps of the discs' course it foresees
+
+
+def replan(env_params: nav.EnvParams, blocked: np.ndarray, goals: np.ndarray, window: int = 0,
+           horizon: int = 0) -> Controller:
+    """The replanning controller for one map's params and the episodes' goals [n, 2].
+
+    `window` 0 replans on the whole map every step (exact). `window` R > 0 replans on the (2R + 1)^2
+    cells around the agent, with the obstacles inside them, and leaves the window through its border
+    cells at their static shortest-path distance: the classical split into a global plan on the static
+    map and a local plan around what moves, much cheaper per decision. The static fields (one per
+    distinct goal cell, built here) are its plan when nothing moves. `horizon` H > 0 plans in time
+    instead of on the discs' footprints now (`foreseen`)."""
+    if nav.num_maps(env_params) != 1:
+        raise ValueError("the replan controller plans on one map, not a bank")
+    if window < 0:
+        raise ValueError(f"the replan window must be >= 0, got {window}")
+    if horizon < 0:
+        raise ValueError(f"the replan horizon must be >= 0, got {horizon}")
+    b = jnp.asarray(blocked, bool)
+    cells, fields = np.zeros((1, 2), np.int32), jnp.zeros((1, 1, 1), jnp.float32)
+    if window or not env_params.n_obstacles:  # the whole-map replanner with obstacles needs no static field
+        cells = np.unique(np.floor(np.asarray(goals)).astype(np.int32), axis=0)
+        fields = compiler.jit(jax.vmap(geodesic.distance_field, (None, 0)))(b, jnp.asarray(cells))
+    params = ReplanParams(blocked=b, radius=env_params.obstacle_radius + INFLATE, goal_cells=jnp.asarray(cells),
+                          static_fields=fields, n_obstacles=env_params.n_obstacles, window=window, horizon=horizon)
+    return Controller("replan", replan_act, params)
+
+
+def footprints(obs: obstacles.Obstacles, radius, horizon: int, shape: tuple[int, int], row0, col0) -> jax.Array:
+    """bool[H + 1, h, w]: the cells of an h x w block (first cell (row0, col0)) the discs cover now and
+    after 1 .. H steps at their current velocity (bounces not foreseen; a parked disc stays parked)."""
+    t = jnp.arange(horizon + 1, dtype=jnp.float32)[:, None, None]
+    centres = obs.pos[None] + t * obs.vel[None]
+    return jax.vmap(lambda c: obstacles.blocked_cells(c, radius, shape, row0, col0))(centres)
+
+
+def foreseen(feet: jax.Array, arrival: jax.Array) -> jax.Array:
+    """bool[h, w]: the cells a disc covers (`feet`, [H + 1, h, w]) at some step while the agent could be
+    there: from one step before its fastest arrival (every move diagonal: `arrival` / sqrt 2 steps) to one
+    step after its slowest (`arrival`, the static 8-connected path cost from the agent). Beyond the
+    horizon nothing is foreseen."""
+    last = feet.shape[0] - 1
+    covered = jnp.cumsum(feet, axis=0)  # covered[t]: at how many of steps 0 .. t a disc covers the cell
+    a = jnp.where(jnp.isfinite(arrival), arrival, 0.0)
+    lo = jnp.floor(a / np.sqrt(2.0)).astype(jnp.int32) - 1
+    hi = jnp.minimum(jnp.ceil(a).astype(jnp.int32) + 1, last)
+    upto = lambda t: jnp.take_along_axis(covered, jnp.clip(t, 0, last)[None], axis=0)[0]
+    return (lo <= last) & (upto(hi) > jnp.where(lo > 0, upto(lo - 1), 0))
+
+
+def obstacle_cells(p: ReplanParams, obs: obstacles.Obstacles, static: jax.Array, cell: jax.Array, row0,
+                   col0) -> jax.Array:
+    """The cells the replanner treats as taken by the discs, on a block of the map (`static`, its blocked
+    cells; `cell`, the agent's in it): their footprints now, or with a horizon those it foresees."""
+    if not p.horizon:
+        return obstacles.blocked_cells(obs.pos, p.radius, static.shape, row0, col0)
+    feet = footprints(obs, p.radius, p.horizon, static.shape, row0, col0)
+    return foreseen(feet, geodesic.distance_field(static, cell))
+
+
+def plan(p: ReplanParams, state: nav.EnvState) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """One agent's plan: (blocked now, distance field, the agent's cell in them), on the whole map or on
+    the window around the agent."""
+    goal = jnp.floor(state.goal).astype(jnp.int32)
+    h, w = p.blocked.shape
+    cell = jnp.clip(jnp.floor(state.pos).astype(jnp.int32), 0, jnp.array([h - 1, w - 1]))
+    if p.n_obstacles and not p.window:
+        now = p.blocked | obstacle_cells(p, state.obstacles, p.blocked, cell, 0.0, 0.0)
+        return now, geodesic.distance_field(now, goal, until=cell), cell
+    static = p.static_fields[jnp.argmax(jnp.all(p.goal_cells == goal, axis=1))]
+    if not p.n_obstacles:
+        return p.blocked, static, cell
+    r = p.window
+    size = 2 * r + 1
+    corner = cell - r  # the window's first cell in map coordinates (may lie outside the map)
+    crop = lambda a, fill: jax.lax.dynamic_slice(jnp.pad(a, r, constant_values=fill), tuple(corner + r), (size, size))
+    around = crop(p.blocked, True)
+    now = around | obstacle_cells(p, state.obstacles, around, jnp.array([r, r]), corner[0], corner[1])
+    ring = jnp.ones((size, size), bool).at[1:-1, 1:-1].set(False)
+    exits = jnp.where(ring, crop(static, jnp.inf), jnp.inf)  # leave the window at the static distance
+    local_goal = goal - corner
+    inside = jnp.all((local_goal >= 0) & (local_goal < size))
+    exits = jnp.where(inside, exits.at[jnp.clip(local_goal[0], 0, size - 1), jnp.clip(local_goal[1], 0, size - 1)]
+                      .set(0.0), exits)
+    return now, geodesic.relax(now, exits, until=jnp.array([r, r])), jnp.array([r, r])
+
+
+def next_cell(blocked: jax.Array, field: jax.Array, cell: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(the step to the neighbouring cell that starts the cheapest path from `cell`, whether there is one).
+
+    A move must be allowed on `blocked` (both cells free, and for a diagonal both orthogonal neighbours:
+    the collision rule) and end on a cell with a finite distance."""
+    h, w = blocked.shape
+    steps = jnp.array([(di, dj) for di, dj, _ in geodesic.MOVES], jnp.int32)
+    cost = jnp.array([c for _, _, c in geodesic.MOVES], jnp.float32)
+    free = lambda c: ~jnp.where(jnp.all((c >= 0) & (c < jnp.array([h, w])), axis=-1),
+                                blocked[jnp.clip(c[..., 0], 0, h - 1), jnp.clip(c[..., 1], 0, w - 1)], True)
+    dest = cell + steps
+    ok = free(dest) & free(cell + steps * jnp.array([1, 0])) & free(cell + steps * jnp.array([0, 1]))
+    d = jnp.where(ok, field[jnp.clip(dest[:, 0], 0, h - 1), jnp.clip(dest[:, 1], 0, w - 1)] + cost, jnp.inf)
+    best = jnp.argmin(d)
+    return steps[best], jnp.isfinite(d[best])
+
+
+def replan_one(p: ReplanParams, state: nav.EnvState) -> jax.Array:
+    """One agent's action: full speed towards the centre of the next cell of its plan, or towards the goal
+    itself once the goal's cell is next to its own; zero (wait) when no path exists."""
+    blocked, field, cell = plan(p, state)
+    step, ok = next_cell(blocked, field, cell)
+    target = jnp.floor(state.pos) + step + 0.5
+    near = jnp.all(jnp.abs(jnp.floor(state.goal) - jnp.floor(state.pos)) <= 1)
+    target = jnp.where(near, state.goal, target)
+    return jnp.where(ok | near, full_speed(target - state.pos), 0.0)
+
+
+def replan_act(p: ReplanParams, obs: nav.Observation, state: nav.EnvState) -> jax.Array:
+    """Plan every agent's path on the current occupancy and steer along it (a batch)."""
+    return jax.vmap(lambda s: replan_one(p, s))(state)
+
+
+def learned(act: Callable, actor_params) -> Controller:
+    """The learned policy (`trainer.greedy_act(nets)`) with its parameters."""
+    return Controller("policy", act, actor_params)
+
+
+def timing(ctrl: Controller, env_params: nav.EnvParams, states: nav.EnvState, repeats: int = 5) -> float:
+    """Seconds one decision of `ctrl` takes for the whole batch `states` (observation included, compiled,
+    best of `repeats`)."""
+    fn = compiler.jit(lambda p, s: ctrl.act(p, jax.vmap(nav.observe, (0, None))(s, env_params), s))
+    jax.block_until_ready(fn(ctrl.params, states))
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(ctrl.params, states))
+        best = min(best, time.perf_counter() - t)
+    return best
+

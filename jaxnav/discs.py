@@ -1,0 +1,75 @@
+"""The moving obstacles of an episode, as one spec: how many discs, how big and fast, and how they move.
+
+The training config (`TrainConfig.discs`), the environment (`nav.make_params(..., discs=)`), evaluation's
+scenes and both CLIs take this one dataclass and check it here. Its fields are the canonical names; the
+flags that set them are `FLAGS`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+
+class DiscError(ValueError):
+    """A disc setting that cannot work; the message names the flag."""
+
+
+FLAGS = {"count": "--obstacles", "min_count": "--obstacles-min", "radius": "--obstacle-radius",
+         "speed": "--obstacle-speed", "clearance": "--obstacle-clearance", "turn": "--obstacle-turn",
+         "tumble": "--obstacle-tumble", "stop": "--obstacle-stop"}
+MOTION = ("turn", "tumble", "stop")  # the fields that make courses random; all 0: straight, bouncing off walls
+MAX_COUNT = 256
+
+
+@dataclasses.dataclass(frozen=True)
+class Discs:
+    """Moving discs that bounce off the walls (count 0: the static map)."""
+
+    count: int = 0  # discs per environment
+    min_count: int = -1  # fewest in an episode, drawn uniformly in [this, count] (-1: always count)
+    radius: float = 1.0  # cells
+    speed: float = 0.5  # the largest speed, cells per step (each disc draws its own per episode)
+    clearance: float = 4.0  # at reset their centres are this far from the start and the goal
+    turn: float = 0.0  # radians a disc may turn its heading by before each step, uniform in [-this, this]
+    tumble: float = 0.0  # chance per step of a new heading drawn from the whole circle
+    stop: float = 0.0  # chance per step that a moving disc halts, and that a halted one sets off
+
+    def checked(self) -> Discs:
+        """This spec, or DiscError naming the first flag out of range."""
+        rules = [("count", 0 <= self.count <= MAX_COUNT, f"in [0, {MAX_COUNT}]"),
+                 ("min_count", self.min_count == -1 or 0 <= self.min_count <= self.count,
+                  f"-1 (always {FLAGS['count']}) or in [0, {FLAGS['count']} = {self.count}]"),
+                 ("radius", 0 < self.radius <= 8, "in (0, 8] cells"),
+                 ("speed", 0 <= self.speed <= 4, "in [0, 4] cells per step"),
+                 ("clearance", 0 <= self.clearance <= 64, "in [0, 64] cells"),
+                 ("turn", 0 <= self.turn <= math.pi, "in [0, pi] radians per step"),
+                 ("tumble", 0 <= self.tumble <= 1, "a probability per step in [0, 1]"),
+                 ("stop", 0 <= self.stop <= 1, "a probability per step in [0, 1]")]
+        for name, ok, want in rules:
+            if not ok:
+                raise DiscError(f"{FLAGS[name]} must be {want}, got {getattr(self, name)}")
+        return self
+
+    def strict(self) -> Discs:
+        """`checked`, and refusing a motion set for no disc (a flag that would change nothing)."""
+        for name in MOTION:
+            if getattr(self, name) and not self.count:
+                raise DiscError(f"{FLAGS[name]} changes the moving obstacles' courses: there are none "
+                                f"(add {FLAGS['count']})")
+        return self.checked()
+
+    @property
+    def random_courses(self) -> bool:
+        """Whether the discs' courses are random (wandering, tumbling or stop-and-go)."""
+        return self.count > 0 and any(getattr(self, name) for name in MOTION)
+
+    def effective(self) -> Discs:
+        """The spec as episodes hold it: without discs nothing moves; every disc in every episode is -1."""
+        if not self.count:
+            return dataclasses.replace(self, min_count=-1, **dict.fromkeys(MOTION, 0.0))
+        return dataclasses.replace(self, min_count=-1) if self.min_count == self.count else self
+
+
+def as_discs(value: Discs | int) -> Discs:
+    """A spec from a spec, or from a count of discs with the other settings at their defaults."""
+    return value if isinstance(value, Discs) else Discs(count=int(value))

@@ -1,0 +1,72 @@
+"""The training bank of a config: its maps, start/goal tables and environment params."""
+from __future__ import annotations
+
+import glob
+
+import numpy as np
+
+from jaxnav.config import TrainConfig
+from jaxnav.env import nav, obstacles
+from jaxnav.maps import mapgen
+from jaxnav.maps.errors import MapError
+from jaxnav.maps.files import resolve_map_path
+from jaxnav.maps.grid import MapData, build_map, goal_pairs, load_map
+
+STARTS_PER_GOAL = 256  # rows per goal cell in a geodesic start/goal table
+
+
+def bank_for(cfg: TrainConfig, stored: list[tuple[str, np.ndarray]] | None = None) -> list[MapData]:
+    """The training maps of a config: the --map files (globs expanded) then the --procedural ones; or the
+    maps `stored` in a checkpoint. Raises MapError naming the file that cannot be used."""
+    kw = dict(min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist)
+    if stored is not None:
+        return [build_map(b, name=n, **kw) for n, b in stored]
+    maps = []
+    for name in cfg.map_names:
+        path = resolve_map_path(name)
+        found = sorted(glob.glob(path)) if glob.has_magic(path) else [path]
+        if not found:
+            raise MapError(f"map {name}: the pattern matches no file")
+        maps += [load_map(f, cfg.unknown_free, **kw) for f in found]
+    for i in range(cfg.procedural_maps):
+        kind, blocked = mapgen.procedural_map(cfg.procedural_size, cfg.procedural_seed + i)
+        maps.append(build_map(blocked, name=f"procedural-{cfg.procedural_seed + i}-{kind}", **kw))
+    for m in maps if cfg.obstacles else []:
+        try:
+            obstacles.check_room(m.wall_dist, cfg.obstacle_radius, m.name)
+        except ValueError as e:
+            raise MapError(str(e)) from None
+    return maps
+
+
+def tables_for(maps: list[MapData], cfg: TrainConfig, seed: int, n_goals: int) -> list[np.ndarray]:
+    """Start/goal tables of equal length (so each map is drawn equally often): each map's own table
+    under euclidean guidance, `n_goals` goal cells per map under geodesic guidance."""
+    if cfg.guidance == "geodesic":
+        tables = [goal_pairs(m, n_goals, STARTS_PER_GOAL, seed, cfg.min_goal_dist) for m in maps]
+    else:
+        kw = dict(min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist)
+        tables = [m.pairs if seed == 0 else build_map(m.blocked, name=m.name, seed=seed, **kw).pairs for m in maps]
+    n = min(len(t) for t in tables)
+    return [t[:n] for t in tables]
+
+
+def env_consts(cfg: TrainConfig) -> dict:
+    """The environment constants a config sets (keywords of `nav.make_bank_params`)."""
+    return dict(use_margin=0.0 if cfg.no_margin else 1.0, max_steps=cfg.max_steps, discs=cfg.discs,
+                collision_penalty=cfg.collision_penalty)
+
+
+def env_params_for(maps: list[MapData], cfg: TrainConfig, seed: int = 0, n_goals: int | None = None) -> nav.EnvParams:
+    """Training-environment params of a config: the bank, its tables (drawn with `seed`), the constants.
+    Raises MapError naming a map without room for the config's moving obstacles."""
+    tables = tables_for(maps, cfg, seed, n_goals or cfg.goals_per_map)
+    try:
+        return nav.make_bank_params(maps, tables, guidance=cfg.guidance, **env_consts(cfg))
+    except ValueError as e:
+        raise MapError(str(e)) from None
+
+
+def eval_params_for(maps: list[MapData], cfg: TrainConfig) -> nav.EnvParams:
+    """The params of the greedy evaluation after each chunk: the bank with start/goal tables of its own."""
+    return env_params_for(maps, cfg, seed=1, n_goals=max(4, min(cfg.goals_per_map, -(-cfg.eval_episodes // len(maps)))))

@@ -1,0 +1,173 @@
+"""The fused training program: all environments and the DDPG learner in one compiled `lax.scan`.
+
+    trainer = make_trainer(cfg)
+    state = trainer.init(key, env_params)               # TrainState
+    state, metrics = trainer.run_chunk(state, env_params)  # cfg.chunk_iters iterations, one compiled call
+    train = make_train(cfg, env_params); state, metrics = compiler.jit(train)(key)   # the whole run
+
+Every function takes the seed's state first, so `jax.vmap` over seeds is `vmap(f, in_axes=(0, None))`.
+"""
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxnav import compiler
+from jaxnav.config import TrainConfig
+from jaxnav.env import nav
+from jaxnav.learn import buffer, ddpg
+
+
+@struct.dataclass
+class TrainState:
+    """Everything a run carries from one iteration to the next (one seed)."""
+
+    learner: ddpg.LearnerState
+    buffer: buffer.Buffer
+    env_state: nav.EnvState  # leaves [num_envs, ...]
+    obs: nav.Observation  # leaves [num_envs, ...]
+    ep_return: jax.Array  # float32[num_envs], return of each running episode so far
+    env_steps: jax.Array  # int32[], environment steps taken (all envs)
+    key: jax.Array
+
+
+@struct.dataclass
+class IterMetrics:
+    """Per-iteration figures (stacked over iterations by the scan)."""
+
+    reward: jax.Array  # mean reward over envs this step
+    episodes: jax.Array  # episodes that ended this step
+    successes: jax.Array  # ... of which reached the goal
+    return_sum: jax.Array  # summed return of the episodes that ended
+    length_sum: jax.Array  # summed length of the episodes that ended
+    contact: jax.Array  # fraction of envs in wall contact this step
+    saturation: jax.Array  # fraction of action components of the policy (pre-noise) with |a| > 0.99
+    critic_loss: jax.Array
+    actor_loss: jax.Array
+    q_mean: jax.Array
+    collisions: jax.Array  # ... episodes that ended on a moving obstacle
+
+
+class Trainer(NamedTuple):
+    """The compiled pieces of a run for one config."""
+
+    init: Callable  # (key, env_params) -> TrainState
+    run_chunk: Callable  # (TrainState, env_params) -> (TrainState, IterMetrics[chunk_iters])
+    nets: ddpg.Networks
+
+
+def init_state(key: jax.Array, env_params: nav.EnvParams, cfg: TrainConfig, replica=None) -> TrainState:
+    """A fresh run: new networks, an empty buffer, all environments reset. `replica` (data parallel): the
+    device's index; replicas of one key share the networks and get environments and keys of their own."""
+    k_learn, k_env, k_run = jax.random.split(key, 3)
+    if replica is not None:
+        k_env, k_run = jax.random.fold_in(k_env, replica), jax.random.fold_in(k_run, replica)
+    obs, state = nav.vector_reset(k_env, env_params, cfg.num_envs)
+    return TrainState(learner=ddpg.init_learner(k_learn, cfg, env_params.patch_size),
+                      buffer=buffer.init(cfg.buffer_size, cfg.obstacles), env_state=state, obs=obs,
+                      ep_return=jnp.zeros(cfg.num_envs, jnp.float32), env_steps=jnp.int32(0), key=k_run)
+
+
+def rebuild_batch(t: buffer.Transition, env_params: nav.EnvParams) -> ddpg.Batch:
+    """Observations of sampled transitions: patches are recomputed from the stored positions (and obstacle
+    centres: t.obstacles[:, 0 / 1 / 2] are one step before, at and after the step)."""
+    patch = jax.vmap(nav.patch, (None, 0, 0, 0))
+    o = t.obstacles
+    return ddpg.Batch(patch=patch(env_params, t.pos, o[:, 1], o[:, 0]), goal=t.goal, action=t.action,
+                      reward=t.reward, terminated=t.terminated,
+                      next_patch=patch(env_params, t.next_pos, o[:, 2], o[:, 1]), next_goal=t.next_goal)
+
+
+def explore(ts: TrainState, key: jax.Array, nets: ddpg.Networks, cfg: TrainConfig) -> tuple[jax.Array, jax.Array]:
+    """Behaviour actions: uniform during warm-up, else policy + clipped Gaussian noise; also the policy's."""
+    k_noise, k_rand = jax.random.split(key)
+    pi = nets.actor_fn(ts.learner.actor, ts.obs.patch, ts.obs.goal)
+    noisy = jnp.clip(pi + ts.learner.hyper.expl_noise * jax.random.normal(k_noise, pi.shape), -1.0, 1.0)
+    uniform = jax.random.uniform(k_rand, pi.shape, jnp.float32, -1.0, 1.0)
+    return jnp.where(ts.env_steps < cfg.warmup_steps, uniform, noisy), pi
+
+
+def learn(ls: ddpg.LearnerState, buf: buffer.Buffer, key: jax.Array, env_params: nav.EnvParams,
+          nets: ddpg.Networks, cfg: TrainConfig) -> tuple[ddpg.LearnerState, dict]:
+    """`cfg.updates_per_iter` gradient steps on fresh minibatches; metrics averaged over them."""
+    def body(ls, k):
+        k_sample, k_update = jax.random.split(k)
+        batch = rebuild_batch(buffer.sample(buf, k_sample, cfg.batch_size), env_params)
+        return ddpg.update(ls, batch, k_update, nets)
+
+    ls, m = jax.lax.scan(body, ls, jax.random.split(key, cfg.updates_per_iter))
+    return ls, jax.tree_util.tree_map(jnp.mean, m)
+
+
+def iteration(ts: TrainState, env_params: nav.EnvParams, nets: ddpg.Networks,
+              cfg: TrainConfig) -> tuple[TrainState, IterMetrics]:
+    """Step every environment once, store the transitions, then learn."""
+    key, k_act, k_step, k_learn = jax.random.split(ts.key, 4)
+    action, pi = explore(ts, k_act, nets, cfg)
+    obs, state, r, term, trunc, info = nav.vector_step(k_step, ts.env_state, action, env_params)
+    centres = jnp.stack([ts.env_state.obstacles.prev, ts.env_state.obstacles.pos, info["final_obstacles"].pos], 1)
+    # a collision ends the episode but is no terminal state for the TD target: bootstrapping through it (as
+    # through a time limit) makes its value the penalty plus the value of where it happened, never less
+    # costly than going on; with a terminal value the goal distance's cost would stop there, and a far
+    # agent would gain by hitting an obstacle
+    tr = buffer.Transition(pos=ts.env_state.pos, goal=ts.obs.goal, action=action, reward=r,
+                           terminated=(term & ~info["collision"]).astype(jnp.float32), next_pos=info["final_pos"],
+                           next_goal=info["final_obs"].goal, obstacles=centres)
+    buf = buffer.add(ts.buffer, tr)
+    learner, lm = learn(ts.learner, buf, k_learn, env_params, nets, cfg)
+    ret = ts.ep_return + r
+    done = term | trunc
+    m = IterMetrics(
+        reward=jnp.mean(r), episodes=jnp.sum(done).astype(jnp.float32),
+        successes=jnp.sum(term & ~info["collision"]).astype(jnp.float32),
+        collisions=jnp.sum(info["collision"]).astype(jnp.float32),
+        return_sum=jnp.sum(jnp.where(done, ret, 0.0)),
+        length_sum=jnp.sum(jnp.where(done, info["length"], 0)).astype(jnp.float32),
+        contact=jnp.mean(info["contact"].astype(jnp.float32)),
+        saturation=jnp.mean((jnp.abs(pi) > 0.99).astype(jnp.float32)), **lm)
+    ts = ts.replace(learner=learner, buffer=buf, env_state=state, obs=obs, ep_return=jnp.where(done, 0.0, ret),
+                    env_steps=ts.env_steps + cfg.num_envs, key=key)
+    return ts, m
+
+
+def run_iterations(ts: TrainState, env_params: nav.EnvParams, nets: ddpg.Networks, cfg: TrainConfig,
+                   length: int) -> tuple[TrainState, IterMetrics]:
+    """`length` iterations under `lax.scan`; metrics stacked over iterations."""
+    body = lambda carry, _: iteration(carry, env_params, nets, cfg)
+    return jax.lax.scan(body, ts, None, length=length)
+
+
+def make_trainer(cfg: TrainConfig) -> Trainer:
+    """Jitted init and chunk functions for one config (compiled once, reused for every chunk)."""
+    nets = ddpg.make_networks(cfg)
+    init = compiler.jit(functools.partial(init_state, cfg=cfg))
+    chunk = compiler.jit(functools.partial(run_iterations, nets=nets, cfg=cfg, length=cfg.chunk_iters), donate_argnums=0)
+    return Trainer(init=init, run_chunk=chunk, nets=nets)
+
+
+def make_train(cfg: TrainConfig, env_params: nav.EnvParams) -> Callable:
+    """`train(key) -> (TrainState, IterMetrics[iterations])`: the whole run as one jittable function.
+
+    It scans over chunks of `cfg.chunk_iters` iterations, the same inner program that `make_trainer`'s
+    `run_chunk` compiles, so a run cut into host-side chunks gives the same numbers.
+    """
+    nets = ddpg.make_networks(cfg)
+    n_chunks = -(-cfg.iterations // cfg.chunk_iters)
+
+    def train(key: jax.Array):
+        ts = init_state(key, env_params, cfg)
+        chunk = lambda ts, _: run_iterations(ts, env_params, nets, cfg, cfg.chunk_iters)
+        ts, m = jax.lax.scan(chunk, ts, None, length=n_chunks)
+        return ts, jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), m)
+
+    return train
+
+
+def greedy_act(nets: ddpg.Networks) -> Callable:
+    """The greedy policy as a controller, `(actor_params, Observation, state) -> action` (the state unused)."""
+    return lambda params, obs, state=None: nets.actor_fn(params, obs.patch, obs.goal)

@@ -1,0 +1,109 @@
+"""The JAX geodesic distance field against the NumPy reference, and in a U-shaped trap."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from jaxnav.maps import geodesic, shortest
+
+field = jax.jit(geodesic.distance_field)
+
+
+def random_case(seed: int, fn):
+    """A random 9x11 map (30% blocked), a free goal cell on it, `fn`'s field and the exact NumPy reference;
+    None when the map has no free cell."""
+    rng = np.random.default_rng(seed)
+    blocked = rng.random((9, 11)) < 0.3
+    free = np.argwhere(~blocked)
+    if len(free) == 0:
+        return None
+    goal = free[rng.integers(len(free))]
+    got = np.asarray(fn(jnp.asarray(blocked), jnp.asarray(goal, jnp.int32)))
+    return blocked, goal, got, shortest.distance_field(blocked, tuple(goal))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10**6))
+def test_matches_numpy_reference(seed):
+    case = random_case(seed, field)
+    if case is None:
+        return
+    _, _, got, want = case
+    np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
+    np.testing.assert_allclose(got[np.isfinite(want)], want[np.isfinite(want)], rtol=1e-5)
+
+
+U_TRAP = """
+...........
+...........
+...#####...
+...#...#...
+...#...#...
+...#...#...
+...........
+...........
+"""
+
+
+def test_u_trap_sends_the_agent_away_from_the_straight_line():
+    blocked = np.array([[c == "#" for c in r.strip()] for r in U_TRAP.strip().splitlines()])
+    goal, agent = (0, 5), (4, 5)  # goal above the U's closed top, agent inside the U
+    d = np.asarray(field(jnp.asarray(blocked), jnp.asarray(goal, jnp.int32)))
+    # out of the open bottom, round a side and over the top: 8 + 2 sqrt 2 = 12.83, against 4 in a straight line
+    assert d[agent] == pytest.approx(shortest.shortest_length(blocked, agent, goal), rel=1e-6)
+    assert d[agent] > 4 + 3
+    # the steepest-descent neighbour points downwards, away from the goal straight above
+    nbrs = [(agent[0] + a, agent[1] + b) for a in (-1, 0, 1) for b in (-1, 0, 1) if (a, b) != (0, 0)]
+    best = min(nbrs, key=lambda c: d[c])
+    assert best[0] > agent[0]
+
+
+def test_vmap_over_goals():
+    blocked = jnp.zeros((6, 7), bool)
+    goals = jnp.array([[0, 0], [5, 6]], jnp.int32)
+    d = jax.vmap(geodesic.distance_field, (None, 0))(blocked, goals)
+    assert float(d[0, 5, 6]) == np.float32(5 * 2**0.5 + 1) and float(d[1, 0, 0]) == float(d[0, 5, 6])
+
+
+eikonal = jax.jit(geodesic.eikonal_field)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10**6))
+def test_eikonal_against_the_exact_search(seed):
+    """Same reachable set as the exact search (4-connected free space), and a distance within the bounds
+    an any-angle path allows: at least the 8-connected length / 1.0824, and at most the 4-connected step
+    count (every update is at most the best neighbour + 1). A tighter upper bound does not hold: along a
+    one-cell staircase only one neighbour is ever upwind, so the scheme counts 4-connected steps there
+    (measured over 3,000 random maps: up to 1.21x the 8-connected length, and 8-connected x 1.1 + 0.5
+    broken by one of them). Accuracy in the open is the next test's."""
+    case = random_case(seed, eikonal)
+    if case is None:
+        return
+    blocked, goal, got, want = case
+    np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
+    ok = np.isfinite(want)
+    steps = shortest.distance_field(blocked, tuple(goal), moves=shortest.MOVES[:4])
+    assert np.all(got[ok] >= want[ok] / 1.0824 - 1e-4)
+    assert np.all(got[ok] <= steps[ok] + 1e-4)
+
+
+def test_eikonal_open_grid_close_to_straight_line_distance():
+    d = np.asarray(eikonal(jnp.zeros((41, 41), bool), jnp.array([20, 20], jnp.int32)))
+    ii, jj = np.meshgrid(np.arange(41), np.arange(41), indexing="ij")
+    e = np.hypot(ii - 20, jj - 20)
+    # the first-order scheme overestimates along diagonals (measured: by 1.02 cells at 28 cells out)
+    assert np.all(d >= e - 1e-4) and np.all(d <= 1.03 * e + 0.5)
+
+
+def test_guidance_direction_in_the_open_is_close_to_the_true_heading():
+    fields = geodesic.field_table(np.zeros((60, 60), bool), np.array([[30, 30]]))
+    pts = np.random.default_rng(0).uniform(2, 58, (1000, 2)).astype(np.float32)
+    _, g = jax.jit(jax.vmap(lambda p: geodesic.sample(fields, 0, p)))(jnp.asarray(pts))
+    true = np.array([30.5, 30.5]) - pts
+    far = np.linalg.norm(true, axis=1) > 3
+    cos = np.sum(-np.asarray(g) * true, 1) / np.linalg.norm(g, axis=1) / np.linalg.norm(true, axis=1)
+    err = np.degrees(np.arccos(np.clip(cos[far], -1, 1)))
+    assert np.percentile(err, 95) < 8 and err.max() < 12  # the 8-connected field's gradient: 19 and 21 degrees
