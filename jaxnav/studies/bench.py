@@ -234,7 +234,7 @@ def training_memory(total_steps: int, extra: list[str] = ()) -> dict:
     return {"peak_rss_bytes": peak, "buffer_bytes": buf, "buffer_share": buf / peak, "flags": list(extra)}
 
 
-def run(quick: bool) -> dict:
+def measure(quick: bool) -> dict:
     m = load_map(resolve_map_path("train.png"))
     params = nav.make_params(m)
     sizes = [64] if quick else [1, 64, 512, 4096, 16384]
@@ -357,7 +357,7 @@ def table(res: dict) -> str:
     lines += [f"{r['num_envs']:>10} {r['env_steps_per_s']:>14,.0f} {r['updates_per_s']:>10,.0f} {r['compile_s']:>10.1f}"
               for r in res["trainer"]]
     mem = res["memory"]
-    run = "a default train.py run" + (f" with {' '.join(mem['flags'])}" if mem.get("flags") else "")
+    run = "a train.py --paper run" + (f" with {' '.join(mem['flags'])}" if mem.get("flags") else "")
     lines += [f"peak RSS of {run}: {mem['peak_rss_bytes'] / 2**20:,.0f} MiB, replay buffer "
               f"{mem['buffer_bytes'] / 2**20:.0f} MiB ({mem['buffer_share']:.0%})"]
     return "\n".join(lines)
@@ -390,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
             json.dump(res, f, indent=1)
         print(f"machine: {res['machine']['cpu']}, {res['machine']['cores']} cores\n" + geodesic_line(res["geodesic"]))
         return 0
-    res = run(ns.quick)
+    res = measure(ns.quick)
     with open(ns.json, "w") as f:
         json.dump(res, f, indent=1)
     print(table(res))
