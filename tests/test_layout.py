@@ -89,7 +89,9 @@ def test_a_built_wheel_holds_every_subpackage_and_the_maps(tmp_path):
     packages = {os.path.relpath(os.path.dirname(p), ROOT).replace(os.sep, "/") for p in modules().values()}
     assert {f"{p}/__init__.py" for p in packages} <= names
     assert {"jaxnav/maps/data/maze2.png", "jaxnav/maps/data/heldout/maze.png"} <= names
-    assert any(n.endswith("entry_points.txt") for n in names)
+    entry = next(n for n in names if n.endswith("entry_points.txt"))
+    scripts = zipfile.ZipFile(wheel).read(entry).decode()
+    assert "jaxnav-train = jaxnav.cli.train:main" in scripts and "jaxnav-eval = jaxnav.cli.eval:main" in scripts
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), str(wheel)],
                    check=True, capture_output=True)

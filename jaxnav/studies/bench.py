@@ -69,17 +69,25 @@ def consumed(tree) -> jax.Array:
     return sum(jnp.sum(x.astype(jnp.float32)) for x in jax.tree_util.tree_leaves(tree))
 
 
+def trainer_reads(obs: nav.Observation, r, terminated, truncated, info: dict) -> tuple:
+    """What of a step the training loop uses (`trainer.py`): the whole observation for the actor; the
+    reward, flags, next goal vector, next position, the discs' next centres, collision, contact and
+    episode length for the buffer and the metrics (the buffer keeps positions, so the final patch is
+    rebuilt when sampled, not here)."""
+    return (obs, r, terminated, truncated, info["final_obs"].goal, info["final_pos"], info["final_obstacles"].pos,
+            info["collision"], info["contact"], info["length"])
+
+
 def env_throughput(params: nav.EnvParams, sizes: list[int], steps: int) -> list[dict]:
-    """Full environment steps per second (collision, reward, patch, auto-reset) with random actions, every
-    output consumed: the whole observation the actor reads, and the reward, flags and info the trainer
-    stores."""
+    """Full environment steps per second (collision, reward, patch, auto-reset) with random actions, all that
+    the training loop uses of each step consumed (`trainer_reads`)."""
     out = []
     for n in sizes:
         def roll(key, state):
             def body(s, k):
                 k1, k2 = jax.random.split(k)
                 obs, s, r, te, tr, info = nav.vector_step(k2, s, nav.random_actions(k1, n), params)
-                return s, consumed((obs, r, te, tr, info))
+                return s, consumed(trainer_reads(obs, r, te, tr, info))
             return jax.lax.scan(body, state, jax.random.split(key, steps))
 
         state = reset(jax.random.PRNGKey(0), params, n)[1]
