@@ -246,7 +246,8 @@ def batch_step(grid: jax.Array, obs: Obstacles, a_times: jax.Array, a_points: ja
 
 def edge_distance(pos: jax.Array, centres: jax.Array, radius: jax.Array) -> jax.Array:
     """Distance from `pos` to the nearest obstacle's edge (0 inside one)."""
-    return jnp.maximum(jnp.min(jnp.linalg.norm(centres - pos, axis=-1)) - radius, 0.0)
+    d = centres - pos
+    return jnp.maximum(jnp.sqrt(jnp.min(jnp.sum(d * d, axis=-1))) - radius, 0.0)  # one root: the nearest's
 
 
 def footprint(pos: jax.Array, centres: jax.Array, radius: jax.Array, size: int) -> jax.Array:
