@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from typing import Any
 
 from jaxnav.discs import DiscError, Discs
@@ -131,8 +132,12 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         cfg.discs.strict()
     except DiscError as e:
         raise ConfigError(str(e)) from None
-    if not cfg.collision_penalty >= 0:
-        raise ConfigError(f"--collision-penalty must be >= 0, got {cfg.collision_penalty}")
+    for f in dataclasses.fields(cfg):  # inf or nan in any number trains into the NaN guard, or worse
+        value = getattr(cfg, f.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"--{f.name.replace('_', '-')} must be a finite number, got {value}")
+    if not 0 <= cfg.collision_penalty <= 1e4:
+        raise ConfigError(f"--collision-penalty must be in [0, 10000], got {cfg.collision_penalty}")
     for name in positive:
         if getattr(cfg, name) <= 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(cfg, name)}")

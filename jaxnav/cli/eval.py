@@ -7,6 +7,7 @@ import io
 import json
 import os
 import sys
+import tempfile
 
 import numpy as np
 
@@ -22,6 +23,7 @@ from jaxnav.train import checkpoint
 
 METRICS = ["success", "collision", "timeout", "contact", "length_ratio", "min_clearance", "smoothness", "steps"]
 GIF_STEPS = 200  # the animation shows at most this many steps
+MAX_WINDOW = 128  # the replanner's window radius: (2 x 128 + 1)^2 cells per agent, past which memory runs out
 # the disc flags (each None: the checkpoint's) and the `Discs` fields they set
 DISC_FLAGS = {"obstacles": "count", "obstacle_radius": "radius", "obstacle_speed": "speed",
               "obstacle_clearance": "clearance", "obstacle_turn": "turn", "obstacle_tumble": "tumble",
@@ -105,8 +107,8 @@ def check(ns: argparse.Namespace) -> None:
         v = getattr(ns, flag)
         if v is not None and not 0 <= v <= 1000:
             raise ValueError(f"--{flag.replace('_', '-')} must be in [0, 1000] cells, got {v}")
-    if ns.replan_window < 0:
-        raise ValueError(f"--replan-window must be >= 0, got {ns.replan_window}")
+    if not 0 <= ns.replan_window <= MAX_WINDOW:
+        raise ValueError(f"--replan-window must be in [0, {MAX_WINDOW}] (0: the whole map), got {ns.replan_window}")
     if not 0 <= ns.replan_horizon <= 64:
         raise ValueError(f"--replan-horizon must be in [0, 64], got {ns.replan_horizon}")
     if ns.gif is not None and not ns.gif.lower().endswith(".gif"):
@@ -123,6 +125,36 @@ def find_checkpoint(ns: argparse.Namespace) -> tuple[str | None, checkpoint.Load
         return None, None
     path = ns.checkpoint or latest_run()
     return path, checkpoint.load(path)
+
+
+def writable_folder(folder: str, flag: str) -> None:
+    """Make `folder` if need be and check a file can be written there (ValueError naming the flag)."""
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        raise ValueError(f"{flag} {folder}: exists and is not a folder")
+    try:
+        os.makedirs(folder, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
+            pass
+    except OSError as e:
+        raise ValueError(f"{flag} {folder}: cannot write there ({e.strerror})") from None
+
+
+def check_outputs(out: str, gif: str | None) -> None:
+    """Every file the evaluation will write can be written, before any episode is run."""
+    writable_folder(out, "--out")
+    if gif is not None:
+        if os.path.isdir(gif):
+            raise ValueError(f"--gif {gif}: is a folder; name the .gif file")
+        writable_folder(os.path.dirname(os.path.abspath(gif)), "--gif")
+
+
+def write_outputs(files: dict[str, bytes], flags: dict[str, str]) -> None:
+    """Write each file atomically; a failure names its flag (the results are printed already)."""
+    for path, data in files.items():
+        try:
+            checkpoint.atomic_write(path, data)
+        except OSError as e:
+            raise ValueError(f"{flags[path]} {path}: cannot write it ({e.strerror}); the results above stand") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -143,14 +175,14 @@ def main(argv: list[str] | None = None) -> int:
         changes = {name: getattr(ns, flag) for flag, name in DISC_FLAGS.items()}
         scene = evaluate.Scene.of(cfg, guidance=ns.guidance, **changes)  # DiscError names a setting out of range
         Discs(count=scene.discs.count, **{k: changes[k] or 0.0 for k in MOTION}).strict()  # a motion asked of no disc
-        ev = evaluate.on_map(loaded, map_name, n, ns.max_steps, ns.seed, pairs=pairs, blocked=blocked,
-                               n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window,
-                               horizon=ns.replan_horizon,
-                               start_rules={"min_clearance": ns.min_clearance, "min_goal_dist": ns.min_goal_dist})
         stem = os.path.splitext(os.path.basename(map_name))[0] + ("" if ns.controller == "policy" else f"-{ns.controller}")
         run_dir = None if path is None else path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
         out = ns.out or os.path.join(run_dir or "runs", "eval")
-        os.makedirs(out, exist_ok=True)
+        check_outputs(out, ns.gif)
+        ev = evaluate.on_map(loaded, map_name, n, ns.max_steps, ns.seed, pairs=pairs, blocked=blocked,
+                             n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window,
+                             horizon=ns.replan_horizon,
+                             start_rules={"min_clearance": ns.min_clearance, "min_goal_dist": ns.min_goal_dist})
         result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "guidance": scene.guidance,
                   **{flag: getattr(scene.discs, name) for flag, name in DISC_FLAGS.items()},
                   "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,
@@ -169,17 +201,17 @@ def main(argv: list[str] | None = None) -> int:
         if ns.gif:
             frames = evaluate.episode_frames(ev, ev.recorded[0], ns.gif_episodes, scene.discs.radius, GIF_STEPS)
             animation = plot.gif_bytes(frames)
-        checkpoint.atomic_write(os.path.join(out, f"{stem}.json"), json.dumps(evaluate.jsonable(result), indent=1).encode())
-        checkpoint.atomic_write(os.path.join(out, f"{stem}.png"), buf.getvalue())
-        if animation is not None:
-            checkpoint.atomic_write(ns.gif, animation)
+        print(table(ev), flush=True)  # before any file: a failed write loses no result
+        if world is not None:
+            print(f"episode 0 in metres ({rosmap.frame_line(resolve_map_path(map_name))}): "
+                  + " -> ".join(f"({x:.2f}, {y:.2f})" for x, y in world), flush=True)
+        json_path, png_path = os.path.join(out, f"{stem}.json"), os.path.join(out, f"{stem}.png")
+        files = {json_path: json.dumps(evaluate.jsonable(result), indent=1).encode(), png_path: buf.getvalue(),
+                 **({ns.gif: animation} if animation is not None else {})}
+        write_outputs(files, {json_path: "--out", png_path: "--out", ns.gif: "--gif"})
     except (MapError, scenarios.ScenarioError, checkpoint.CheckpointError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(table(ev))
-    if world is not None:
-        print(f"episode 0 in metres ({rosmap.frame_line(resolve_map_path(map_name))}): "
-              + " -> ".join(f"({x:.2f}, {y:.2f})" for x, y in world))
     print(f"wrote {os.path.join(out, stem + '.json')} and {os.path.join(out, stem + '.png')}"
           + (f" and {ns.gif}" if ns.gif else ""))
     return 0

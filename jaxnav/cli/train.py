@@ -13,6 +13,7 @@ from jaxnav.maps import rosmap
 from jaxnav.maps.errors import MapError
 from jaxnav.maps.files import ROS_SUFFIXES
 from jaxnav.train import checkpoint
+from jaxnav.train.lock import RunLock, remove_partial_writes
 
 
 def parser() -> argparse.ArgumentParser:
@@ -31,7 +32,44 @@ def parser() -> argparse.ArgumentParser:
     hosts.add_argument("--process-id", type=config._int, default=0, help="this process's index (default: %(default)s)")
     hosts.add_argument("--distributed", action="store_true",
                        help="let jax.distributed find the cluster itself (SLURM, Open MPI)")
+    hosts.add_argument("--host-timeout", type=config._int, default=120, metavar="SECONDS",
+                       help="how long to wait for every process to join, and after a lost peer's last heartbeat "
+                            "(default: %(default)s)")
     return p
+
+
+def coordinator_address(text: str) -> str:
+    """HOST:PORT, checked (ConfigError naming --coordinator)."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ConfigError(f"--coordinator {text}: expected HOST:PORT with a port in [1, 65535]")
+    return text
+
+
+def join(jax, ns: argparse.Namespace) -> None:
+    """`jax.distributed.initialize` within --host-timeout: saying whom it waits for, and ending the process
+    with one line if they do not all come (JAX's own timeout aborts with a C++ stack, later)."""
+    import inspect
+    import threading
+    n, me, timeout = ns.num_processes, ns.process_id, ns.host_timeout
+    who = f"the other {n - 1} process(es)" if me == 0 else f"process 0 at {ns.coordinator}"
+    print(f"joining {n} processes: waiting up to {timeout} s for {who} (--host-timeout)", file=sys.stderr, flush=True)
+
+    def give_up():
+        print(f"error: --coordinator {ns.coordinator}: {who} did not join within {timeout} s (--host-timeout); "
+              f"start the same command on every host with --process-id 0 to {n - 1}", file=sys.stderr, flush=True)
+        os._exit(2)
+
+    known = inspect.signature(jax.distributed.initialize).parameters
+    extra = {k: v for k, v in {"initialization_timeout": timeout + 60,
+                                "heartbeat_timeout_seconds": timeout}.items() if k in known}
+    timer = threading.Timer(timeout, give_up)
+    timer.daemon = True
+    timer.start()
+    try:
+        jax.distributed.initialize(ns.coordinator, n, me, **extra)
+    finally:
+        timer.cancel()
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
@@ -48,6 +86,12 @@ def start_hosts(ns: argparse.Namespace) -> None:
     """Join the other processes of a multi-host run, before JAX is used (CPU collectives over gloo)."""
     if ns.coordinator is None and not ns.distributed and ns.num_processes == 1:
         return
+    if ns.num_processes < 1:
+        raise ConfigError(f"--num-processes must be >= 1, got {ns.num_processes}")
+    if not 1 <= ns.host_timeout <= 86_400:
+        raise ConfigError(f"--host-timeout must be in [1, 86400] seconds, got {ns.host_timeout}")
+    if ns.coordinator is not None:
+        coordinator_address(ns.coordinator)
     if ns.coordinator is not None and not 0 <= ns.process_id < ns.num_processes:
         raise ConfigError(f"--process-id {ns.process_id} must be in [0, --num-processes {ns.num_processes})")
     import jax
@@ -58,7 +102,7 @@ def start_hosts(ns: argparse.Namespace) -> None:
         if ns.distributed and ns.coordinator is None:
             jax.distributed.initialize()
         else:
-            jax.distributed.initialize(ns.coordinator, ns.num_processes, ns.process_id)
+            join(jax, ns)
     except (RuntimeError, ValueError) as e:
         raise ConfigError(f"--coordinator {ns.coordinator}: cannot join the other processes ({e})") from None
 
@@ -91,6 +135,24 @@ def given(argv: list[str], field: str) -> bool:
     return any(a == name or a.startswith(name + "=") for a in argv)
 
 
+RESUMABLE = ("total_steps", "devices")  # what a resumed run may change
+
+
+def resume_clashes(stored: TrainConfig, asked: TrainConfig, argv: list[str], paper: bool) -> list[str]:
+    """The flags given beside --resume that would change the stored run, as 'FLAG VALUE (the run: VALUE)'."""
+    out = []
+    for f in dataclasses.fields(TrainConfig):
+        named = given(argv, f.name) or (paper and f.name in config.PAPER)
+        if f.name in RESUMABLE or not named:
+            continue
+        new, old = getattr(asked, f.name), getattr(stored, f.name)
+        if f.name == "procedural":
+            new = asked.procedural_maps
+        if new != old and not (f.name == "out" and not new):
+            out.append(f"--{f.name.replace('_', '-')} {new} (the run: {old})")
+    return out
+
+
 def warnings_for(cfg: TrainConfig) -> list[str]:
     """Settings that work but likely not as meant."""
     total = -(-cfg.iterations // cfg.chunk_iters) * cfg.chunk_iters * cfg.num_envs
@@ -105,6 +167,10 @@ def resolve(ns: argparse.Namespace, argv: list[str]) -> tuple[TrainConfig, str, 
     if ns.resume:
         loaded = checkpoint.load(ns.resume)
         cfg = loaded.config
+        clashes = resume_clashes(cfg, config.from_args(ns), argv, ns.paper)
+        if clashes:
+            raise ConfigError(f"--resume {ns.resume} continues the run as it was set up; {', '.join(clashes)} "
+                              "differ from it: drop them, or start a new run in another --out")
         for flag in ("total_steps", "devices"):  # a resumed run may go on longer, or on other devices
             if given(argv, flag):
                 cfg = dataclasses.replace(cfg, **{flag: getattr(ns, flag)})
@@ -152,9 +218,18 @@ def main(argv: list[str] | None = None) -> int:
         check_memory(cfg, shape, len(maps))
         from jaxnav.train import parallel
         parallel.layout_for(cfg)  # device errors before any write too
-        if loaded is None and writer:
-            prepare_out(out, ns.overwrite)
-        summary = loop.train(cfg, out, loaded, maps=maps)
+        lock = None
+        if writer:
+            if loaded is None:
+                prepare_out(out, ns.overwrite)
+            lock = RunLock(out, "--resume" if loaded is not None else "--out")  # one run writes a folder
+            for path in remove_partial_writes(out):
+                print(f"removed {path}, a write a killed run left unfinished", file=sys.stderr)
+        try:
+            summary = loop.train(cfg, out, loaded, maps=maps)
+        finally:
+            if lock is not None:
+                lock.release()
     except (ConfigError, MapError, checkpoint.CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -38,4 +38,4 @@ def test_two_processes_train_one_agent(tmp_path):
     from jaxnav.train import checkpoint
     leaves = jax.tree_util.tree_leaves(checkpoint.load(out).state["learner"])
     assert all(np.shape(x)[0] == 2 and np.array_equal(np.asarray(x)[0], np.asarray(x)[1]) for x in leaves)
-    assert sorted(os.listdir(out)) == ["checkpoint.ckpt", "curves.png", "metrics.csv", "timing.csv"]
+    assert sorted(os.listdir(out)) == ["checkpoint.ckpt", "curves.png", "metrics.csv", "run.lock", "timing.csv"]
