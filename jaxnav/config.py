@@ -118,6 +118,19 @@ class TrainConfig:
         return -(-self.total_steps // self.num_envs)
 
 
+# the ranges a setting can work in (inclusive), past which a run fails late, runs out of memory or means
+# nothing; zero-or-less for the counts is refused separately
+RANGES = {"num_envs": (1, 1 << 30), "total_steps": (1, 1 << 40), "num_seeds": (1, 4096), "max_steps": (1, 1_000_000),
+          "batch_size": (1, 1 << 20), "updates_per_iter": (1, 1024), "buffer_size": (1, 1 << 50),
+          "chunk_iters": (1, 1_000_000), "eval_episodes": (1, 1_000_000), "goal_features": (1, 65_536),
+          "policy_delay": (1, 1000), "goals_per_map": (1, 65_536), "seed": (0, 2**31 - 1),
+          "procedural_seed": (0, 2**31 - 1), "min_clearance": (0.0, 100.0), "min_goal_dist": (0.0, 10_000.0),
+          "tau": (1e-12, 1.0), "reward_scale": (1e-12, 1000.0),
+          "expl_noise": (0.0, 10.0), "target_noise": (0.0, 10.0), "noise_clip": (0.0, 10.0), "lr_decay": (0.0, 1.0),
+          "action_reg": (0.0, 100.0), "warmup_steps": (0, 1 << 40)}  # (learning rates and the gradient clip:
+# any positive value; the NaN guard names a run they make diverge)
+
+
 class ConfigError(ValueError):
     """A configuration value that cannot work; the message names the flag."""
 
@@ -141,6 +154,9 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     for name in positive:
         if getattr(cfg, name) <= 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(cfg, name)}")
+    for name, (lo, hi) in RANGES.items():
+        if not lo <= getattr(cfg, name) <= hi:
+            raise ConfigError(f"--{name.replace('_', '-')} must be in [{lo:,}, {hi:,}], got {getattr(cfg, name)}")
     if not -1 <= cfg.procedural <= 100_000:
         raise ConfigError(f"--procedural must be -1 (the default bank) or in [0, 100000], got {cfg.procedural}")
     if not 16 <= cfg.procedural_size <= 1024:
@@ -151,7 +167,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--policy must be target or online, got {cfg.policy!r}")
     if cfg.warmup_steps < 0:
         raise ConfigError(f"--warmup-steps must be >= 0, got {cfg.warmup_steps}")
-    for name in ["actor_lr", "critic_lr", "tau", "reward_scale"]:
+    for name in ["actor_lr", "critic_lr", "tau", "reward_scale", "max_grad_norm"]:
         if not getattr(cfg, name) > 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be > 0, got {getattr(cfg, name)}")
     if not 0 <= cfg.gamma < 1:
@@ -160,7 +176,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         conv, hidden = cfg.conv_layers, cfg.hidden_layers
     except ValueError:
         raise ConfigError("--conv must look like 8x3x1,16x3x2 and --hidden like 128,128") from None
-    if any(len(c) != 3 or min(c) <= 0 for c in conv) or not hidden or min(hidden) <= 0:
+    bad_conv = any(len(c) != 3 or min(c) <= 0 or c[0] > 4096 for c in conv)
+    if bad_conv or not hidden or not 0 < min(hidden) <= max(hidden) <= 65_536:
         raise ConfigError("--conv must look like 8x3x1,16x3x2 and --hidden like 128,128")
     size = 11
     for _, k, s in conv:

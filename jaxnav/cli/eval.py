@@ -23,6 +23,8 @@ from jaxnav.train import checkpoint
 
 METRICS = ["success", "collision", "timeout", "contact", "length_ratio", "min_clearance", "smoothness", "steps"]
 GIF_STEPS = 200  # the animation shows at most this many steps
+EVAL_RANGES = {"episodes": (1, 100_000), "max_steps": (1, 100_000), "paths": (0, 1000), "gif_episodes": (1, 16),
+               "seed": (0, 2**31 - 1)}
 MAX_WINDOW = 128  # the replanner's window radius: (2 x 128 + 1)^2 cells per agent, past which memory runs out
 # the disc flags (each None: the checkpoint's) and the `Discs` fields they set
 DISC_FLAGS = {"obstacles": "count", "obstacle_radius": "radius", "obstacle_speed": "speed",
@@ -99,10 +101,10 @@ def table(ev: evaluate.Evaluation) -> str:
 
 
 def check(ns: argparse.Namespace) -> None:
-    for flag in ("episodes", "max_steps", "paths", "gif_episodes"):
+    for flag, (lo, hi) in EVAL_RANGES.items():  # past these an evaluation runs out of memory or means nothing
         v = getattr(ns, flag)
-        if v <= 0 and not (flag == "paths" and v == 0):
-            raise ValueError(f"--{flag.replace('_', '-')} must be a positive integer, got {v}")
+        if not lo <= v <= hi:
+            raise ValueError(f"--{flag.replace('_', '-')} must be in [{lo}, {hi}], got {v}")
     for flag in ("min_clearance", "min_goal_dist"):
         v = getattr(ns, flag)
         if v is not None and not 0 <= v <= 1000:
@@ -128,12 +130,15 @@ def find_checkpoint(ns: argparse.Namespace) -> tuple[str | None, checkpoint.Load
 
 
 def writable_folder(folder: str, flag: str) -> None:
-    """Make `folder` if need be and check a file can be written there (ValueError naming the flag)."""
-    if os.path.exists(folder) and not os.path.isdir(folder):
-        raise ValueError(f"{flag} {folder}: exists and is not a folder")
+    """Check that `folder` can be made (or is there) and written, leaving nothing behind: a file is made
+    and removed in it or in its nearest existing parent (ValueError naming the flag)."""
+    there = os.path.abspath(folder)
+    while not os.path.exists(there):
+        there = os.path.dirname(there)
+    if not os.path.isdir(there):
+        raise ValueError(f"{flag} {folder}: {there} is not a folder")
     try:
-        os.makedirs(folder, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
+        with tempfile.NamedTemporaryFile(dir=there, prefix=".write-test-"):
             pass
     except OSError as e:
         raise ValueError(f"{flag} {folder}: cannot write there ({e.strerror})") from None
@@ -152,6 +157,7 @@ def write_outputs(files: dict[str, bytes], flags: dict[str, str]) -> None:
     """Write each file atomically; a failure names its flag (the results are printed already)."""
     for path, data in files.items():
         try:
+            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
             checkpoint.atomic_write(path, data)
         except OSError as e:
             raise ValueError(f"{flags[path]} {path}: cannot write it ({e.strerror}); the results above stand") from None

@@ -1,0 +1,85 @@
+"""A catalogue of bad input, each refused by the CLI with one `error:` line naming the flag or file, exit code
+2, before anything is written. The fault kinds (killed runs, folders in use, failing writes, hosts that
+never come) are tested in test_failures.py and test_cli.py; the map and yaml files in tests/maps/."""
+import os
+
+import pytest
+from helpers import TINY, assert_clean_error, inproc
+
+TRAIN = [  # (flags, what the error line must name)
+    (["--num-envs", "0"], "--num-envs"), (["--num-envs", str(1 << 31)], "--num-envs"),
+    (["--total-steps", "0"], "--total-steps"), (["--total-steps", "-5"], "--total-steps"),
+    (["--num-seeds", "0"], "--num-seeds"), (["--num-seeds", "5000"], "--num-seeds"),
+    (["--max-steps", "0"], "--max-steps"), (["--max-steps", "10000000"], "--max-steps"),
+    (["--batch-size", "0"], "--batch-size"), (["--batch-size", str(1 << 21)], "--batch-size"),
+    (["--updates-per-iter", "0"], "--updates-per-iter"), (["--updates-per-iter", "5000"], "--updates-per-iter"),
+    (["--buffer-size", "0"], "--buffer-size"), (["--chunk-iters", "0"], "--chunk-iters"),
+    (["--chunk-iters", "10000000"], "--chunk-iters"), (["--eval-episodes", "0"], "--eval-episodes"),
+    (["--eval-episodes", "10000000"], "--eval-episodes"), (["--goal-features", "0"], "--goal-features"),
+    (["--goal-features", "100000"], "--goal-features"), (["--policy-delay", "0"], "--policy-delay"),
+    (["--goals-per-map", "0"], "--goals-per-map"), (["--goals-per-map", "100000"], "--goals-per-map"),
+    (["--seed", "-1"], "--seed"), (["--seed", str(2**31)], "--seed"), (["--procedural-seed", "-3"], "--procedural-seed"),
+    (["--min-clearance", "-1"], "--min-clearance"), (["--min-clearance", "101"], "--min-clearance"),
+    (["--min-goal-dist", "-5"], "--min-goal-dist"), (["--actor-lr", "0"], "--actor-lr"),
+    (["--actor-lr", "inf"], "--actor-lr"),
+    (["--critic-lr=-1e-3"], "--critic-lr"), (["--tau", "0"], "--tau"), (["--tau", "1.5"], "--tau"),
+    (["--reward-scale", "0"], "--reward-scale"), (["--expl-noise", "-0.1"], "--expl-noise"),
+    (["--expl-noise", "100"], "--expl-noise"), (["--target-noise", "-1"], "--target-noise"),
+    (["--noise-clip", "-1"], "--noise-clip"), (["--lr-decay", "-1"], "--lr-decay"), (["--lr-decay", "2"], "--lr-decay"),
+    (["--action-reg", "-1"], "--action-reg"), (["--max-grad-norm", "0"], "--max-grad-norm"),
+    (["--warmup-steps", "-1"], "--warmup-steps"), (["--gamma", "1"], "--gamma"), (["--gamma", "-0.1"], "--gamma"),
+    (["--gamma", "nan"], "--gamma"), (["--tau", "inf"], "--tau"), (["--collision-penalty", "-1"], "--collision-penalty"),
+    (["--conv", "8x0x1"], "--conv"), (["--conv", "8x3"], "--conv"), (["--conv", "99999x3x1"], "--conv"),
+    (["--conv", "8x12x1"], "shrink the 11x11 patch"), (["--hidden", "0"], "--hidden"), (["--hidden", "a,b"], "--hidden"),
+    (["--hidden", "100000000"], "--hidden"), (["--policy", "greedy"], "--policy"),
+    (["--guidance", "GEODESIC"], "--guidance"),
+    (["--procedural", "-2"], "--procedural"), (["--procedural-size", "8"], "--procedural-size"),
+    (["--procedural-size", "5000"], "--procedural-size"), (["--devices", "-1"], "--devices"),
+    (["--obstacles", "1000"], "--obstacles"), (["--obstacles", "4", "--obstacles-min", "5"], "--obstacles-min"),
+    (["--obstacles", "2", "--obstacle-radius", "0"], "--obstacle-radius"),
+    (["--obstacles", "2", "--obstacle-clearance", "-1"], "--obstacle-clearance"),
+    (["--obstacles", "2", "--obstacle-speed", "-1"], "--obstacle-speed"), (["--obstacle-stop", "0.2"], "add --obstacles"),
+    (["--map", "no-such-map.png"], "no-such-map.png"), (["--map", "maps/"], "maps/"),
+    (["--num-processes", "-1"], "--num-processes"), (["--coordinator", ":1234"], "--coordinator"),
+    (["--coordinator", "host:port"], "--coordinator"), (["--process-id", "3", "--coordinator", "127.0.0.1:1234",
+                                                          "--num-processes", "2"], "--process-id"),
+]
+
+EVAL = [
+    (["--episodes", "0"], "--episodes"), (["--episodes", "1000000"], "--episodes"), (["--max-steps", "0"], "--max-steps"),
+    (["--max-steps", "1000000"], "--max-steps"), (["--paths", "-1"], "--paths"), (["--paths", "5000"], "--paths"),
+    (["--gif-episodes", "0"], "--gif-episodes"), (["--gif-episodes", "99"], "--gif-episodes"), (["--seed", "-1"], "--seed"),
+    (["--replan-window", "-1"], "--replan-window"), (["--replan-window", "129"], "--replan-window"),
+    (["--replan-horizon", "-1"], "--replan-horizon"), (["--replan-horizon", "65"], "--replan-horizon"),
+    (["--obstacles", "-1"], "--obstacles"), (["--obstacles", "300"], "--obstacles"),
+    (["--obstacles", "1", "--obstacle-radius", "9"], "--obstacle-radius"),
+    (["--obstacles", "1", "--obstacle-speed", "5"], "--obstacle-speed"),
+    (["--obstacles", "1", "--obstacle-clearance", "-2"], "--obstacle-clearance"),
+    (["--obstacles", "1", "--obstacle-turn", "-1"], "--obstacle-turn"),
+    (["--obstacles", "1", "--obstacle-tumble", "2"], "--obstacle-tumble"),
+    (["--obstacles", "1", "--obstacle-stop", "nan"], "--obstacle-stop"), (["--obstacle-turn", "0.1"], "add --obstacles"),
+    (["--min-clearance", "-1"], "--min-clearance"), (["--min-goal-dist", "inf"], "--min-goal-dist"),
+    (["--gif", "anim.png"], "--gif"), (["--gif", "no/such/folder/a.gif"], "--gif"),
+    (["--scenarios", "none.scen"], "--scenarios none.scen"), (["--scenarios", "."], "is a directory"),
+    (["--map", "nothing.png"], "nothing.png"), (["--map", "maze2.png", "--obstacles", "1", "--obstacle-radius", "8"],
+                                                "no room for a moving obstacle"),
+    (["--checkpoint", "no-such-run"], "no-such-run"), (["--controller", "policy", "--checkpoint", "."], "checkpoint"),
+]
+
+
+@pytest.mark.parametrize("flags,needle", TRAIN, ids=[" ".join(f) for f, _ in TRAIN])
+def test_train_refuses(tmp_path, flags, needle):
+    out = tmp_path / "o"
+    assert_clean_error(inproc("train.py", *TINY, *flags, "--out", str(out)), needle)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("flags,needle", EVAL, ids=[" ".join(f) for f, _ in EVAL])
+def test_eval_refuses(tmp_path, flags, needle):
+    base = ["--controller", "follow", "--map", "room16.png", "--episodes", "4", "--out", str(tmp_path / "ev")]
+    assert_clean_error(inproc("eval.py", *base, *flags, cwd=str(tmp_path)), needle)
+    assert not os.path.exists(tmp_path / "ev")
+
+
+def test_the_catalogue_is_long():
+    assert len(TRAIN) + len(EVAL) >= 100
