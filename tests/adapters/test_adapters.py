@@ -11,6 +11,7 @@ import gymnasium  # noqa: E402  (after the skips above)
 from jaxnav.discs import Discs  # noqa: E402
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("flatten", [False, True])
 def test_gymnax_spaces_contain_what_reset_and_step_return(flatten):
     """Also with discs that tumble at every step: the adapter passes its step key to their draws."""
@@ -74,6 +75,7 @@ def test_gymnasium_env_passes_the_env_checker():
     assert done and np.isfinite(total)  # 30 steps: the goal is reached or the time limit ends the episode
 
 
+@pytest.mark.slow
 def test_gymnasium_vector_env_steps_every_env_at_once():
     envs = gymnasium.make_vec("jaxnav/Nav-v0", num_envs=32, vectorization_mode="vector_entry_point", map="room16.png",
                               max_steps=20, flatten=True, discs=Discs(count=1, turn=0.5, tumble=0.2, stop=0.2))

@@ -245,6 +245,7 @@ def test_numpy_oracle_agrees(train_map):
         assert float(r[k]) == pytest.approx(rr, abs=1e-3)
 
 
+@pytest.mark.slow
 def test_greedy_rollout_tail_equals_stepping_everyone(room_map):
     """run_greedy finishes the last few of `TAIL_MIN_EPISODES` or more episodes on their own; each
     episode's outcome is the same as when all n keep stepping until the last has ended."""

@@ -227,6 +227,7 @@ def brute_approach(blocked, grid, p, v, c, u, n=1000) -> float:
     return float(np.linalg.norm(a - o, axis=1).min())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("walls", [False, True])
 def test_collision_matches_brute_force(walls):
     """Random fast pairs (agent up to sqrt(2) cells a step, obstacle up to 2): the exact closest approach

@@ -128,6 +128,7 @@ def test_trunk_first_dense_is_one_layer_on_the_concatenation():
         assert np.std(big[name]) == pytest.approx(np.sqrt(1 / 500), rel=0.03)
 
 
+@pytest.mark.slow
 def test_learning_rate_schedule_is_optax_linear_schedule_and_traced():
     """The traced schedule gives optax.linear_schedule's rates (to a float32 rounding: each is compiled
     in its own context), and a run that differs only in length, learning rates or clip lowers to the
