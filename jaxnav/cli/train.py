@@ -186,6 +186,28 @@ def resolve(ns: argparse.Namespace, argv: list[str]) -> tuple[TrainConfig, str, 
     return dataclasses.replace(cfg, out=out), out, None
 
 
+def collective_failed(e: Exception) -> bool:
+    """Whether an error is a cross-process collective's failure (a peer gone) rather than this process's."""
+    text = str(e).lower()
+    return type(e).__name__ in ("JaxRuntimeError", "XlaRuntimeError") or "gloo" in text or "heartbeat" in text
+
+
+def lost_peer(e: Exception, out: str) -> None:
+    """End this process of a multi-host run whose collective failed (another process died or left) with
+    one line and exit code 3, at once: JAX's own shutdown would wait on the lost process and abort with a
+    C++ stack. Every checkpoint is written whole or not at all, so the last one stands."""
+    first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    print(f"error: process {jax_process_index()} lost another process of this run ({first[:160]}); the last "
+          f"checkpoint is kept in {out}: start every process again with --resume {out}", file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    os._exit(3)
+
+
+def jax_process_index() -> int:
+    import jax
+    return jax.process_index()
+
+
 def check_memory(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1) -> None:
     """Refuse up front a run that cannot fit in the memory available now."""
     from jaxnav.train.memory import available_bytes, estimate_bytes
@@ -227,6 +249,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"removed {path}, a write a killed run left unfinished", file=sys.stderr)
         try:
             summary = loop.train(cfg, out, loaded, maps=maps)
+        except (RuntimeError, ValueError) as e:  # a collective that failed: JAX raises either, by version
+            if jax.process_count() > 1 and collective_failed(e):
+                lost_peer(e, out)
+            raise
         finally:
             if lock is not None:
                 lock.release()
