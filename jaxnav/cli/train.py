@@ -56,7 +56,8 @@ def join(jax, ns: argparse.Namespace) -> None:
     print(f"joining {n} processes: waiting up to {timeout} s for {who} (--host-timeout)", file=sys.stderr, flush=True)
 
     def give_up():
-        print(f"error: --coordinator {ns.coordinator}: {who} did not join within {timeout} s (--host-timeout); "
+        late = f"the other {n - 1} process(es)" if me == 0 else "process 0"
+        print(f"error: --coordinator {ns.coordinator}: {late} did not join within {timeout} s (--host-timeout); "
               f"start the same command on every host with --process-id 0 to {n - 1}", file=sys.stderr, flush=True)
         os._exit(2)
 
