@@ -4,6 +4,7 @@ Each generator returns `blocked[H, W]` (True = untraversable) and is a pure func
 """
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 
@@ -253,5 +254,17 @@ def main(out_dir: str) -> None:
         print(f"{name}: {blocked.shape[0]}x{blocked.shape[1]}, {blocked.mean():.1%} blocked")
 
 
+def cli(argv: list[str] | None = None) -> int:
+    """`python -m jaxnav.maps.mapgen [FOLDER]`: write the project's maps (default: maps/)."""
+    p = argparse.ArgumentParser(prog="python -m jaxnav.maps.mapgen", description=cli.__doc__)
+    p.add_argument("folder", nargs="?", default="maps", help="where to write them (default: %(default)s)")
+    ns = p.parse_args(argv)
+    if os.path.exists(ns.folder) and not os.path.isdir(ns.folder):
+        print(f"error: {ns.folder}: exists and is not a folder", file=sys.stderr)
+        return 2
+    main(ns.folder)
+    return 0
+
+
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "maps")
+    sys.exit(cli())

@@ -145,3 +145,14 @@ def test_paper_role_maps_have_their_shape():
     assert components(co).max() == 0  # one corridor
     assert components(mz).max() == 0  # a perfect maze is connected
     build_map(mz)  # corridors wide enough for the default clearance
+
+
+def test_the_generator_command_writes_only_where_told(tmp_path, capsys, monkeypatch):
+    from jaxnav.maps import mapgen
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        mapgen.cli(["--help"])
+    assert e.value.code == 0 and os.listdir(tmp_path) == []  # help, not a folder named --help
+    (tmp_path / "taken").write_text("kept")
+    assert mapgen.cli(["taken"]) == 2 and "taken: exists and is not a folder" in capsys.readouterr().err
+    assert (tmp_path / "taken").read_text() == "kept"
