@@ -6,7 +6,7 @@ import dataclasses
 import math
 from typing import Any
 
-from jaxnav.discs import DiscError, Discs
+from jaxnav.discs import FIELDS, DiscError, Discs
 
 # The paper's configuration (`train.py --paper`): its one map and straight-line guidance, no action penalty.
 # The defaults differ from it only here; a checkpoint from before they did, missing one of these, had it.
@@ -108,27 +108,36 @@ class TrainConfig:
     @property
     def discs(self) -> Discs:
         """The moving obstacles of the training episodes (the --obstacle* flags)."""
-        return Discs(count=self.obstacles, min_count=self.obstacles_min, radius=self.obstacle_radius,
-                     speed=self.obstacle_speed, clearance=self.obstacle_clearance, turn=self.obstacle_turn,
-                     tumble=self.obstacle_tumble, stop=self.obstacle_stop)
+        return Discs(**{name: getattr(self, field) for name, field in FIELDS.items()})
 
     @property
     def iterations(self) -> int:
         """Environment steps of all envs together, rounded up to whole iterations."""
         return -(-self.total_steps // self.num_envs)
 
+    @property
+    def steps_run(self) -> int:
+        """The environment steps a run takes: --total-steps rounded up to whole chunks."""
+        return -(-self.iterations // self.chunk_iters) * self.chunk_iters * self.num_envs
+
 
 # the ranges a setting can work in (inclusive), past which a run fails late, runs out of memory or means
-# nothing; zero-or-less for the counts is refused separately
+# nothing
 RANGES = {"num_envs": (1, 1 << 30), "total_steps": (1, 1 << 40), "num_seeds": (1, 4096), "max_steps": (1, 1_000_000),
           "batch_size": (1, 1 << 20), "updates_per_iter": (1, 1024), "buffer_size": (1, 1 << 50),
           "chunk_iters": (1, 1_000_000), "eval_episodes": (1, 1_000_000), "goal_features": (1, 65_536),
           "policy_delay": (1, 1000), "goals_per_map": (1, 65_536), "seed": (0, 2**31 - 1),
-          "procedural_seed": (0, 2**31 - 1), "min_clearance": (0.0, 100.0), "min_goal_dist": (0.0, 10_000.0),
+          "procedural_seed": (0, 2**31 - 1), "min_clearance": (0.0, 100.0), "min_goal_dist": (0.0, 1000.0),
           "tau": (1e-12, 1.0), "reward_scale": (1e-12, 1000.0),
           "expl_noise": (0.0, 10.0), "target_noise": (0.0, 10.0), "noise_clip": (0.0, 10.0), "lr_decay": (0.0, 1.0),
-          "action_reg": (0.0, 100.0), "warmup_steps": (0, 1 << 40)}  # (learning rates and the gradient clip:
-# any positive value; the NaN guard names a run they make diverge)
+          "action_reg": (0.0, 100.0), "warmup_steps": (0, 1 << 40), "collision_penalty": (0.0, 10_000.0),
+          "procedural_size": (16, 1024)}  # (learning rates and the gradient clip: any positive value; the NaN
+# guard names a run they make diverge)
+
+
+def number(x: float) -> str:
+    """A bound as a reader writes it: 16,777,216, 0.5, 1e-12, 10,000."""
+    return f"{x:,}" if isinstance(x, int) else f"{x:,g}"
 
 
 class ConfigError(ValueError):
@@ -137,8 +146,6 @@ class ConfigError(ValueError):
 
 def validate(cfg: TrainConfig) -> TrainConfig:
     """Check every field; raise ConfigError naming the flag."""
-    positive = ["num_envs", "total_steps", "num_seeds", "max_steps", "batch_size", "updates_per_iter",
-                "buffer_size", "chunk_iters", "eval_episodes", "goal_features", "policy_delay", "goals_per_map"]
     if cfg.devices < 0:
         raise ConfigError(f"--devices must be >= 0 (0: all), got {cfg.devices}")
     try:
@@ -149,25 +156,17 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         value = getattr(cfg, f.name)
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(f"--{f.name.replace('_', '-')} must be a finite number, got {value}")
-    if not 0 <= cfg.collision_penalty <= 1e4:
-        raise ConfigError(f"--collision-penalty must be in [0, 10000], got {cfg.collision_penalty}")
-    for name in positive:
-        if getattr(cfg, name) <= 0:
-            raise ConfigError(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(cfg, name)}")
     for name, (lo, hi) in RANGES.items():
-        if not lo <= getattr(cfg, name) <= hi:
-            raise ConfigError(f"--{name.replace('_', '-')} must be in [{lo:,}, {hi:,}], got {getattr(cfg, name)}")
+        value = getattr(cfg, name)
+        if not lo <= value <= hi:
+            raise ConfigError(f"--{name.replace('_', '-')} must be in [{number(lo)}, {number(hi)}], got {value}")
     if not -1 <= cfg.procedural <= 100_000:
         raise ConfigError(f"--procedural must be -1 (the default bank) or in [0, 100000], got {cfg.procedural}")
-    if not 16 <= cfg.procedural_size <= 1024:
-        raise ConfigError(f"--procedural-size must be in [16, 1024], got {cfg.procedural_size}")
     if cfg.guidance not in ("euclidean", "geodesic"):
         raise ConfigError(f"--guidance must be euclidean or geodesic, got {cfg.guidance!r}")
     if cfg.policy not in ("target", "online"):
         raise ConfigError(f"--policy must be target or online, got {cfg.policy!r}")
-    if cfg.warmup_steps < 0:
-        raise ConfigError(f"--warmup-steps must be >= 0, got {cfg.warmup_steps}")
-    for name in ["actor_lr", "critic_lr", "tau", "reward_scale", "max_grad_norm"]:
+    for name in ["actor_lr", "critic_lr", "max_grad_norm"]:
         if not getattr(cfg, name) > 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be > 0, got {getattr(cfg, name)}")
     if not 0 <= cfg.gamma < 1:

@@ -17,6 +17,7 @@ class DiscError(ValueError):
 FLAGS = {"count": "--obstacles", "min_count": "--obstacles-min", "radius": "--obstacle-radius",
          "speed": "--obstacle-speed", "clearance": "--obstacle-clearance", "turn": "--obstacle-turn",
          "tumble": "--obstacle-tumble", "stop": "--obstacle-stop"}
+FIELDS = {name: flag[2:].replace("-", "_") for name, flag in FLAGS.items()}  # TrainConfig's field for each
 MOTION = ("turn", "tumble", "stop")  # the fields that make courses random; all 0: straight, bouncing off walls
 MAX_COUNT = 256
 

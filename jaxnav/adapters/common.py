@@ -8,7 +8,7 @@ import numpy as np
 from jaxnav import plot
 from jaxnav.env import nav, physics
 from jaxnav.maps.files import resolve_map_path
-from jaxnav.maps.grid import load_map
+from jaxnav.maps.grid import load_map, unique_cells
 
 MAP_OPTIONS = ("unknown_free", "min_clearance", "min_goal_dist")  # how the map is read; the rest are the env's
 
@@ -18,7 +18,7 @@ def params_for(map: str = "train.png", **options) -> nav.EnvParams:
     `nav.make_params` (guidance, n_obstacles, max_steps, use_margin, ...)."""
     m = load_map(resolve_map_path(map), **{k: options.pop(k) for k in MAP_OPTIONS if k in options})
     if options.get("guidance") == "geodesic":  # one distance field per goal cell: tens of seconds on 2 cores
-        goals = len(np.unique(m.pairs[:, 2:], axis=0))
+        goals = len(unique_cells(m.pairs[:, 2:]))
         print(f"jaxnav: computing the geodesic distance fields of {map} for its {goals:,} goal cells "
               "(once; pass params= to reuse them)", file=sys.stderr, flush=True)
     return nav.make_params(m, **options)

@@ -90,18 +90,21 @@ class Policy:
         prev = now if previous is None else np.asarray(previous, np.float32).reshape(now.shape)
         params = params.replace(n_obstacles=self.config.obstacles and now.shape[1])
         stack = bool(self.config.obstacles and not now.shape[1])  # no obstacle in sight: the second channel too
-        geodesic_guided = self.config.guidance == "geodesic"
-        fields = jnp.concatenate([self._field(key, m, row) for row in g]) if geodesic_guided else None
-        patch, goal_vector = observations(params, fields, pos, g, now, prev, stack)
+        fields, slots = None, np.zeros(n, np.int32)
+        if self.config.guidance == "geodesic":  # one field per distinct goal cell, agents index into them
+            cells, slots = np.unique(np.floor(g).astype(np.int32), axis=0, return_inverse=True)
+            fields = jnp.concatenate([self._field(key, m, cell) for cell in cells])
+        patch, goal_vector = observations(params, fields, jnp.asarray(slots.reshape(-1), jnp.int32), pos, g, now,
+                                          prev, stack)
         actions = self(patch, goal_vector)
         return actions[0] if single else actions
 
 
-@functools.partial(jax.jit, static_argnums=6)
-def observations(params: nav.EnvParams, fields: jax.Array | None, pos, goal, now, prev, stack: bool):
+@functools.partial(jax.jit, static_argnums=7)
+def observations(params: nav.EnvParams, fields: jax.Array | None, slots, pos, goal, now, prev, stack: bool):
     """The environment's observations at positions `pos` [n, 2] (the patch with obstacles `now` and `prev`
-    [n, K, 2], and the goal vector: the straight line, or agent i's field `fields[i]` under geodesic
-    guidance), as one compiled program per shape."""
+    [n, K, 2], and the goal vector: the straight line, or under geodesic guidance agent i's field
+    `fields[slots[i]]`), as one compiled program per shape."""
     def one(i, p, g, a, b):
         patch = nav.patch(params, p, a, b)
         if stack:
@@ -111,7 +114,7 @@ def observations(params: nav.EnvParams, fields: jax.Array | None, pos, goal, now
         dist, grad = geodesic.sample(fields, i, p)
         return patch, geodesic.guidance_vector(dist, grad, p, g, params.goal_scale)
 
-    return jax.vmap(one)(jnp.arange(pos.shape[0]), pos, goal, now, prev)
+    return jax.vmap(one)(slots, pos, goal, now, prev)
 
 
 def load(path: str, seed: int = 0) -> Policy:

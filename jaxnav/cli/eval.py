@@ -11,10 +11,10 @@ import tempfile
 
 import numpy as np
 
-from jaxnav import compiler, plot
+from jaxnav import compiler, config, plot
 from jaxnav.config import TrainConfig
 from jaxnav.control import controllers
-from jaxnav.discs import MOTION, Discs
+from jaxnav.discs import FIELDS, MOTION, Discs
 from jaxnav.evaluation import evaluate
 from jaxnav.maps import rosmap, scenarios
 from jaxnav.maps.errors import MapError
@@ -27,9 +27,7 @@ EVAL_RANGES = {"episodes": (1, 100_000), "max_steps": (1, 100_000), "paths": (0,
                "seed": (0, 2**31 - 1)}
 MAX_WINDOW = 128  # the replanner's window radius: (2 x 128 + 1)^2 cells per agent, past which memory runs out
 # the disc flags (each None: the checkpoint's) and the `Discs` fields they set
-DISC_FLAGS = {"obstacles": "count", "obstacle_radius": "radius", "obstacle_speed": "speed",
-              "obstacle_clearance": "clearance", "obstacle_turn": "turn", "obstacle_tumble": "tumble",
-              "obstacle_stop": "stop"}
+DISC_FLAGS = {field: name for name, field in FIELDS.items() if name != "min_count"}  # every disc in every episode
 
 
 def parser() -> argparse.ArgumentParser:
@@ -105,10 +103,11 @@ def check(ns: argparse.Namespace) -> None:
         v = getattr(ns, flag)
         if not lo <= v <= hi:
             raise ValueError(f"--{flag.replace('_', '-')} must be in [{lo}, {hi}], got {v}")
-    for flag in ("min_clearance", "min_goal_dist"):
-        v = getattr(ns, flag)
-        if v is not None and not 0 <= v <= 1000:
-            raise ValueError(f"--{flag.replace('_', '-')} must be in [0, 1000] cells, got {v}")
+    for flag in ("min_clearance", "min_goal_dist"):  # the training run's start/goal rules, bounded alike
+        v, (lo, hi) = getattr(ns, flag), config.RANGES[flag]
+        if v is not None and not lo <= v <= hi:
+            raise ValueError(f"--{flag.replace('_', '-')} must be in [{config.number(lo)}, {config.number(hi)}] cells, "
+                             f"got {v}")
     if not 0 <= ns.replan_window <= MAX_WINDOW:
         raise ValueError(f"--replan-window must be in [0, {MAX_WINDOW}] (0: the whole map), got {ns.replan_window}")
     if not 0 <= ns.replan_horizon <= 64:

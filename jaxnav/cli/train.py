@@ -156,7 +156,7 @@ def resume_clashes(stored: TrainConfig, asked: TrainConfig, argv: list[str], pap
 
 def warnings_for(cfg: TrainConfig) -> list[str]:
     """Settings that work but likely not as meant."""
-    total = -(-cfg.iterations // cfg.chunk_iters) * cfg.chunk_iters * cfg.num_envs
+    total = cfg.steps_run
     if cfg.warmup_steps >= total:
         return [f"--warmup-steps {cfg.warmup_steps:,} covers the whole run of {total:,} env steps: every action "
                 "is random and the greedy policy is never trained on its own; lower --warmup-steps"]
@@ -172,7 +172,7 @@ def resolve(ns: argparse.Namespace, argv: list[str]) -> tuple[TrainConfig, str, 
         if clashes:
             raise ConfigError(f"--resume {ns.resume} continues the run as it was set up; {', '.join(clashes)} "
                               "differ from it: drop them, or start a new run in another --out")
-        for flag in ("total_steps", "devices"):  # a resumed run may go on longer, or on other devices
+        for flag in RESUMABLE:  # a resumed run may go on longer, or on other devices
             if given(argv, flag):
                 cfg = dataclasses.replace(cfg, **{flag: getattr(ns, flag)})
         cfg = dataclasses.replace(cfg, out=ns.resume)
@@ -198,15 +198,11 @@ def lost_peer(e: Exception, out: str) -> None:
     one line and exit code 3, at once: JAX's own shutdown would wait on the lost process and abort with a
     C++ stack. Every checkpoint is written whole or not at all, so the last one stands."""
     first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-    print(f"error: process {jax_process_index()} lost another process of this run ({first[:160]}); the last "
+    import jax
+    print(f"error: process {jax.process_index()} lost another process of this run ({first[:160]}); the last "
           f"checkpoint is kept in {out}: start every process again with --resume {out}", file=sys.stderr, flush=True)
     sys.stdout.flush()
     os._exit(3)
-
-
-def jax_process_index() -> int:
-    import jax
-    return jax.process_index()
 
 
 def check_memory(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1) -> None:

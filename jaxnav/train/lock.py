@@ -35,7 +35,6 @@ class RunLock:
         self._file.truncate()
         self._file.write(f"pid {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
         self._file.flush()
-        self.path = path
 
     def release(self) -> None:
         """Let go (the file stays: removing it would race a run opening it to wait)."""

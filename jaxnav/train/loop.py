@@ -7,7 +7,6 @@ The output folder holds `checkpoint.ckpt` (config, map, full state: loadable by 
 """
 from __future__ import annotations
 
-import math
 import os
 import sys
 import time
@@ -91,8 +90,8 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
     cache = jax.config.jax_compilation_cache_dir
     print(f"compiled the training program in {compile_s:.1f} s" + (f" (compilation cache: {cache})" if cache else ""),
           file=log, flush=True)
-    n_chunks = math.ceil(cfg.iterations / cfg.chunk_iters)
-    total = n_chunks * cfg.chunk_iters * cfg.num_envs
+    total = cfg.steps_run
+    n_chunks = total // (cfg.chunk_iters * cfg.num_envs)
     if total != cfg.total_steps:
         print(f"--total-steps {cfg.total_steps:,} rounds up to {total:,}: whole chunks of --chunk-iters "
               f"{cfg.chunk_iters} iterations of --num-envs {cfg.num_envs} steps", file=log, flush=True)

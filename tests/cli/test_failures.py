@@ -58,7 +58,7 @@ def test_a_resume_removes_partial_writes_and_refuses_flags_that_change_the_run(t
 
 @pytest.mark.parametrize("flags,needle", [
     (["--collision-penalty", "inf"], "--collision-penalty must be a finite number"),
-    (["--collision-penalty", "1e9"], "--collision-penalty must be in [0, 10000]"),
+    (["--collision-penalty", "1e9"], "--collision-penalty must be in [0, 10,000]"),
     (["--actor-lr", "nan"], "--actor-lr must be a finite number"),
     (["--gamma", "inf"], "--gamma must be a finite number"),
     (["--obstacles", "2", "--obstacle-speed", "nan"], "--obstacle-speed must be in [0, 4]"),
