@@ -12,8 +12,8 @@ from helpers import ROOT
 
 PACKAGE = os.path.join(ROOT, "jaxnav")
 # lowest first; a module may import its own layer and those before it
-LAYERS = [{"discs", "config", "compiler", "plot"}, {"maps"}, {"env"}, {"learn"}, {"control"}, {"train"}, {"evaluation"},
-          {"adapters"}, {"cli"}, {"studies"}]
+LAYERS = [{"discs", "robot", "config", "compiler", "plot"}, {"maps"}, {"env"}, {"learn"}, {"control"}, {"train"},
+          {"evaluation"}, {"adapters"}, {"cli"}, {"studies"}]
 
 
 def modules() -> dict[str, str]:

@@ -42,9 +42,10 @@ import numpy as np
 from flax import struct
 
 from jaxnav.discs import Discs, as_discs
-from jaxnav.env import obstacles, physics, sparse
+from jaxnav.env import body, drive, lidar, obstacles, physics, sparse
 from jaxnav.maps import geodesic
 from jaxnav.maps.grid import PATCH_SIZE, MapData
+from jaxnav.robot import Robot, fits
 
 GUIDANCE = ("euclidean", "geodesic")
 # the batched step with obstacles (`vector_step`) computes its costly parts for at most 1/SPARSE_DISCS of the
@@ -88,6 +89,17 @@ class EnvParams:
     obstacle_turn: float = struct.field(pytree_node=False, default=0.0)  # radians a disc may turn per step (0: straight)
     obstacle_tumble: float = struct.field(pytree_node=False, default=0.0)  # chance per step of a new heading (0: never)
     obstacle_stop: float = struct.field(pytree_node=False, default=0.0)  # chance per step of halting or setting off
+    max_turn: jax.Array = np.pi / 4  # diff drive: radians per step at |angular action| = 1
+    # the robot (`jaxnav.robot.Robot`; the defaults are the paper's point agent)
+    robot_radius: float = struct.field(pytree_node=False, default=0.0)  # its disc, cells
+    drive: str = struct.field(pytree_node=False, default="holonomic")  # or "diff"
+    reverse: bool = struct.field(pytree_node=False, default=False)  # diff: may drive backwards
+    accel: float = struct.field(pytree_node=False, default=0.0)  # diff: largest speed change per step (0: none)
+    turn_accel: float = struct.field(pytree_node=False, default=0.0)  # diff: largest turn-rate change per step
+    sensor: str = struct.field(pytree_node=False, default="patch")  # or "lidar"
+    beams: int = struct.field(pytree_node=False, default=64)  # lidar beams
+    lidar_range: float = struct.field(pytree_node=False, default=8.0)  # cells
+    patch_spacing: float = struct.field(pytree_node=False, default=1.0)  # cells between patch samples
 
 
 @struct.dataclass
@@ -99,19 +111,28 @@ class EnvState:
     time: jax.Array  # int32[], steps taken in this episode
     slot: jax.Array  # int32[], the goal's distance field (geodesic guidance; 0 otherwise)
     obstacles: obstacles.Obstacles  # leaves [K, 2]
+    drive: drive.Drive | None = None  # heading and velocities under differential drive (None: holonomic)
 
 
 @struct.dataclass
 class Observation:
-    """What the agent sees: the occupancy patch around it and the normalised goal displacement."""
+    """What the agent sees: its sensor's reading (the occupancy patch around it, or the lidar scan) and
+    the normalised goal displacement (under diff drive in its own frame, then its own velocities)."""
 
-    patch: jax.Array  # float32[P, P] (K = 0) or [P, P, 2] (now, one step earlier), 1 = blocked
-    goal: jax.Array  # float32[2], physics.goal_vector
+    patch: jax.Array  # float32[P, P] (K = 0) or [P, P, 2] (now, one step earlier), 1 = blocked; lidar: [B] or [B, 2]
+    goal: jax.Array  # float32[2], physics.goal_vector; diff drive: [4], then speed / max, turn rate / max
 
 
-def patch_shape(patch_size: int, n_obstacles: int) -> tuple[int, ...]:
-    """An observation's patch: [P, P], or [P, P, 2] with moving obstacles (now, and one step earlier)."""
-    return (patch_size, patch_size) + ((2,) if n_obstacles else ())
+def patch_shape(patch_size: int, n_obstacles: int, robot: Robot = Robot()) -> tuple[int, ...]:
+    """An observation's sensor reading: [P, P] (lidar: [B]), or [P, P, 2] ([B, 2]) with moving obstacles
+    (now, and one step earlier)."""
+    base = (robot.beams,) if robot.sensor == "lidar" else (patch_size, patch_size)
+    return base + ((2,) if n_obstacles else ())
+
+
+def goal_size(robot: Robot = Robot()) -> int:
+    """Length of an observation's goal part: the goal vector, and under diff drive the two velocities."""
+    return 4 if robot.drive == "diff" else 2
 
 
 def flatten(obs: Observation):
@@ -127,10 +148,25 @@ DISC_SCALARS = {"obstacle_radius": "radius", "obstacle_speed": "speed", "obstacl
 
 
 def make_params(m: MapData, patch_size: int = PATCH_SIZE, guidance: str = "euclidean", discs: Discs | int = 0,
-                **consts) -> EnvParams:
+                robot: Robot = Robot(), **consts) -> EnvParams:
     """EnvParams for a precomputed map; `discs` its moving obstacles (a `Discs` spec, or how many with the
-    spec's defaults); keywords set any of SCALARS (e.g. use_margin=0.0)."""
-    return make_bank_params([m], [m.pairs], patch_size, guidance, discs, **consts)
+    spec's defaults), `robot` its robot; keywords set any of SCALARS (e.g. use_margin=0.0)."""
+    return make_bank_params([m], [m.pairs], patch_size, guidance, discs, robot, **consts)
+
+
+def robot_of(params: EnvParams) -> Robot:
+    """The robot spec that made `params` (on the host)."""
+    return Robot(radius=params.robot_radius, drive=params.drive, max_speed=float(params.max_speed),
+                 max_turn=float(params.max_turn), reverse=params.reverse, accel=params.accel,
+                 turn_accel=params.turn_accel, sensor=params.sensor, beams=params.beams,
+                 lidar_range=params.lidar_range, patch_spacing=params.patch_spacing)
+
+
+def _robot_fields(r: Robot) -> dict:
+    """EnvParams' static robot fields of a spec (max_speed and max_turn are traced: see `_scalars`)."""
+    return dict(robot_radius=float(r.radius), drive=r.drive, reverse=bool(r.reverse), accel=float(r.accel),
+                turn_accel=float(r.turn_accel), sensor=r.sensor, beams=int(r.beams), lidar_range=float(r.lidar_range),
+                patch_spacing=float(r.patch_spacing))
 
 
 def _scalars(consts: dict, d: Discs) -> dict:
@@ -172,7 +208,8 @@ def _centre_tables(maps: list[MapData], h: int, w: int, radius: float) -> tuple[
 
 
 def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: int = PATCH_SIZE,
-                     guidance: str = "euclidean", discs: Discs | int = 0, **consts) -> EnvParams:
+                     guidance: str = "euclidean", discs: Discs | int = 0, robot: Robot = Robot(),
+                     **consts) -> EnvParams:
     """EnvParams for a bank of maps, each with its start/goal table (local cells, int[P_m, 4]).
 
     Maps are padded with blocked cells to a common shape. Under geodesic guidance one distance field is
@@ -180,10 +217,12 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
     setting) each map also gets the grid their centres move on (ValueError naming a map that has no room
     for one); a min_count below the count makes each episode draw how many take part, and turn, tumble
     and stop make them wander, tumble and stop and go (all 0: straight courses, the same program as before).
+    A robot with a body plans its geodesic guidance on the cells its centre can occupy (`robot.fits`).
     """
     if guidance not in GUIDANCE:
         raise ValueError(f"guidance must be one of {GUIDANCE}, got {guidance!r}")
     d = as_discs(discs).checked().effective()
+    robot = robot.checked()
     h = max(m.blocked.shape[0] for m in maps)
     w = max(m.blocked.shape[1] for m in maps)
     fit = lambda a, v: np.pad(a, ((0, h - a.shape[0]), (0, w - a.shape[1])), constant_values=v)
@@ -199,7 +238,9 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
         if guidance == "geodesic":
             goals, inverse = np.unique(t[:, 2:], axis=0, return_inverse=True)
             slots.append(inverse.reshape(-1).astype(np.int32) + sum(len(f) for f in fields))
-            fields.append(np.asarray(geodesic.field_table(b, goals)))
+            room = b if not robot.radius else ~fits(maps[k].wall_dist, robot.radius)
+            room = np.pad(room, ((0, h - room.shape[0]), (0, w - room.shape[1])), constant_values=True)
+            fields.append(np.asarray(geodesic.field_table(room, goals)))
             row0.append(np.full(len(goals), k * pitch, np.float32))
         else:
             slots.append(np.zeros(len(t), np.int32))
@@ -208,6 +249,8 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
     else:
         fields_arr, row0_arr = np.zeros((1, 1, 1), np.float32), np.zeros(1, np.float32)
     scalars = _scalars(consts, d)
+    if robot.max_speed != Robot.max_speed:
+        scalars["max_speed"] = jnp.float32(robot.max_speed)
     if d.count:
         grid, cells, count = _centre_tables(maps, h, w, d.radius)
     else:
@@ -217,7 +260,8 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
                      slot_row0=jnp.asarray(row0_arr), obstacle_grid=jnp.asarray(grid), obstacle_cells=jnp.asarray(cells),
                      obstacle_count=jnp.asarray(count), patch_size=patch_size, guidance=guidance, map_hw=(h, w),
                      n_obstacles=d.count, min_obstacles=d.min_count, obstacle_turn=float(d.turn),
-                     obstacle_tumble=float(d.tumble), obstacle_stop=float(d.stop), **scalars)
+                     obstacle_tumble=float(d.tumble), obstacle_stop=float(d.stop), max_turn=jnp.float32(robot.max_turn),
+                     **_robot_fields(robot), **scalars)
 
 
 def num_maps(params: EnvParams) -> int:
@@ -244,20 +288,56 @@ def goal_signal(pos: jax.Array, goal: jax.Array, slot: jax.Array, params: EnvPar
     return physics.goal_vector(pos, goal, params.goal_scale), jnp.linalg.norm(goal - pos)
 
 
-def patch(params: EnvParams, pos: jax.Array, now: jax.Array, prev: jax.Array) -> jax.Array:
-    """The patch at `pos` with the obstacle centres `now` and `prev` ([K, 2]): [P, P] without obstacles,
-    else [P, P, 2] (walls and obstacles now, walls and obstacles one step earlier)."""
-    walls = physics.patch_slice(params.occupancy, pos, params.patch_size)
+def patch(params: EnvParams, pos: jax.Array, now: jax.Array, prev: jax.Array,
+          heading: jax.Array | None = None) -> jax.Array:
+    """The sensor's reading at `pos` with the obstacle centres `now` and `prev` ([K, 2]): the patch [P, P]
+    without obstacles, else [P, P, 2] (walls and obstacles now, walls and obstacles one step earlier); the
+    lidar's scan [B] or [B, 2] likewise. Under diff drive both turn with the robot's `heading`."""
+    if params.sensor == "lidar":
+        return _scan(params, pos, now, prev, jnp.float32(0.0) if heading is None else heading)
+    if heading is None and params.patch_spacing == 1.0:
+        walls = physics.patch_slice(params.occupancy, pos, params.patch_size)
+        disc = lambda c: obstacles.footprint(pos, c, params.obstacle_radius, params.patch_size)
+    else:  # samples off the grid's pitch or turned with the robot: bilinear at every point
+        points = physics.patch_points(pos, jnp.float32(0.0) if heading is None else heading, params.patch_size,
+                                      params.patch_spacing)
+        walls = physics.sample_occupancy(params.occupancy, points)
+        disc = lambda c: obstacles.footprint_at(points, c, params.obstacle_radius)
     if not params.n_obstacles:
         return walls
-    disc = lambda c: obstacles.footprint(pos, c, params.obstacle_radius, params.patch_size)
     return jnp.stack([jnp.maximum(walls, disc(now)), jnp.maximum(walls, disc(prev))], axis=-1)
+
+
+def _scan(params: EnvParams, pos: jax.Array, now: jax.Array, prev: jax.Array, heading: jax.Array) -> jax.Array:
+    """The lidar's part of `patch`: the walls cast once, the discs now and one step earlier."""
+    dirs = lidar.directions(heading, params.beams)
+    walls = lidar.wall_hits(params.occupancy, pos, dirs, params.lidar_range)
+    if not params.n_obstacles:
+        return walls / params.lidar_range
+    seen = lambda c: jnp.minimum(walls, lidar.disc_hits(pos, dirs, c, params.obstacle_radius)) / params.lidar_range
+    return jnp.stack([seen(now), seen(prev)], axis=-1)
+
+
+def heading_of(state: EnvState) -> jax.Array | None:
+    """The robot's heading (None for a holonomic robot, whose sensor is drawn in the map's frame)."""
+    return None if state.drive is None else state.drive.heading
+
+
+def observed_goal(params: EnvParams, pos: jax.Array, goal: jax.Array, slot: jax.Array,
+                  d: drive.Drive | None) -> jax.Array:
+    """The observation's goal part: the guidance vector, under diff drive in the robot's frame and
+    followed by its velocities over their limits."""
+    g = goal_signal(pos, goal, slot, params)[0]
+    if d is None:
+        return g
+    own = jnp.stack([d.speed / params.max_speed, d.turn / params.max_turn])
+    return jnp.concatenate([drive.to_robot(g, d.heading), own])
 
 
 def observe(state: EnvState, params: EnvParams) -> Observation:
     """The observation of a state."""
-    return Observation(patch=patch(params, state.pos, state.obstacles.pos, state.obstacles.prev),
-                       goal=goal_signal(state.pos, state.goal, state.slot, params)[0])
+    return Observation(patch=patch(params, state.pos, state.obstacles.pos, state.obstacles.prev, heading_of(state)),
+                       goal=observed_goal(params, state.pos, state.goal, state.slot, state.drive))
 
 
 def map_index(params: EnvParams, pos: jax.Array) -> jax.Array:
@@ -288,7 +368,15 @@ def reset_state(key: jax.Array, params: EnvParams) -> EnvState:
     jitter = jax.random.uniform(k_jit, (4,), jnp.float32, 0.05, 0.95)
     pts = row.astype(jnp.float32) + jitter
     obs = spawn_obstacles(jax.random.fold_in(key, 1), pts[:2], pts[2:], params)
-    return EnvState(pos=pts[:2], goal=pts[2:], time=jnp.int32(0), slot=params.pair_slot[idx], obstacles=obs)
+    return EnvState(pos=pts[:2], goal=pts[2:], time=jnp.int32(0), slot=params.pair_slot[idx], obstacles=obs,
+                    drive=start_drive(jax.random.fold_in(key, 2), params))
+
+
+def start_drive(key: jax.Array, params: EnvParams) -> drive.Drive | None:
+    """A diff-drive robot's start: at rest, heading uniform on the circle (None when holonomic)."""
+    if params.drive != "diff":
+        return None
+    return drive.still(jax.random.uniform(key, (), jnp.float32, -jnp.pi, jnp.pi))
 
 
 def states_at(key: jax.Array, pos: jax.Array, goal: jax.Array, params: EnvParams,
@@ -296,8 +384,10 @@ def states_at(key: jax.Array, pos: jax.Array, goal: jax.Array, params: EnvParams
     """Episode starts [n] at given positions and goals ([n, 2]), their obstacles drawn with `key`."""
     n = pos.shape[0]
     zeros = jnp.zeros(n, jnp.int32)
-    obs = jax.vmap(spawn_obstacles, (0, 0, 0, None))(jax.random.split(key, n), pos, goal, params)
-    return EnvState(pos=pos, goal=goal, time=zeros, slot=zeros if slot is None else slot, obstacles=obs)
+    keys = jax.random.split(key, n)
+    obs = jax.vmap(spawn_obstacles, (0, 0, 0, None))(keys, pos, goal, params)
+    d = jax.vmap(start_drive, (0, None))(jax.vmap(lambda k: jax.random.fold_in(k, 2))(keys), params)
+    return EnvState(pos=pos, goal=goal, time=zeros, slot=zeros if slot is None else slot, obstacles=obs, drive=d)
 
 
 def reset(key: jax.Array, params: EnvParams) -> tuple[Observation, EnvState]:
@@ -319,12 +409,22 @@ class Motion:
     obstacles: obstacles.Obstacles  # where they end
     o_times: jax.Array  # float32[K, 4] and ...
     o_points: jax.Array  # ... float32[K, 4, 2]: theirs
+    drive: drive.Drive | None = None  # the diff drive's state after the step (None: holonomic)
 
 
 def agent_motion(state: EnvState, action: jax.Array, params: EnvParams) -> tuple[jax.Array, ...]:
-    """The agent's move by its (clipped) action: (new position, bend, contact, times [4], points [4, 2])."""
+    """The agent's move by its (clipped) action: (new position, bend, contact, times [4], points [4, 2],
+    drive state after it). Holonomic: the action is the velocity, sliding along walls (a body: `body`);
+    diff drive: the action sets (v, w) and the robot follows the arc (`drive`), its bend the midpoint."""
+    if params.drive == "diff":
+        v, w = drive.command(action, state.drive, params.max_speed, params.max_turn, params.reverse, params.accel,
+                             params.turn_accel)
+        new, contact, times, points, d = drive.move(params.occupancy, state.pos, state.drive, v, w, params.robot_radius)
+        return new, points[1], contact, times, points, d
     a = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
-    return physics.timed_move(params.occupancy, state.pos, params.max_speed * a)
+    if params.robot_radius:
+        return (*body.timed_move(params.occupancy, state.pos, params.max_speed * a, params.robot_radius), None)
+    return (*physics.timed_move(params.occupancy, state.pos, params.max_speed * a), None)
 
 
 TURN_STREAM = 9  # a step's key, folded with this, draws the wandering discs' turns (its reset uses others)
@@ -362,13 +462,18 @@ def turned(obs: obstacles.Obstacles, params: EnvParams, key: jax.Array | None) -
 def motion(state: EnvState, action: jax.Array, params: EnvParams, key: jax.Array | None = None) -> Motion:
     """Move the agent by its (clipped) action and every obstacle by its velocity (wandering ones turned
     first, with `key`)."""
-    new_pos, bend, contact, times, points = agent_motion(state, action, params)
+    new_pos, bend, contact, times, points, d = agent_motion(state, action, params)
     if params.n_obstacles:
         moved, o_times, o_points = obstacles.advance(params.obstacle_grid, turned(state.obstacles, params, key))
     else:
         moved, o_times, o_points = state.obstacles, jnp.zeros((0, 4), jnp.float32), jnp.zeros((0, 4, 2), jnp.float32)
     return Motion(pos=new_pos, bend=bend, contact=contact, times=times, points=points, obstacles=moved,
-                  o_times=o_times, o_points=o_points)
+                  o_times=o_times, o_points=o_points, drive=d)
+
+
+def hit_radius(params: EnvParams) -> jax.Array:
+    """How close the robot's centre may come to a disc's: the two radii together."""
+    return params.obstacle_radius + params.robot_radius if params.robot_radius else params.obstacle_radius
 
 
 def outcome(state: EnvState, mo: Motion, collision: jax.Array | None, params: EnvParams):
@@ -382,9 +487,12 @@ def outcome(state: EnvState, mo: Motion, collision: jax.Array | None, params: En
     if params.n_obstacles:
         d_wall = jnp.minimum(d_wall, obstacles.edge_distance(mo.pos, mo.obstacles.pos, params.obstacle_radius))
         reached = reached & ~collision
+    if params.robot_radius:  # r_margin on the body's clearance
+        d_wall = jnp.maximum(d_wall - params.robot_radius, 0.0)
     r = physics.reward(d_goal, d_wall, reached, params.c1, params.c2, params.c3, params.margin_cutoff,
                        params.r_goal, params.use_margin)
-    nxt = EnvState(pos=mo.pos, goal=state.goal, time=state.time + 1, slot=state.slot, obstacles=mo.obstacles)
+    nxt = EnvState(pos=mo.pos, goal=state.goal, time=state.time + 1, slot=state.slot, obstacles=mo.obstacles,
+                   drive=mo.drive)
     info = {"contact": mo.contact, "d_wall": d_wall, "d_goal": d_goal}
     if params.n_obstacles:
         r = r - jnp.where(collision, params.collision_penalty, 0.0)
@@ -405,7 +513,7 @@ def step_env(state: EnvState, action: jax.Array, params: EnvParams,
     mo = motion(state, action, params, key)
     collision = None
     if params.n_obstacles:
-        collision = obstacles.collides(mo.times, mo.points, mo.o_times, mo.o_points, params.obstacle_radius)
+        collision = obstacles.collides(mo.times, mo.points, mo.o_times, mo.o_points, hit_radius(params))
     return outcome(state, mo, collision, params)
 
 
@@ -413,7 +521,7 @@ def _ended(stepped: EnvState, r, terminated, info, nxt: EnvState, params: EnvPar
     """step's outputs once the next states are chosen (`nxt`: fresh where the episode ended)."""
     truncated = (stepped.time >= params.max_steps) & ~terminated
     info = {**info, "final_obs": observe(stepped, params), "final_pos": stepped.pos,
-            "final_obstacles": stepped.obstacles, "length": stepped.time}
+            "final_obstacles": stepped.obstacles, "final_drive": stepped.drive, "length": stepped.time}
     return observe(nxt, params), nxt, r, terminated, truncated, info
 
 
@@ -473,12 +581,12 @@ def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams, keys:
     if not params.n_obstacles:
         return jax.vmap(step_env, (0, 0, None))(state, action, params)
     discs = jax.vmap(turned, (0, None, 0))(state.obstacles, params, keys)  # as they are unless random
-    new_pos, bend, contact, times, points = jax.vmap(agent_motion, (0, 0, None))(state, action, params)
+    new_pos, bend, contact, times, points, d = jax.vmap(agent_motion, (0, 0, None))(state, action, params)
     size = max(1, action.shape[0] * params.n_obstacles // SPARSE_DISCS)
     moved, o_times, o_points, collision = obstacles.batch_step(params.obstacle_grid, discs, times, points,
-                                                               params.obstacle_radius, size)
+                                                               hit_radius(params), size)
     mo = Motion(pos=new_pos, bend=bend, contact=contact, times=times, points=points, obstacles=moved,
-                o_times=o_times, o_points=o_points)
+                o_times=o_times, o_points=o_points, drive=d)
     return jax.vmap(outcome, (0, 0, 0, None))(state, mo, collision, params)
 
 

@@ -263,6 +263,13 @@ def footprint(pos: jax.Array, centres: jax.Array, radius: jax.Array, size: int) 
     return jnp.clip(radius + 0.5 - jnp.sqrt(d2), 0.0, 1.0)
 
 
+def footprint_at(points: jax.Array, centres: jax.Array, radius: jax.Array) -> jax.Array:
+    """`footprint` at any sample points [..., 2] (a turned or spaced patch): the same one-cell ramp."""
+    d = points[..., None, :] - centres  # [..., K, 2]
+    d2 = jnp.min(jnp.sum(d * d, axis=-1), axis=-1, initial=jnp.inf)
+    return jnp.clip(radius + 0.5 - jnp.sqrt(d2), 0.0, 1.0)
+
+
 def blocked_cells(centres: jax.Array, radius: jax.Array, shape: tuple[int, int], row0: jax.Array,
                   col0: jax.Array) -> jax.Array:
     """bool[h, w]: which cells of an h x w block whose first cell is (row0, col0) a disc overlaps."""

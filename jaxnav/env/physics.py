@@ -56,6 +56,22 @@ def patch_slice(occ: jax.Array, pos: jax.Array, size: int) -> jax.Array:
     return (1 - fy) * top + fy * bottom
 
 
+def patch_points(pos: jax.Array, heading: jax.Array, size: int, spacing: float) -> jax.Array:
+    """float32[size, size, 2]: the patch's sample points, `spacing` cells apart, turned by `heading`
+    (patch row offsets along `direction(heading + pi / 2)`, column offsets along the heading; at heading 0
+    and spacing 1, the points `patch_map_coordinates` samples)."""
+    off = patch_offsets(size) * spacing
+    c, s = jnp.cos(heading), jnp.sin(heading)
+    across, along = jnp.stack([c, -s]), jnp.stack([s, c])
+    return pos + off[:, None, None] * across + off[None, :, None] * along
+
+
+def sample_occupancy(occ: jax.Array, points: jax.Array) -> jax.Array:
+    """Bilinear occupancy at any points [..., 2] (map coordinates; outside the padded grid: blocked)."""
+    return map_coordinates(occ, [points[..., 0] - 0.5 + PAD, points[..., 1] - 0.5 + PAD], order=1, mode="constant",
+                           cval=1.0)
+
+
 def sample_field(field: jax.Array, pos: jax.Array) -> jax.Array:
     """Bilinear value at `pos` of a field stored at cell centres (clamped at the map edge)."""
     return map_coordinates(field, [pos[0:1] - 0.5, pos[1:2] - 0.5], order=1, mode="nearest")[0]

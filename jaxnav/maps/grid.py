@@ -27,7 +27,7 @@ class MapData:
     name: str  # file name or a caller-chosen label
     blocked: np.ndarray  # bool[H, W], True = untraversable
     wall_dist: np.ndarray  # float32[H, W], distance from each cell centre to the nearest blocked square
-    labels: np.ndarray  # int32[H, W], 4-connected component of each free cell, -1 on blocked cells
+    labels: np.ndarray  # int32[H, W], 4-connected component of each cell the body fits in, else -1 (see build_map)
     pairs: np.ndarray  # int32[P, 4], valid (start_row, start_col, goal_row, goal_col) cells
 
 
@@ -130,9 +130,14 @@ def start_goal_pairs(
 
 def build_map(
     blocked: np.ndarray, name: str = "map", min_clearance: float = 3.0, min_goal_dist: float = 10.0,
-    max_pairs: int = MAX_PAIRS, seed: int = 0, patch_size: int = PATCH_SIZE,
+    max_pairs: int = MAX_PAIRS, seed: int = 0, patch_size: int = PATCH_SIZE, body: float = 0.0,
 ) -> MapData:
-    """Check a `blocked` grid and precompute its fields and start/goal table."""
+    """Check a `blocked` grid and precompute its fields and start/goal table.
+
+    With a `body` radius the components join only the cells whose centre is more than `body` from every
+    wall: two cells 4-adjacent in them are joined by a segment that keeps that clearance (the distance to
+    an axis-aligned square along it is least at an end), so a start and goal of one component are joined
+    for the body, and no gap narrower than the body joins two."""
     blocked = np.asarray(blocked, dtype=bool)
     if blocked.ndim != 2:
         raise MapError(f"map {name}: expected a 2-D grid, got shape {blocked.shape}")
@@ -142,7 +147,10 @@ def build_map(
     if blocked.all():
         raise MapError(f"map {name}: no free cell (everything is untraversable)")
     wd = wall_distance(blocked)
-    labels = components(blocked)
+    if body and not (wd > body).any():
+        raise MapError(f"map {name}: a robot of radius {body:g} fits nowhere (no cell centre is more than {body:g} "
+                       f"from every wall)")
+    labels = components(blocked if not body else ~(wd > body))
     pairs = start_goal_pairs(wd, labels, min_clearance, min_goal_dist, max_pairs, seed, name)
     return MapData(name=name, blocked=blocked, wall_dist=wd, labels=labels, pairs=pairs)
 

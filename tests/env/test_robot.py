@@ -1,0 +1,242 @@
+"""The robot's physics against brute force: a body's swept contact with the grid, diff drive's arcs, lidar."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav.env import body, drive, lidar, physics
+from jaxnav.maps.grid import build_map, wall_distance
+
+JIT = [pytest.param(False, id="eager"), pytest.param(True, id="jit")]
+
+
+def grid(text: str) -> np.ndarray:
+    rows = [r.strip() for r in text.strip().splitlines()]
+    return np.array([[c == "#" for c in r] for r in rows])
+
+
+def call(fn, jit, *args):
+    if jit:
+        return jax.jit(fn, static_argnums=tuple(i for i, a in enumerate(args) if isinstance(a, (int, float))))(*args)
+    with jax.disable_jit():
+        return fn(*args)
+
+
+def clearance_np(blocked: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Exact distance from each point [n, 2] to the nearest blocked square or the outside (brute force)."""
+    cells = np.argwhere(np.pad(blocked, 1, constant_values=True)).astype(np.float64) - 1.0
+    gap = np.maximum(np.maximum(cells[None] - pts[:, None], pts[:, None] - cells[None] - 1.0), 0.0)
+    return np.sqrt((gap**2).sum(-1)).min(axis=1)
+
+
+def polyline(points: np.ndarray, n: int = 400) -> np.ndarray:
+    """Points finely along the pieces of a motion's knots [4, 2]."""
+    f = np.linspace(0.0, 1.0, n)[:, None]
+    return np.concatenate([a + f * (b - a) for a, b in zip(points[:-1], points[1:])])
+
+
+def random_map(rng, size=12, density=0.25) -> np.ndarray:
+    b = rng.random((size, size)) < density
+    b[size // 2 - 1:size // 2 + 1, size // 2 - 1:size // 2 + 1] = False
+    return b
+
+
+@pytest.mark.parametrize("jit", JIT)
+def test_body_stops_where_it_touches_a_wall_and_slides(jit):
+    # a wall along column 5; the body (radius 0.5) at col 2.5 moving +col by 1 per step, and diagonally
+    b = grid("""
+        .....#..
+        .....#..
+        .....#..
+        .....#..
+        .....#..""")
+    occ = jnp.asarray(physics.pad_occupancy(b))
+    p = jnp.array([2.5, 3.9], jnp.float32)
+    new, bend, contact, _, _ = call(body.timed_move, jit, occ, p, jnp.array([0.0, 1.0]), 0.5)
+    # contact where the centre is 0.5 from col 5: col 4.5, pushed PUSH back
+    assert bool(contact)
+    np.testing.assert_allclose(np.asarray(new), [2.5, 4.5 - body.PUSH], atol=1e-5)
+    new, bend, contact, _, _ = call(body.timed_move, jit, occ, p, jnp.array([0.5, 1.0]), 0.5)
+    # hits at t = 0.6 (col 4.5, row 2.8) and slides down the wall for the remaining 0.4 of the step: row 3.0
+    assert bool(contact)
+    np.testing.assert_allclose(np.asarray(bend), [2.8, 4.5 - body.PUSH], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(new), [3.0, 4.5 - body.PUSH], atol=1e-5)
+
+
+@pytest.mark.parametrize("radius", [0.3, 0.5, 0.9])
+def test_body_motion_against_brute_force(radius):
+    """No missed collision: along the whole motion the body keeps clear of every blocked cell; no false
+    one: a contact is reported only where the straight motion truly comes within the radius."""
+    rng = np.random.default_rng(int(radius * 10))
+    move = jax.jit(jax.vmap(body.timed_move, (None, 0, 0, None)), static_argnums=3)
+    for trial in range(6):
+        b = random_map(rng)
+        wd = wall_distance(b)
+        free = np.argwhere(wd > radius + 0.75)
+        if not len(free):
+            continue
+        cells = free[rng.integers(0, len(free), 64)]
+        p = (cells + rng.uniform(0.3, 0.7, (64, 2))).astype(np.float32)
+        p = p[clearance_np(b, p) > radius + 1e-3]
+        v = rng.uniform(-1, 1, (len(p), 2)).astype(np.float32)
+        occ = jnp.asarray(physics.pad_occupancy(b))
+        new, bend, contact, times, points = map(np.asarray, move(occ, jnp.asarray(p), jnp.asarray(v), radius))
+        for i in range(len(p)):
+            along = clearance_np(b, polyline(points[i]))
+            assert along.min() >= radius - 1e-5, (trial, i, along.min())
+            straight = clearance_np(b, p[i] + np.linspace(0, 1, 2000)[:, None] * v[i]).min()
+            if contact[i]:
+                assert straight <= radius + 1e-4, (trial, i, straight)  # it truly touches on the way
+                assert clearance_np(b, bend[i:i + 1])[0] <= radius + body.PUSH + 1e-4  # and stops there
+            else:
+                assert straight > radius - 1e-5
+                np.testing.assert_allclose(new[i], p[i] + v[i], atol=1e-5)
+
+
+@pytest.mark.parametrize("radius, passes", [(0.6, True), (0.75, False)])
+def test_diagonal_gap_narrower_than_the_body_stops_it(radius, passes):
+    # blocked (4, 4) and (6, 6): between their corners (5, 5) and (6, 6) a diagonal gap sqrt(2) = 1.41 wide
+    b = np.zeros((11, 11), bool)
+    b[4, 4] = b[6, 6] = True
+    occ = jnp.asarray(physics.pad_occupancy(b))
+    p = jnp.array([6.8, 3.2], jnp.float32)  # below-left of the gap, moving up-right through its middle (5.5, 5.5)
+    v = jnp.array([-0.5, 0.5], jnp.float32)
+    step = jax.jit(body.timed_move, static_argnums=3)
+    for _ in range(8):
+        p, _, _, _, _ = step(occ, p, v, radius)
+    crossed = float(p[1] - p[0]) > 0.5  # beyond the line through the two corners
+    assert crossed == passes
+
+
+def test_arc_polyline_within_its_sagitta_bound():
+    """The step's polyline (CHORDS chords of the arc) strays from the integrated unicycle by at most
+    `drive.sagitta`, and the bound is tight."""
+    for v, w, h in [(1.0, math.pi / 4, 0.3), (0.7, -math.pi / 2, 2.0), (1.0, 0.0, 1.0), (0.4, 1e-4, -2.5)]:
+        p0 = jnp.array([5.0, 5.0])
+        n = 20000
+        dt = 1.0 / n
+        th = h + w * (np.arange(n) + 0.5) * dt
+        exact = np.asarray(p0) + np.cumsum(v * dt * np.stack([np.sin(th), np.cos(th)], 1), 0)  # midpoint rule
+        ts = np.linspace(0, 1, drive.CHORDS + 1)
+        knots = np.stack([np.asarray(drive.arc_point(p0, jnp.float32(h), jnp.float32(v), jnp.float32(w), t)) for t in ts])
+        np.testing.assert_allclose(knots[-1], exact[-1], atol=1e-4)  # the knots lie on the arc
+        fine = polyline(np.concatenate([knots, knots[-1:]]), 3000)
+        dev = max(np.min(np.linalg.norm(fine - q, axis=1)) for q in exact[::50])
+        bound = float(drive.sagitta(jnp.float32(v), jnp.float32(w)))
+        assert dev <= bound + 1e-4
+        if abs(w) > 0.1:
+            assert dev >= 0.9 * bound
+
+
+@pytest.mark.parametrize("jit", JIT)
+def test_diff_drive_moves_on_the_arc_and_stops_at_a_wall(jit):
+    b = np.zeros((12, 12), bool)
+    b[:, 8] = True
+    occ = jnp.asarray(physics.pad_occupancy(b))
+    d = drive.still(jnp.float32(0.0))
+    p = jnp.array([5.5, 2.5], jnp.float32)
+    new, hit, times, points, nd = call(drive.move, jit, occ, p, d, jnp.float32(1.0), jnp.float32(0.5), 0.5)
+    assert not bool(hit)
+    np.testing.assert_allclose(np.asarray(new), np.asarray(drive.arc_point(p, 0.0, 1.0, 0.5, 1.0)), atol=1e-6)
+    assert float(nd.heading) == pytest.approx(0.5) and float(nd.speed) == 1.0 and float(nd.turn) == 0.5
+    # straight at the wall (col 8) from col 6.9: the body (0.5) touches at col 7.5 and stops, velocities zero
+    p = jnp.array([5.5, 6.9], jnp.float32)
+    new, hit, times, points, nd = call(drive.move, jit, occ, p, d, jnp.float32(1.0), jnp.float32(0.0), 0.5)
+    assert bool(hit)
+    np.testing.assert_allclose(np.asarray(new), [5.5, 7.5 - body.PUSH], atol=1e-5)
+    assert float(nd.speed) == 0.0 and float(nd.turn) == 0.0
+    assert float(times[2]) == pytest.approx(0.6, abs=1e-4)  # 0.6 cells of the 1-cell step
+    assert clearance_np(b, polyline(np.asarray(points))).min() >= 0.5 - 1e-5
+
+
+def test_diff_drive_commands_respect_limits():
+    d = drive.Drive(heading=jnp.float32(0), speed=jnp.float32(0.5), turn=jnp.float32(0.0))
+    v, w = drive.command(jnp.array([1.0, -1.0]), d, 1.0, 0.8, False, 0.0, 0.0)
+    assert (float(v), float(w)) == pytest.approx((1.0, -0.8))
+    v, w = drive.command(jnp.array([-1.0, 0.0]), d, 1.0, 0.8, False, 0.0, 0.0)
+    assert float(v) == 0.0  # no reverse: the lowest action stops it
+    v, w = drive.command(jnp.array([-1.0, 1.0]), d, 1.0, 0.8, True, 0.2, 0.1)
+    assert (float(v), float(w)) == pytest.approx((0.3, 0.1))  # reverse asked, each limited by its acceleration
+
+
+def march(blocked, p, u, rng_max, centres=(), radius=1.0, h=1e-3):
+    """Brute-force ray march: the first sample point inside a blocked cell, outside the map or a disc."""
+    t = np.arange(0, rng_max + h, h)
+    pts = p + t[:, None] * u
+    cell = np.floor(pts).astype(int)
+    hb, wb = blocked.shape
+    out = (cell[:, 0] < 0) | (cell[:, 1] < 0) | (cell[:, 0] >= hb) | (cell[:, 1] >= wb)
+    hit = out | blocked[np.clip(cell[:, 0], 0, hb - 1), np.clip(cell[:, 1], 0, wb - 1)]
+    for c in centres:
+        hit |= np.linalg.norm(pts - c, axis=1) <= radius
+    return t[np.argmax(hit)] if hit.any() else rng_max
+
+
+@pytest.mark.parametrize("jit", JIT)
+def test_lidar_against_a_brute_force_ray_march(jit):
+    rng = np.random.default_rng(3)
+    maps = [grid("""
+        ##########
+        #........#
+        #..##....#
+        #........#
+        #.....#..#
+        #........#
+        ##########"""), random_map(rng, 14, 0.2), random_map(rng, 14, 0.3)]
+    for b in maps:
+        occ = jnp.asarray(physics.pad_occupancy(b))
+        free = np.argwhere(~b)
+        for _ in range(3):
+            p = (free[rng.integers(len(free))] + rng.uniform(0.2, 0.8, 2)).astype(np.float32)
+            centres = (p + rng.uniform(-4, 4, (3, 2))).astype(np.float32)
+            centres = centres[np.linalg.norm(centres - p, axis=1) > 0.8]
+            heading = float(rng.uniform(-np.pi, np.pi))
+            got = np.asarray(call(lidar.scan, jit, occ, jnp.asarray(p), jnp.float32(heading), 32, 6.0,
+                                  jnp.asarray(centres), jnp.float32(0.7)))
+            dirs = np.asarray(lidar.directions(jnp.float32(heading), 32))
+            want = np.array([march(b, p, u, 6.0, centres, 0.7) for u in dirs]) / 6.0
+            np.testing.assert_allclose(got, want, atol=2e-3 / 6.0 + 1e-5)
+            assert got.min() > 0 and got.max() <= 1.0
+
+
+def test_body_guidance_never_crosses_a_gap_narrower_than_the_robot():
+    """Two rooms joined by a door 2 cells wide: a body of radius 0.6 does not fit through it (2 < 1.2 +
+    the cell-centre rule's margin), one of 0.4 does; start/goal components and guidance fields agree."""
+    b = np.zeros((20, 31), bool)
+    b[:, 15] = True
+    b[9:11, 15] = False  # the door: rows 9 and 10
+    from jaxnav.env import nav
+    from jaxnav.robot import Robot
+    for radius, joined in [(0.4, True), (0.6, False)]:
+        m = build_map(b, min_clearance=2.0, min_goal_dist=4.0, body=radius)
+        left, right = m.labels[5, 5], m.labels[5, 25]
+        assert (left == right) == joined
+        cross = (m.pairs[:, 1] < 15) != (m.pairs[:, 3] < 15)
+        assert cross.any() == joined
+        p = nav.make_params(m, guidance="geodesic", robot=Robot(radius=radius))
+        goal_left = np.asarray(p.pairs)[:, 3] < 15
+        finite = np.asarray(p.fields) < 1e5  # geodesic.BIG off the reachable cells
+        k = int(np.asarray(p.pair_slot)[np.argmax(goal_left)])
+        assert finite[k, 2 + 5, 2 + 25] == joined  # the field (2-cell border) reaches the other room or not
+
+
+def test_a_map_the_robot_fits_nowhere_is_one_error():
+    from jaxnav.maps.errors import MapError
+    b = np.ones((12, 12), bool)
+    b[2:10, 5:7] = False  # a corridor 2 wide: nothing is more than 1.0 from a wall
+    with pytest.raises(MapError, match="radius 1 fits nowhere"):
+        build_map(b, min_clearance=1.0, min_goal_dist=2.0, body=1.0)
+
+
+def test_lidar_crossings_equal_the_dda_loop():
+    rng = np.random.default_rng(5)
+    b = random_map(rng, 20, 0.25)
+    occ = jnp.asarray(physics.pad_occupancy(b))
+    free = np.argwhere(~b)
+    p = jnp.asarray((free[rng.integers(len(free), size=64)] + rng.uniform(0.01, 0.99, (64, 2))).astype(np.float32))
+    dirs = lidar.directions(jnp.float32(0.3), 48)
+    fast = jax.jit(jax.vmap(lidar.wall_hits, (None, 0, None, None)), static_argnums=3)(occ, p, dirs, 7.5)
+    loop = jax.jit(jax.vmap(lidar.trace, (None, 0, None, None)), static_argnums=3)(occ, p, dirs, 7.5)
+    np.testing.assert_allclose(np.asarray(fast), np.asarray(loop), atol=1e-4)
