@@ -6,6 +6,7 @@ import dataclasses
 import math
 from typing import Any
 
+from jaxnav import robot as robots
 from jaxnav.discs import FIELDS, DiscError, Discs
 
 # The paper's configuration (`train.py --paper`): its one map and straight-line guidance, no action penalty.
@@ -58,6 +59,21 @@ class TrainConfig:
                                    "a fresh course drawn as at reset (0: never)")
     collision_penalty: float = _f(25.0, "a collision ends the episode as a failure and pays -this; the learner "
                                         "bootstraps through it, so a collision never ends the goal distance's cost")
+    # the robot (the defaults: the paper's point agent)
+    robot_radius: float = _f(0.0, "the robot's body, a disc of this radius in cells (0: a point); it collides with a "
+                                  "wall when the disc touches a blocked cell, with a moving obstacle at the sum of radii")
+    drive: str = _f("holonomic", "holonomic (the action is the velocity on each axis) or diff (differential drive: the "
+                                 "action is the linear and angular velocity, the robot has a heading)")
+    max_speed: float = _f(1.0, "top speed, cells per step (holonomic: on each axis)")
+    max_turn: float = _f(robots.Robot.max_turn, "diff drive: top turn rate, radians per step")
+    reverse: bool = _f(False, "diff drive: the robot may drive backwards")
+    max_accel: float = _f(0.0, "diff drive: largest change of linear velocity per step (0: no limit)")
+    max_turn_accel: float = _f(0.0, "diff drive: largest change of angular velocity per step (0: no limit)")
+    sensor: str = _f("patch", "what the robot sees: patch (the occupancy around it, turned with it under diff drive) "
+                              "or lidar (--beams ranges over 360 degrees)")
+    beams: int = _f(64, "lidar beams")
+    lidar_range: float = _f(8.0, "lidar range, in cells")
+    patch_spacing: float = _f(1.0, "cells between the patch's samples (a fine ROS map is seen over a useful distance)")
     # learner
     batch_size: int = _f(256, "transitions per gradient step")
     updates_per_iter: int = _f(4, "gradient steps per environment step (of all envs)")
@@ -111,6 +127,11 @@ class TrainConfig:
         return Discs(**{name: getattr(self, field) for name, field in FIELDS.items()})
 
     @property
+    def robot(self) -> robots.Robot:
+        """The robot (the --robot-radius, --drive, --sensor ... flags)."""
+        return robots.Robot(**{name: getattr(self, field) for name, field in robots.FIELDS.items()})
+
+    @property
     def iterations(self) -> int:
         """Environment steps of all envs together, rounded up to whole iterations."""
         return -(-self.total_steps // self.num_envs)
@@ -150,7 +171,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--devices must be >= 0 (0: all), got {cfg.devices}")
     try:
         cfg.discs.strict()
-    except DiscError as e:
+        cfg.robot.strict(cfg.min_clearance)
+    except (DiscError, robots.RobotError) as e:
         raise ConfigError(str(e)) from None
     for f in dataclasses.fields(cfg):  # inf or nan in any number trains into the NaN guard, or worse
         value = getattr(cfg, f.name)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import glob
 import io
 import json
@@ -12,6 +13,7 @@ import tempfile
 import numpy as np
 
 from jaxnav import compiler, config, plot
+from jaxnav import robot as robots
 from jaxnav.config import TrainConfig
 from jaxnav.control import controllers
 from jaxnav.discs import FIELDS, MOTION, Discs
@@ -28,6 +30,10 @@ EVAL_RANGES = {"episodes": (1, 100_000), "max_steps": (1, 100_000), "paths": (0,
 MAX_WINDOW = 128  # the replanner's window radius: (2 x 128 + 1)^2 cells per agent, past which memory runs out
 # the disc flags (each None: the checkpoint's) and the `Discs` fields they set
 DISC_FLAGS = {field: name for name, field in FIELDS.items() if name != "min_count"}  # every disc in every episode
+# the robot flags (each None: the checkpoint's) and the `Robot` fields they set; a policy reads its sensor and
+# drives its drive as trained, so those must stay the checkpoint's
+ROBOT_FLAGS = {field: name for name, field in robots.FIELDS.items()}
+TRAINED_AS = ("drive", "sensor", "beams", "reverse")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -54,6 +60,16 @@ def parser() -> argparse.ArgumentParser:
                    "heading, uniform on the circle (default: the checkpoint's, 0 without one: never)")
     p.add_argument("--obstacle-stop", type=float, default=None, help="chance per step that a moving obstacle halts, "
                    "and that a halted one sets off on a fresh course (default: the checkpoint's, 0 without one: never)")
+    for flag, name in ROBOT_FLAGS.items():
+        default = getattr(robots.Robot, name)
+        if name == "reverse":
+            p.add_argument("--" + flag.replace("_", "-"), action="store_true", default=None,
+                           help="diff drive: the robot may drive backwards (default: the checkpoint's)")
+        else:
+            typ = {"drive": str, "sensor": str, "beams": int}.get(name, float)
+            p.add_argument("--" + flag.replace("_", "-"), type=typ, default=None,
+                           help=f"the robot's {robots.FLAGS[name][2:]} (default: the checkpoint's, {default:g} without one)"
+                           if typ is float else f"(default: the checkpoint's, {default} without one)")
     p.add_argument("--replan-window", type=int, default=0, help="replan on the (2R+1)^2 cells around the agent, "
                    "leaving them at the static distance; 0 = the whole map (default: %(default)s)")
     p.add_argument("--replan-horizon", type=int, default=0, help="the replanner plans in time: it avoids the "
@@ -178,7 +194,16 @@ def main(argv: list[str] | None = None) -> int:
         n = len(pairs) if pairs is not None else ns.episodes
         cfg = loaded.config if loaded is not None else TrainConfig()
         changes = {name: getattr(ns, flag) for flag, name in DISC_FLAGS.items()}
+        robot = dataclasses.replace(cfg.robot, **{name: getattr(ns, flag) for flag, name in ROBOT_FLAGS.items()
+                                                  if getattr(ns, flag) is not None})
+        if loaded is not None and ns.controller == "policy":
+            for name in TRAINED_AS:
+                if getattr(robot, name) != getattr(cfg.robot, name):
+                    raise ValueError(f"{robots.FLAGS[name]}: the checkpoint's policy was trained with "
+                                     f"{robots.FLAGS[name][2:]} {getattr(cfg.robot, name)}; it cannot drive another")
+        robot.strict(ns.min_clearance if ns.min_clearance is not None else cfg.min_clearance)
         scene = evaluate.Scene.of(cfg, guidance=ns.guidance, **changes)  # DiscError names a setting out of range
+        scene = dataclasses.replace(scene, robot=robot)
         Discs(count=scene.discs.count, **{k: changes[k] or 0.0 for k in MOTION}).strict()  # a motion asked of no disc
         stem = os.path.splitext(os.path.basename(map_name))[0] + ("" if ns.controller == "policy" else f"-{ns.controller}")
         run_dir = None if path is None else path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
@@ -190,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
                              start_rules={"min_clearance": ns.min_clearance, "min_goal_dist": ns.min_goal_dist})
         result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "guidance": scene.guidance,
                   **{flag: getattr(scene.discs, name) for flag, name in DISC_FLAGS.items()},
+                  **{flag: getattr(scene.robot, name) for flag, name in ROBOT_FLAGS.items()},
                   "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,
                   "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
                   "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}

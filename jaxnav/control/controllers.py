@@ -14,6 +14,12 @@ Each is a `Controller`: `act(params, obs, state) -> action` over a batch of envi
   once per episode. It reads the full state (obstacle centres) that the learned policy never sees.
   With a `horizon` H it also knows their velocities and plans in time: a cell is blocked when a disc,
   on its straight-line course over the next H steps, covers it while the agent could be there.
+
+Under differential drive both baselines steer the robot's kinematics (`pursue`): the follower tracks a
+point one cell along the guidance vector, the replanners the next cell of their path, by pure pursuit
+(turn rate 2 v sin(a) / L for a point at bearing a and distance L, the speed lowered where the turn rate
+would pass its limit, turning on the spot where the point is behind). With a body they plan on the cells
+its centre fits in, and treat a disc as larger by the robot's radius.
 """
 from __future__ import annotations
 
@@ -27,8 +33,10 @@ import numpy as np
 from flax import struct
 
 from jaxnav import compiler
-from jaxnav.env import nav, obstacles
+from jaxnav.env import drive, nav, obstacles
 from jaxnav.maps import geodesic
+from jaxnav.maps.grid import wall_distance
+from jaxnav.robot import fits
 
 NAMES = ("policy", "follow", "replan")
 INFLATE = 0.5  # the replanner treats a disc as this much larger (an obstacle moves up to 0.5 cells a step)
@@ -48,13 +56,54 @@ def full_speed(direction: jax.Array) -> jax.Array:
     return jnp.where(m > 1e-9, direction / jnp.maximum(m, 1e-9), 0.0)
 
 
-def follow_act(_, obs: nav.Observation, state: nav.EnvState | None = None) -> jax.Array:
-    """Full speed along the observed goal vector."""
-    return full_speed(obs.goal)
+@struct.dataclass
+class Kinematics:
+    """What a baseline needs of a diff-drive robot to turn a heading into an action."""
+
+    max_speed: jax.Array
+    max_turn: jax.Array
+    goal_scale: jax.Array  # the goal vector's d / (d + scale)
+    reverse: bool = struct.field(pytree_node=False, default=False)
 
 
-def follow() -> Controller:
-    return Controller("follow", follow_act, None)
+def kinematics(env_params: nav.EnvParams) -> Kinematics | None:
+    """A diff-drive robot's `Kinematics` (None for a holonomic one: the action is the velocity)."""
+    if env_params.drive != "diff":
+        return None
+    return Kinematics(max_speed=env_params.max_speed, max_turn=env_params.max_turn, goal_scale=env_params.goal_scale,
+                      reverse=env_params.reverse)
+
+
+def pursue(target: jax.Array, k: Kinematics) -> jax.Array:
+    """The diff-drive action [..., 2] tracking a point `target` [..., 2] given in the robot's frame
+    (across, along the heading: `drive.to_robot`) by pure pursuit."""
+    across, along = target[..., 0], target[..., 1]
+    dist = jnp.sqrt(across * across + along * along)
+    bearing = jnp.arctan2(across, along)
+    sin = jnp.sin(bearing)
+    v = k.max_speed * jnp.maximum(jnp.cos(bearing), 0.0)
+    v = jnp.minimum(v, k.max_turn * dist / jnp.maximum(2 * jnp.abs(sin), 1e-6))  # a turn rate within the limit
+    w = jnp.clip(2 * v * sin / jnp.maximum(dist, 1e-6), -k.max_turn, k.max_turn)
+    w = jnp.where(jnp.cos(bearing) <= 0, jnp.sign(sin) * k.max_turn, w)  # behind: turn on the spot
+    v = jnp.where(dist < 1e-6, 0.0, v)
+    a_v = v / k.max_speed if k.reverse else 2 * v / k.max_speed - 1
+    return jnp.stack([a_v, w / k.max_turn], axis=-1)
+
+
+def follow_act(k: Kinematics | None, obs: nav.Observation, state: nav.EnvState | None = None) -> jax.Array:
+    """Full speed along the observed goal vector; under diff drive, pursuit of the point one cell along it
+    (or of the goal itself when nearer: the vector's length d / (d + scale) tells d)."""
+    if k is None:
+        return full_speed(obs.goal)
+    g = obs.goal[..., :2]
+    r = jnp.linalg.norm(g, axis=-1, keepdims=True)
+    unit = g / jnp.maximum(r, 1e-6)
+    return pursue(unit * jnp.minimum(1.0, k.goal_scale * r / jnp.maximum(1 - r, 1e-6)), k)
+
+
+def follow(env_params: nav.EnvParams | None = None) -> Controller:
+    """The follower for the params' robot (holonomic without params)."""
+    return Controller("follow", follow_act, None if env_params is None else kinematics(env_params))
 
 
 @struct.dataclass
@@ -68,6 +117,7 @@ class ReplanParams:
     n_obstacles: int = struct.field(pytree_node=False, default=0)
     window: int = struct.field(pytree_node=False, default=0)  # 0: plan on the whole map; R: see `replan`
     horizon: int = struct.field(pytree_node=False, default=0)  # steps of the discs' course it foresees
+    kinematics: Kinematics | None = None  # a diff-drive robot's (None: holonomic)
 
 
 def replan(env_params: nav.EnvParams, blocked: np.ndarray, goals: np.ndarray, window: int = 0,
@@ -86,13 +136,16 @@ def replan(env_params: nav.EnvParams, blocked: np.ndarray, goals: np.ndarray, wi
         raise ValueError(f"the replan window must be >= 0, got {window}")
     if horizon < 0:
         raise ValueError(f"the replan horizon must be >= 0, got {horizon}")
+    if env_params.robot_radius:  # plan on the cells the body's centre fits in
+        blocked = np.asarray(blocked) | ~fits(wall_distance(np.asarray(blocked, bool)), env_params.robot_radius)
     b = jnp.asarray(blocked, bool)
     cells, fields = np.zeros((1, 2), np.int32), jnp.zeros((1, 1, 1), jnp.float32)
     if window or not env_params.n_obstacles:  # the whole-map replanner with obstacles needs no static field
         cells = np.unique(np.floor(np.asarray(goals)).astype(np.int32), axis=0)
         fields = compiler.jit(jax.vmap(geodesic.distance_field, (None, 0)))(b, jnp.asarray(cells))
-    params = ReplanParams(blocked=b, radius=env_params.obstacle_radius + INFLATE, goal_cells=jnp.asarray(cells),
-                          static_fields=fields, n_obstacles=env_params.n_obstacles, window=window, horizon=horizon)
+    params = ReplanParams(blocked=b, radius=env_params.obstacle_radius + INFLATE + env_params.robot_radius,
+                          goal_cells=jnp.asarray(cells), static_fields=fields, n_obstacles=env_params.n_obstacles,
+                          window=window, horizon=horizon, kinematics=kinematics(env_params))
     return Controller("replan", replan_act, params)
 
 
@@ -180,7 +233,10 @@ def replan_one(p: ReplanParams, state: nav.EnvState) -> jax.Array:
     target = jnp.floor(state.pos) + step + 0.5
     near = jnp.all(jnp.abs(jnp.floor(state.goal) - jnp.floor(state.pos)) <= 1)
     target = jnp.where(near, state.goal, target)
-    return jnp.where(ok | near, full_speed(target - state.pos), 0.0)
+    if p.kinematics is None:
+        return jnp.where(ok | near, full_speed(target - state.pos), 0.0)
+    wait = pursue(jnp.zeros(2), p.kinematics)  # standing still, not turning
+    return jnp.where(ok | near, pursue(drive.to_robot(target - state.pos, state.drive.heading), p.kinematics), wait)
 
 
 def replan_act(p: ReplanParams, obs: nav.Observation, state: nav.EnvState) -> jax.Array:

@@ -34,6 +34,7 @@ from jaxnav.maps import shortest
 from jaxnav.maps.errors import MapError
 from jaxnav.maps.files import read_blocked, resolve_map_path
 from jaxnav.maps.grid import MapData, build_map
+from jaxnav.robot import Robot
 from jaxnav.train import checkpoint, trainer
 
 CLEARANCE_CAP = 8
@@ -121,13 +122,14 @@ class Scene:
 
     guidance: str = "euclidean"
     discs: Discs = Discs()  # every disc in every episode (min_count -1)
+    robot: Robot = Robot()  # the run's robot (a policy only drives the robot it was trained as)
 
     @classmethod
     def of(cls, cfg: TrainConfig, guidance: str | None = None, **changes) -> Scene:
         """A config's scene, its discs' fields changed by `changes` (None keeps the config's; DiscError
         names a setting out of range); without discs nothing wanders, tumbles or stops."""
         discs = dataclasses.replace(cfg.discs, min_count=-1, **{k: v for k, v in changes.items() if v is not None})
-        return cls(guidance or cfg.guidance, discs.checked().effective())
+        return cls(guidance or cfg.guidance, discs.checked().effective(), cfg.robot)
 
 
 @dataclasses.dataclass
@@ -161,7 +163,8 @@ def guided(m: MapData, starts: nav.EnvState, params: nav.EnvParams, guidance: st
         return params, starts
     cells = np.floor(np.concatenate([np.asarray(starts.pos), np.asarray(starts.goal)], axis=1)).astype(np.int32)
     consts = {k: getattr(params, k) for k in nav.SCALARS}
-    geo = nav.make_bank_params([m], [cells], params.patch_size, guidance, nav.discs_of(params), **consts)
+    geo = nav.make_bank_params([m], [cells], params.patch_size, guidance, nav.discs_of(params), nav.robot_of(params),
+                               **consts)
     return geo, starts.replace(slot=geo.pair_slot)
 
 
@@ -169,11 +172,12 @@ def episodes_for(cfg: TrainConfig, scene: Scene, map_path: str, blocked: np.ndar
                  seed: int, pairs: np.ndarray | None = None) -> tuple[MapData, nav.EnvParams, nav.EnvState]:
     """The map, environment params and start states of an evaluation: a function of the map, the seed,
     the scene and the run's start/goal rules only, so every controller gets the same episodes."""
+    body = scene.robot.radius
     m = build_map(blocked, name=map_path, min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist,
-                  seed=10_000 + seed) if pairs is None else build_map(blocked, name=map_path, min_clearance=0.0,
-                                                                      min_goal_dist=0.0, max_pairs=1)
+                  seed=10_000 + seed, body=body) if pairs is None else build_map(
+        blocked, name=map_path, min_clearance=0.0, min_goal_dist=0.0, max_pairs=1, body=body)
     try:
-        params = nav.make_params(m, discs=scene.discs, use_margin=0.0 if cfg.no_margin else 1.0,
+        params = nav.make_params(m, discs=scene.discs, robot=scene.robot, use_margin=0.0 if cfg.no_margin else 1.0,
                                  max_steps=max_steps, collision_penalty=cfg.collision_penalty)
     except ValueError as e:
         raise MapError(str(e)) from None
@@ -187,7 +191,7 @@ def make_controllers(name: str, loaded: checkpoint.Loaded | None, cfg: TrainConf
                      horizon: int = 0) -> list[controllers.Controller]:
     """The controllers evaluated: one per seed of the checkpoint's policy, or one baseline."""
     if name == "follow":
-        return [controllers.follow()]
+        return [controllers.follow(params)]
     if name == "replan":
         return [controllers.replan(params, blocked, np.asarray(starts.goal), window, horizon)]
     if loaded is None:
@@ -254,7 +258,7 @@ def checked_actor(loaded: checkpoint.Loaded, nets: ddpg.Networks, patch_size: in
     except (KeyError, TypeError):
         raise checkpoint.CheckpointError("checkpoint: no actor parameters inside") from None
     z = ddpg.patch_template(loaded.config, patch_size)
-    template = jax.eval_shape(lambda: nets.actor.init(jax.random.PRNGKey(0), z, jnp.zeros((1, 2))))
+    template = jax.eval_shape(lambda: nets.actor.init(jax.random.PRNGKey(0), z, ddpg.goal_template(loaded.config)))
     ok = jax.tree_util.tree_structure(template) == jax.tree_util.tree_structure(actor) and all(
         np.shape(a)[1:] == b.shape for a, b in zip(jax.tree_util.tree_leaves(actor), jax.tree_util.tree_leaves(template)))
     if not ok:

@@ -23,6 +23,7 @@ class Transition:
     next_pos: jax.Array  # float32[2], position after the step, before any auto-reset
     next_goal: jax.Array  # float32[2], goal vector after the step, before any auto-reset
     obstacles: jax.Array  # float32[3, K, 2], obstacle centres one step before, at and after the step
+    heading: jax.Array | None = None  # float32[2], diff drive: the heading before and after the step (None: holonomic)
 
 
 @struct.dataclass
@@ -34,17 +35,19 @@ class Buffer:
     size: jax.Array  # int32[], filled slots (<= capacity)
 
 
-def transition_spec(n_obstacles: int = 0) -> Transition:
-    """One zero transition, the template of the storage."""
+def transition_spec(n_obstacles: int = 0, goal_size: int = 2, heading: bool = False) -> Transition:
+    """One zero transition, the template of the storage (`goal_size` 4 and a `heading` under diff drive)."""
     z2 = jnp.zeros(2, jnp.float32)
     z = jnp.zeros((), jnp.float32)
-    return Transition(pos=z2, goal=z2, action=z2, reward=z, terminated=z, next_pos=z2, next_goal=z2,
-                      obstacles=jnp.zeros((3, n_obstacles, 2), jnp.float32))
+    g = jnp.zeros(goal_size, jnp.float32)
+    return Transition(pos=z2, goal=g, action=z2, reward=z, terminated=z, next_pos=z2, next_goal=g,
+                      obstacles=jnp.zeros((3, n_obstacles, 2), jnp.float32), heading=z2 if heading else None)
 
 
-def init(capacity: int, n_obstacles: int = 0) -> Buffer:
+def init(capacity: int, n_obstacles: int = 0, goal_size: int = 2, heading: bool = False) -> Buffer:
     """An empty buffer of `capacity` transitions."""
-    data = jax.tree_util.tree_map(lambda x: jnp.zeros((capacity,) + x.shape, x.dtype), transition_spec(n_obstacles))
+    spec = transition_spec(n_obstacles, goal_size, heading)
+    data = jax.tree_util.tree_map(lambda x: jnp.zeros((capacity,) + x.shape, x.dtype), spec)
     return Buffer(data=data, insert=jnp.int32(0), size=jnp.int32(0))
 
 

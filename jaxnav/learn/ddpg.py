@@ -87,8 +87,9 @@ class Networks(NamedTuple):
 
 def make_networks(cfg: TrainConfig, axis_name: str | None = None) -> Networks:
     """Networks for a config (`axis_name`: the devices' axis of a data-parallel run)."""
-    actor = Actor(cfg.conv_layers, cfg.hidden_layers, cfg.goal_features)
-    critic = Critic(cfg.conv_layers, cfg.hidden_layers, cfg.goal_features)
+    scan = cfg.sensor == "lidar"
+    actor = Actor(cfg.conv_layers, cfg.hidden_layers, cfg.goal_features, scan)
+    critic = Critic(cfg.conv_layers, cfg.hidden_layers, cfg.goal_features, scan)
 
     def critic_fn(params, patch, goal, action):
         return jax.vmap(critic.apply, in_axes=(0, None, None, None))(params, patch, goal, action)
@@ -136,17 +137,22 @@ def make_hyper(cfg: TrainConfig) -> Hyper:
 
 
 def patch_template(cfg: TrainConfig, patch_size: int) -> jax.Array:
-    """A zero patch batch of one with the config's channels (two with moving obstacles)."""
-    return jnp.zeros((1,) + nav.patch_shape(patch_size, cfg.obstacles))
+    """A zero sensor batch of one with the config's channels (two with moving obstacles)."""
+    return jnp.zeros((1,) + nav.patch_shape(patch_size, cfg.obstacles, cfg.robot))
+
+
+def goal_template(cfg: TrainConfig) -> jax.Array:
+    """A zero goal batch of one: [1, 2], or [1, 4] under diff drive."""
+    return jnp.zeros((1, nav.goal_size(cfg.robot)))
 
 
 def init_learner(key: jax.Array, cfg: TrainConfig, patch_size: int) -> LearnerState:
     """Fresh parameters (targets equal to them) and optimiser states."""
     nets = make_networks(cfg)
-    patch, two = patch_template(cfg, patch_size), jnp.zeros((1, 2))
+    patch, goal, two = patch_template(cfg, patch_size), goal_template(cfg), jnp.zeros((1, 2))
     k_a, k_c = jax.random.split(key)
-    a_params = nets.actor.init(k_a, patch, two)
-    c_params = jax.vmap(lambda k: nets.critic.init(k, patch, two, two))(jax.random.split(k_c, nets.n_critics))
+    a_params = nets.actor.init(k_a, patch, goal)
+    c_params = jax.vmap(lambda k: nets.critic.init(k, patch, goal, two))(jax.random.split(k_c, nets.n_critics))
     h = make_hyper(cfg)
     return LearnerState(actor=a_params, critic=c_params, actor_target=a_params, critic_target=c_params,
                         actor_opt=optimizer(h.actor_lr, h.max_grad_norm).init(a_params),

@@ -63,15 +63,18 @@ class JoinDense(nn.Module):
 
 
 def expand_goal(goal: jax.Array) -> jax.Array:
-    """[B, 2] goal vector -> [B, 6]: itself, its unit direction, its length r and -log(1 - r).
+    """[B, 2] goal vector -> [B, 6]: itself, its unit direction, its length r and -log(1 - r); anything
+    after the vector (a diff-drive robot's velocities, [B, 4]) is passed on as it is.
 
     The observation's length r = d / (d + scale) squeezes both ends of the distance range; the unit
     direction keeps full angular precision next to the goal, and -log(1 - r) (about log d far away)
     keeps distances apart far from it. Fixed features, no parameters.
     """
-    r = jnp.linalg.norm(goal, axis=-1, keepdims=True)
-    unit = goal / jnp.maximum(r, 1e-6)
-    return jnp.concatenate([goal, unit, r, -jnp.log1p(-jnp.minimum(r, 0.999))], axis=-1)
+    g, rest = (goal, None) if goal.shape[-1] == 2 else (goal[..., :2], goal[..., 2:])
+    r = jnp.linalg.norm(g, axis=-1, keepdims=True)
+    unit = g / jnp.maximum(r, 1e-6)
+    parts = [g, unit, r, -jnp.log1p(-jnp.minimum(r, 0.999))]
+    return jnp.concatenate(parts if rest is None else parts + [rest], axis=-1)
 
 
 class Trunk(nn.Module):
@@ -80,13 +83,17 @@ class Trunk(nn.Module):
     conv: Sequence[tuple[int, int, int]]  # (features, kernel, stride) per convolution
     hidden: Sequence[int]
     goal_features: int
+    scan: bool = False  # the sensor is a lidar scan [B, beams(, 2)]: one dense layer reads it, no convolution
 
     @nn.compact
     def __call__(self, patch: jax.Array, goal: jax.Array, action: jax.Array | None = None) -> jax.Array:
         extra = expand_goal(goal) if action is None else jnp.concatenate([expand_goal(goal), action], -1)
-        x = patch[..., None] if patch.ndim == 3 else patch  # [B, P, P] or [B, P, P, channels]
-        for features, kernel, stride in self.conv:
-            x = nn.relu(PatchConv(features, kernel, stride)(x))
+        if self.scan:
+            x = nn.relu(nn.Dense(self.hidden[0], name="ScanDense")(patch.reshape(patch.shape[0], -1)))
+        else:
+            x = patch[..., None] if patch.ndim == 3 else patch  # [B, P, P] or [B, P, P, channels]
+            for features, kernel, stride in self.conv:
+                x = nn.relu(PatchConv(features, kernel, stride)(x))
         x = x.reshape(x.shape[0], -1)
         # explicit names, in the order of the layers: Dense_0 the goal branch, Dense_1 the joining layer
         g = nn.relu(nn.Dense(self.goal_features, name="Dense_0")(extra))
@@ -103,10 +110,11 @@ class Actor(nn.Module):
     conv: Sequence[tuple[int, int, int]]
     hidden: Sequence[int]
     goal_features: int
+    scan: bool = False
 
     @nn.compact
     def __call__(self, patch: jax.Array, goal: jax.Array, pre_tanh: bool = False):
-        x = Trunk(self.conv, self.hidden, self.goal_features)(patch, goal)
+        x = Trunk(self.conv, self.hidden, self.goal_features, self.scan)(patch, goal)
         u = nn.Dense(2, kernel_init=small_uniform, bias_init=small_uniform)(x)
         return (jnp.tanh(u), u) if pre_tanh else jnp.tanh(u)
 
@@ -117,8 +125,9 @@ class Critic(nn.Module):
     conv: Sequence[tuple[int, int, int]]
     hidden: Sequence[int]
     goal_features: int
+    scan: bool = False
 
     @nn.compact
     def __call__(self, patch: jax.Array, goal: jax.Array, action: jax.Array) -> jax.Array:
-        x = Trunk(self.conv, self.hidden, self.goal_features)(patch, goal, action)
+        x = Trunk(self.conv, self.hidden, self.goal_features, self.scan)(patch, goal, action)
         return nn.Dense(1)(x)[:, 0]

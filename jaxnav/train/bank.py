@@ -18,7 +18,7 @@ STARTS_PER_GOAL = 256  # rows per goal cell in a geodesic start/goal table
 def bank_for(cfg: TrainConfig, stored: list[tuple[str, np.ndarray]] | None = None) -> list[MapData]:
     """The training maps of a config: the --map files (globs expanded) then the --procedural ones; or the
     maps `stored` in a checkpoint. Raises MapError naming the file that cannot be used."""
-    kw = dict(min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist)
+    kw = dict(min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist, body=cfg.robot_radius)
     if stored is not None:
         return [build_map(b, name=n, **kw) for n, b in stored]
     maps = []
@@ -45,7 +45,7 @@ def tables_for(maps: list[MapData], cfg: TrainConfig, seed: int, n_goals: int) -
     if cfg.guidance == "geodesic":
         tables = [goal_pairs(m, n_goals, STARTS_PER_GOAL, seed, cfg.min_goal_dist) for m in maps]
     else:
-        kw = dict(min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist)
+        kw = dict(min_clearance=cfg.min_clearance, min_goal_dist=cfg.min_goal_dist, body=cfg.robot_radius)
         tables = [m.pairs if seed == 0 else build_map(m.blocked, name=m.name, seed=seed, **kw).pairs for m in maps]
     n = min(len(t) for t in tables)
     return [t[:n] for t in tables]
@@ -54,7 +54,7 @@ def tables_for(maps: list[MapData], cfg: TrainConfig, seed: int, n_goals: int) -
 def env_consts(cfg: TrainConfig) -> dict:
     """The environment constants a config sets (keywords of `nav.make_bank_params`)."""
     return dict(use_margin=0.0 if cfg.no_margin else 1.0, max_steps=cfg.max_steps, discs=cfg.discs,
-                collision_penalty=cfg.collision_penalty)
+                collision_penalty=cfg.collision_penalty, robot=cfg.robot)
 
 
 def env_params_for(maps: list[MapData], cfg: TrainConfig, seed: int = 0, n_goals: int | None = None) -> nav.EnvParams:

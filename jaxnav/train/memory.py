@@ -5,7 +5,7 @@ import jax
 import numpy as np
 
 from jaxnav.config import TrainConfig
-from jaxnav.env import physics
+from jaxnav.env import nav, physics
 from jaxnav.learn import buffer
 from jaxnav.maps.grid import MAX_PAIRS
 from jaxnav.train.bank import STARTS_PER_GOAL
@@ -14,7 +14,8 @@ from jaxnav.train.bank import STARTS_PER_GOAL
 def estimate_bytes(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1) -> dict[str, int]:
     """Memory a run needs, from shapes alone: replay buffer, map bank and per-environment state."""
     per_transition = sum(int(np.prod(x.shape)) * x.dtype.itemsize
-                         for x in jax.tree_util.tree_leaves(buffer.transition_spec(cfg.obstacles)))
+                         for x in jax.tree_util.tree_leaves(buffer.transition_spec(cfg.obstacles, nav.goal_size(cfg.robot),
+                                                                               cfg.drive == "diff")))
     buf = cfg.buffer_size * per_transition * cfg.num_seeds
     h, w = map_shape
     pad = 2 * physics.PAD

@@ -69,18 +69,24 @@ def init_state(key: jax.Array, env_params: nav.EnvParams, cfg: TrainConfig, repl
         k_env, k_run = jax.random.fold_in(k_env, replica), jax.random.fold_in(k_run, replica)
     obs, state = nav.vector_reset(k_env, env_params, cfg.num_envs)
     return TrainState(learner=ddpg.init_learner(k_learn, cfg, env_params.patch_size),
-                      buffer=buffer.init(cfg.buffer_size, cfg.obstacles), env_state=state, obs=obs,
+                      buffer=buffer.init(cfg.buffer_size, cfg.obstacles, nav.goal_size(cfg.robot), cfg.drive == "diff"),
+                      env_state=state, obs=obs,
                       ep_return=jnp.zeros(cfg.num_envs, jnp.float32), env_steps=jnp.int32(0), key=k_run)
 
 
 def rebuild_batch(t: buffer.Transition, env_params: nav.EnvParams) -> ddpg.Batch:
     """Observations of sampled transitions: patches are recomputed from the stored positions (and obstacle
     centres: t.obstacles[:, 0 / 1 / 2] are one step before, at and after the step)."""
-    patch = jax.vmap(nav.patch, (None, 0, 0, 0))
     o = t.obstacles
-    return ddpg.Batch(patch=patch(env_params, t.pos, o[:, 1], o[:, 0]), goal=t.goal, action=t.action,
-                      reward=t.reward, terminated=t.terminated,
-                      next_patch=patch(env_params, t.next_pos, o[:, 2], o[:, 1]), next_goal=t.next_goal)
+    if t.heading is None:
+        patch = jax.vmap(nav.patch, (None, 0, 0, 0))
+        now, nxt = patch(env_params, t.pos, o[:, 1], o[:, 0]), patch(env_params, t.next_pos, o[:, 2], o[:, 1])
+    else:  # the robot's own frame: its heading before and after the step
+        patch = jax.vmap(nav.patch, (None, 0, 0, 0, 0))
+        now = patch(env_params, t.pos, o[:, 1], o[:, 0], t.heading[:, 0])
+        nxt = patch(env_params, t.next_pos, o[:, 2], o[:, 1], t.heading[:, 1])
+    return ddpg.Batch(patch=now, goal=t.goal, action=t.action, reward=t.reward, terminated=t.terminated,
+                      next_patch=nxt, next_goal=t.next_goal)
 
 
 def explore(ts: TrainState, key: jax.Array, nets: ddpg.Networks, cfg: TrainConfig) -> tuple[jax.Array, jax.Array]:
@@ -90,6 +96,13 @@ def explore(ts: TrainState, key: jax.Array, nets: ddpg.Networks, cfg: TrainConfi
     noisy = jnp.clip(pi + ts.learner.hyper.expl_noise * jax.random.normal(k_noise, pi.shape), -1.0, 1.0)
     uniform = jax.random.uniform(k_rand, pi.shape, jnp.float32, -1.0, 1.0)
     return jnp.where(ts.env_steps < cfg.warmup_steps, uniform, noisy), pi
+
+
+def headings(state: nav.EnvState, info: dict) -> jax.Array | None:
+    """float32[n, 2]: each robot's heading before and after the step (None when holonomic)."""
+    if state.drive is None:
+        return None
+    return jnp.stack([state.drive.heading, info["final_drive"].heading], axis=1)
 
 
 def learn(ls: ddpg.LearnerState, buf: buffer.Buffer, key: jax.Array, env_params: nav.EnvParams,
@@ -117,7 +130,7 @@ def iteration(ts: TrainState, env_params: nav.EnvParams, nets: ddpg.Networks,
     # agent would gain by hitting an obstacle
     tr = buffer.Transition(pos=ts.env_state.pos, goal=ts.obs.goal, action=action, reward=r,
                            terminated=(term & ~info["collision"]).astype(jnp.float32), next_pos=info["final_pos"],
-                           next_goal=info["final_obs"].goal, obstacles=centres)
+                           next_goal=info["final_obs"].goal, obstacles=centres, heading=headings(ts.env_state, info))
     buf = buffer.add(ts.buffer, tr)
     learner, lm = learn(ts.learner, buf, k_learn, env_params, nets, cfg)
     ret = ts.ep_return + r

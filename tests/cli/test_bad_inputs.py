@@ -3,8 +3,10 @@
 never come) are tested in test_failures.py and test_cli.py; the map and yaml files in tests/maps/."""
 import os
 
+import numpy as np
 import pytest
 from helpers import TINY, assert_clean_error, inproc
+from PIL import Image
 
 TRAIN = [  # (flags, what the error line must name)
     (["--num-envs", "0"], "--num-envs"), (["--num-envs", str(1 << 31)], "--num-envs"),
@@ -43,6 +45,13 @@ TRAIN = [  # (flags, what the error line must name)
     (["--num-processes", "-1"], "--num-processes"), (["--coordinator", ":1234"], "--coordinator"),
     (["--coordinator", "host:port"], "--coordinator"), (["--process-id", "3", "--coordinator", "127.0.0.1:1234",
                                                           "--num-processes", "2"], "--process-id"),
+    (["--robot-radius", "-0.5"], "--robot-radius"), (["--robot-radius", "3"], "--robot-radius"),
+    (["--robot-radius", "1", "--min-clearance", "1"], "needs --min-clearance"), (["--drive", "tank"], "--drive"),
+    (["--sensor", "camera"], "--sensor"), (["--reverse"], "add --drive diff"), (["--max-turn", "0.3"], "add --drive diff"),
+    (["--drive", "diff", "--max-turn", "2"], "--max-turn"), (["--max-speed", "1.5"], "--max-speed"),
+    (["--beams", "32"], "add --sensor lidar"), (["--sensor", "lidar", "--beams", "2"], "--beams"),
+    (["--sensor", "lidar", "--lidar-range", "100"], "--lidar-range"), (["--patch-spacing", "0"], "--patch-spacing"),
+    (["--sensor", "lidar", "--patch-spacing", "2"], "--patch-spacing"),
 ]
 
 EVAL = [
@@ -63,6 +72,8 @@ EVAL = [
     (["--scenarios", "none.scen"], "--scenarios none.scen"), (["--scenarios", "."], "is a directory"),
     (["--map", "nothing.png"], "nothing.png"), (["--map", "maze2.png", "--obstacles", "1", "--obstacle-radius", "8"],
                                                 "no room for a moving obstacle"),
+    (["--robot-radius", "5"], "--robot-radius"), (["--drive", "walk"], "--drive"), (["--reverse"], "add --drive diff"),
+    (["--robot-radius", "1.5", "--min-clearance", "1"], "needs --min-clearance"),
     (["--checkpoint", "no-such-run"], "no-such-run"), (["--controller", "policy", "--checkpoint", "."], "checkpoint"),
 ]
 
@@ -79,6 +90,18 @@ def test_eval_refuses(tmp_path, flags, needle):
     base = ["--controller", "follow", "--map", "room16.png", "--episodes", "4", "--out", str(tmp_path / "ev")]
     assert_clean_error(inproc("eval.py", *base, *flags, cwd=str(tmp_path)), needle)
     assert not os.path.exists(tmp_path / "ev")
+
+
+def test_a_map_the_robot_fits_nowhere_is_one_error(tmp_path):
+    img = np.zeros((16, 16), np.uint8)  # black: blocked; one white corridor 2 cells wide
+    img[2:14, 7:9] = 255
+    Image.fromarray(img).save(tmp_path / "narrow.png")
+    out = tmp_path / "o"
+    flags = [f for f in TINY if f != "--paper"]
+    flags[flags.index("room16.png")] = str(tmp_path / "narrow.png")
+    assert_clean_error(inproc("train.py", *flags, "--paper", "--robot-radius", "1", "--min-clearance", "1.8",
+                              "--out", str(out)), "fits nowhere")
+    assert not out.exists()
 
 
 def test_the_catalogue_is_long():
