@@ -15,8 +15,10 @@ MAP_OPTIONS = ("unknown_free", "min_clearance", "min_goal_dist")  # how the map 
 
 def params_for(map: str = "train.png", **options) -> nav.EnvParams:
     """EnvParams for a map file (a name in maps/ or a path): `MAP_OPTIONS` go to `load_map`, the others to
-    `nav.make_params` (guidance, n_obstacles, max_steps, use_margin, ...)."""
-    m = load_map(resolve_map_path(map), **{k: options.pop(k) for k in MAP_OPTIONS if k in options})
+    `nav.make_params` (guidance, discs, robot, max_steps, use_margin, ...); a robot's body sets which
+    start and goal cells it fits in."""
+    body = options["robot"].radius if "robot" in options else 0.0
+    m = load_map(resolve_map_path(map), body=body, **{k: options.pop(k) for k in MAP_OPTIONS if k in options})
     if options.get("guidance") == "geodesic":  # one distance field per goal cell: tens of seconds on 2 cores
         goals = len(unique_cells(m.pairs[:, 2:]))
         print(f"jaxnav: computing the geodesic distance fields of {map} for its {goals:,} goal cells "

@@ -31,13 +31,14 @@ ENV_ID = "jaxnav/Nav-v0"
 
 def observation_space(params: nav.EnvParams, flatten: bool) -> spaces.Space:
     """One environment's observation space."""
-    shape = nav.patch_shape(params.patch_size, params.n_obstacles)
+    robot = nav.robot_of(params)
+    shape, g = nav.patch_shape(params.patch_size, params.n_obstacles, robot), nav.goal_size(robot)
     if flatten:
         n = int(np.prod(shape))
-        low = np.concatenate([np.zeros(n), -np.ones(2)]).astype(np.float32)
-        return spaces.Box(low, np.ones(n + 2, np.float32), dtype=np.float32)
+        low = np.concatenate([np.zeros(n), -np.ones(g)]).astype(np.float32)
+        return spaces.Box(low, np.ones(n + g, np.float32), dtype=np.float32)
     return spaces.Dict({"patch": spaces.Box(0.0, 1.0, shape, np.float32),
-                        "goal": spaces.Box(-1.0, 1.0, (2,), np.float32)})
+                        "goal": spaces.Box(-1.0, 1.0, (g,), np.float32)})
 
 
 def as_numpy(obs: nav.Observation, flatten: bool):

@@ -51,7 +51,7 @@ class GymnaxNavEnv(environment.Environment):
         return 2
 
     def patch_shape(self, params: nav.EnvParams) -> tuple[int, ...]:
-        return nav.patch_shape(params.patch_size, params.n_obstacles)
+        return nav.patch_shape(params.patch_size, params.n_obstacles, nav.robot_of(params))
 
     def _obs(self, obs: nav.Observation):
         return nav.flatten(obs) if self.flatten else {"patch": obs.patch, "goal": obs.goal}
@@ -78,10 +78,10 @@ class GymnaxNavEnv(environment.Environment):
 
     def observation_space(self, params: nav.EnvParams | None = None) -> spaces.Space:
         p = params or self._params
-        shape = self.patch_shape(p)
+        shape, g = self.patch_shape(p), nav.goal_size(nav.robot_of(p))
         if self.flatten:
             n = int(jnp.prod(jnp.array(shape)))
-            low = jnp.concatenate([jnp.zeros(n), -jnp.ones(2)])
-            return spaces.Box(low, jnp.ones(n + 2), (n + 2,), jnp.float32)
+            low = jnp.concatenate([jnp.zeros(n), -jnp.ones(g)])
+            return spaces.Box(low, jnp.ones(n + g), (n + g,), jnp.float32)
         return spaces.Dict({"patch": spaces.Box(0.0, 1.0, shape, jnp.float32),
-                            "goal": spaces.Box(-1.0, 1.0, (2,), jnp.float32)})
+                            "goal": spaces.Box(-1.0, 1.0, (g,), jnp.float32)})

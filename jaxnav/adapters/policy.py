@@ -5,6 +5,10 @@
     action = pi(patch, goal)          # patch [11, 11] ([11, 11, 2] with obstacles), goal [2] -> action [2]
     actions = pi(patches, goals)      # or batched: [n, 11, 11], [n, 2] -> [n, 2]
     action = pi.act(blocked, position, goal)             # straight from a map (bool[H, W], True = blocked)
+    action = pi.act(blocked, position, goal, heading=h, velocity=(v, w))   # a diff-drive robot's run
+
+A run's robot sets the shapes: a lidar run reads a scan [B] ([B, 2]) instead of the patch, a diff-drive
+run a goal part [4] (the goal vector in its own frame, then its speed and turn rate over their limits).
 
 `act` builds the observation the way the environment does: the bilinear patch around `position`
 ((row, col) in cells), and the goal vector under the run's guidance (the straight line, or the
@@ -22,11 +26,12 @@ import numpy as np
 
 from jaxnav import compiler
 from jaxnav.discs import Discs
-from jaxnav.env import nav
+from jaxnav.env import drive, nav
 from jaxnav.evaluation import evaluate
 from jaxnav.learn import ddpg
 from jaxnav.maps import geodesic
 from jaxnav.maps.grid import MapData, build_map
+from jaxnav.robot import fits
 from jaxnav.train import checkpoint
 
 
@@ -41,6 +46,7 @@ class Policy:
         if not 0 <= seed < n:
             raise ValueError(f"seed {seed}: the checkpoint holds seeds 0 to {n - 1}")
         self.params = jax.tree_util.tree_map(lambda x: jnp.asarray(x[seed]), actor)
+        self._nets = nets
         self._apply = compiler.jit(nets.actor_fn)
         self._maps: dict[bytes, tuple[MapData, nav.EnvParams]] = {}  # by the map's contents
         self._fields: dict[tuple, jax.Array] = {}
@@ -49,32 +55,41 @@ class Policy:
         """Actions for observations: one ([P, P(, 2)], [2]) or a batch ([n, P, P(, 2)], [n, 2])."""
         patch, goal = jnp.asarray(patch, jnp.float32), jnp.asarray(goal, jnp.float32)
         single = goal.ndim == 1
-        want = nav.patch_shape(nav.PATCH_SIZE, self.config.obstacles)
+        want = nav.patch_shape(nav.PATCH_SIZE, self.config.obstacles, self.config.robot)
+        g = nav.goal_size(self.config.robot)
         lead = () if single else goal.shape[:1]
-        if goal.shape != lead + (2,) or patch.shape != lead + want:
-            raise ValueError(f"policy: expected a patch {list(want)} and a goal [2], or n of each ([n, ...]); got a "
-                             f"patch {list(patch.shape)} and a goal {list(goal.shape)}")
+        if goal.shape != lead + (g,) or patch.shape != lead + want:
+            what = "scan" if self.config.sensor == "lidar" else "patch"
+            raise ValueError(f"policy: expected a {what} {list(want)} and a goal [{g}], or n of each ([n, ...]); got "
+                             f"a {what} {list(patch.shape)} and a goal {list(goal.shape)}")
         action = self._apply(self.params, patch[None] if single else patch, goal[None] if single else goal)
         return np.asarray(action[0] if single else action)
+
+    def apply(self, patch: jax.Array, goal: jax.Array) -> jax.Array:
+        """The actor on a batch, unchecked and traceable (what an export converts)."""
+        return self._nets.actor_fn(self.params, patch, goal)
 
     def _environment(self, blocked: np.ndarray) -> tuple[bytes, MapData, nav.EnvParams]:
         key = np.packbits(blocked).tobytes() + bytes(str(blocked.shape), "ascii")
         if key not in self._maps:
             m = build_map(blocked, name="map", min_clearance=0.0, min_goal_dist=0.0, max_pairs=1)
-            self._maps[key] = (m, nav.make_params(m, discs=Discs(radius=self.config.obstacle_radius)))
+            self._maps[key] = (m, nav.make_params(m, discs=Discs(radius=self.config.obstacle_radius),
+                                                  robot=self.config.robot))
         return (key,) + self._maps[key]
 
     def _field(self, key: bytes, m: MapData, goal: np.ndarray) -> jax.Array:
         """The geodesic field to the goal's cell, [1, H + 4, W + 4], built once per cell."""
         cell = tuple(int(v) for v in np.floor(goal))
         if (key, cell) not in self._fields:
-            self._fields[key, cell] = geodesic.field_table(m.blocked, np.array([cell]))
+            room = m.blocked if not self.config.robot_radius else ~fits(m.wall_dist, self.config.robot_radius)
+            self._fields[key, cell] = geodesic.field_table(room, np.array([cell]))
         return self._fields[key, cell]
 
-    def act(self, blocked, position, goal, centres=None, previous=None) -> np.ndarray:
+    def act(self, blocked, position, goal, centres=None, previous=None, heading=None, velocity=None) -> np.ndarray:
         """The action at `position` [2] with `goal` [2] on the map `blocked` (bool[H, W]), or n actions for
         n agents ([n, 2] each); for a run trained with moving obstacles, their centres `centres` [K, 2] now
-        and `previous` [K, 2] one step earlier ([n, K, 2] for n agents)."""
+        and `previous` [K, 2] one step earlier ([n, K, 2] for n agents); for a diff-drive run, the robot's
+        `heading` (radians, `jaxnav.env.drive`) and `velocity` (speed, turn rate) of its last step."""
         key, m, params = self._environment(np.asarray(blocked, bool))
         pos, g = np.asarray(position, np.float32), np.asarray(goal, np.float32)
         single = pos.ndim == 1
@@ -86,6 +101,14 @@ class Policy:
             raise ValueError("act: this policy was trained with moving obstacles; pass their centres now and "
                              "one step earlier (centres=, previous=)")
         n = pos.shape[0]
+        if self.config.drive == "diff":
+            if heading is None:
+                raise ValueError("act: this policy drives a diff-drive robot; pass its heading= (and velocity=)")
+            vel = np.zeros((n, 2), np.float32) if velocity is None else np.asarray(velocity, np.float32).reshape(n, 2)
+            d = drive.Drive(heading=jnp.asarray(np.asarray(heading, np.float32).reshape(n)),
+                            speed=jnp.asarray(vel[:, 0]), turn=jnp.asarray(vel[:, 1]))
+        else:
+            d = None
         now = np.zeros((n, 0, 2), np.float32) if centres is None else np.asarray(centres, np.float32).reshape(n, -1, 2)
         prev = now if previous is None else np.asarray(previous, np.float32).reshape(now.shape)
         params = params.replace(n_obstacles=self.config.obstacles and now.shape[1])
@@ -95,26 +118,33 @@ class Policy:
             cells, slots = np.unique(np.floor(g).astype(np.int32), axis=0, return_inverse=True)
             fields = jnp.concatenate([self._field(key, m, cell) for cell in cells])
         patch, goal_vector = observations(params, fields, jnp.asarray(slots.reshape(-1), jnp.int32), pos, g, now,
-                                          prev, stack)
+                                          prev, d, stack)
         actions = self(patch, goal_vector)
         return actions[0] if single else actions
 
 
-@functools.partial(jax.jit, static_argnums=7)
-def observations(params: nav.EnvParams, fields: jax.Array | None, slots, pos, goal, now, prev, stack: bool):
-    """The environment's observations at positions `pos` [n, 2] (the patch with obstacles `now` and `prev`
+@functools.partial(jax.jit, static_argnums=8)
+def observations(params: nav.EnvParams, fields: jax.Array | None, slots, pos, goal, now, prev, d: drive.Drive | None,
+                 stack: bool):
+    """The environment's observations at positions `pos` [n, 2] (the sensor with obstacles `now` and `prev`
     [n, K, 2], and the goal vector: the straight line, or under geodesic guidance agent i's field
-    `fields[slots[i]]`), as one compiled program per shape."""
-    def one(i, p, g, a, b):
-        patch = nav.patch(params, p, a, b)
+    `fields[slots[i]]`; a diff-drive robot's `d` turns both into its frame and adds its velocities), as
+    one compiled program per shape."""
+    def one(i, p, g, a, b, d):
+        patch = nav.patch(params, p, a, b, None if d is None else d.heading)
         if stack:
             patch = jnp.stack([patch, patch], axis=-1)
         if fields is None:
-            return patch, nav.goal_signal(p, g, jnp.int32(0), params)[0]
-        dist, grad = geodesic.sample(fields, i, p)
-        return patch, geodesic.guidance_vector(dist, grad, p, g, params.goal_scale)
+            vec = nav.goal_signal(p, g, jnp.int32(0), params)[0]
+        else:
+            dist, grad = geodesic.sample(fields, i, p)
+            vec = geodesic.guidance_vector(dist, grad, p, g, params.goal_scale)
+        if d is None:
+            return patch, vec
+        own = jnp.stack([d.speed / params.max_speed, d.turn / params.max_turn])
+        return patch, jnp.concatenate([drive.to_robot(vec, d.heading), own])
 
-    return jax.vmap(one)(slots, pos, goal, now, prev)
+    return jax.vmap(one)(slots, pos, goal, now, prev, d)
 
 
 def load(path: str, seed: int = 0) -> Policy:
