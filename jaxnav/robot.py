@@ -74,7 +74,7 @@ class Robot:
         elif self.patch_spacing != Robot.patch_spacing:
             raise RobotError(f"{FLAGS['patch_spacing']} sets the patch: it means nothing with --sensor lidar")
         self.checked()
-        if self.radius + START_JITTER > min_clearance:
+        if self.radius and self.radius + START_JITTER > min_clearance:  # a point fits anywhere in a free cell
             need = self.radius + START_JITTER
             raise RobotError(f"{FLAGS['radius']} {self.radius:g} needs --min-clearance >= {need:.2f} (a start or goal "
                              f"lies up to {START_JITTER:.2f} from its cell's centre), got {min_clearance:g}")

@@ -5,7 +5,7 @@ quote what this printed under both compiler settings:
     python tests/learning_margins.py --seeds 16
     JAXNAV_XLA_DEFAULTS=1 python tests/learning_margins.py --seeds 16
 
-`--only room` (or `trap`, `straight`, `obstacles`) measures one test. `XLA_FLAGS=--xla_cpu_max_isa=AVX2` in
+`--only room` (or `trap`, `straight`, `obstacles`, `robot`) measures one test. `XLA_FLAGS=--xla_cpu_max_isa=AVX2` in
 front of either holds XLA's generated code to AVX2, as on a CPU without AVX-512."""
 import argparse
 import os
@@ -21,6 +21,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 import numpy as np  # noqa: E402
 import test_bank  # noqa: E402
 import test_obstacles  # noqa: E402
+import test_robot_learning  # noqa: E402
 import test_trainer  # noqa: E402
 
 from jaxnav.maps.grid import load_map  # noqa: E402
@@ -43,7 +44,12 @@ def obstacles(seeds):
             f"{learned.max():.3f}); follower {followed:.3f}")
 
 
-MEASURES = {"room": room, "trap": trap, "straight": lambda s: trap(s, "euclidean"), "obstacles": obstacles}
+def robot(seeds):
+    rates = test_robot_learning.robot_success(os.path.join(MAPS, "room16.png"), seeds)
+    return f"diff-drive robot: greedy success per seed {np.round(rates, 3)}; median {np.median(rates):.3f}"
+
+
+MEASURES = {"robot": robot, "room": room, "trap": trap, "straight": lambda s: trap(s, "euclidean"), "obstacles": obstacles}
 
 
 def main():

@@ -11,7 +11,8 @@ Metrics (per episode, then mean and standard deviation over episodes):
 - length_ratio (successes): (path length + the last gap to the goal, at most the goal radius) / the
   shortest 8-connected path between the start and goal cells' centres (an any-angle path can beat it
   by up to 8%, so values a little under 1 occur);
-- min_clearance: smallest exact distance from a visited position to a blocked square (capped at 8);
+- min_clearance: smallest exact distance from a visited position to a blocked square (capped at 8), less
+  the robot's radius (the body's clearance);
 - smoothness: mean absolute heading change per step, in radians (0 = straight line);
 - steps (successes): steps to reach the goal.
 """
@@ -72,7 +73,7 @@ def heading_change(path: np.ndarray) -> float:
 
 def episode_metrics(blocked: np.ndarray, paths: np.ndarray, length: np.ndarray, success: np.ndarray,
                     contacts: np.ndarray, shortest_len: np.ndarray, goals: np.ndarray | None = None,
-                    collided: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                    collided: np.ndarray | None = None, body: float = 0.0) -> dict[str, np.ndarray]:
     """Per-episode metrics from recorded paths [T+1, n, 2] (NaN where a metric does not apply)."""
     n = paths.shape[1]
     plen, turn = np.empty(n), np.empty(n)
@@ -89,7 +90,7 @@ def episode_metrics(blocked: np.ndarray, paths: np.ndarray, length: np.ndarray, 
         "success": ok.astype(float), "collision": hit.astype(float), "timeout": (~ok & ~hit).astype(float),
         "contact": contacts / np.maximum(length, 1),
         "length_ratio": np.where(ok, plen / np.maximum(shortest_len, 1e-9), np.nan),
-        "min_clearance": clear, "smoothness": turn,
+        "min_clearance": clear - body, "smoothness": turn,
         "steps": np.where(ok, length.astype(float), np.nan),
     }
 
@@ -231,7 +232,7 @@ def on_map(loaded: checkpoint.Loaded | None, map_path: str, episodes: int, max_s
     per_seed, pictures, recorded = [], [], []
     for s, (ep, paths, _, centres) in enumerate(runs):
         met = episode_metrics(blocked, paths, ep.length, ep.success, ep.contacts, ref, np.asarray(starts.goal),
-                              ep.collided)
+                              ep.collided, params.robot_radius)
         per_seed.append(summarise(met))
         label = f"seed {s}" if controller == "policy" else controller
         pictures.append(path_picture(blocked, paths, ep, starts, n_pictures, f"{map_path} - {label}"))

@@ -31,6 +31,7 @@ from jaxnav.learn import buffer, ddpg
 from jaxnav.maps import geodesic
 from jaxnav.maps.files import resolve_map_path
 from jaxnav.maps.grid import load_map, unique_cells
+from jaxnav.robot import Robot
 from jaxnav.train import trainer
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the checkout: train.py
@@ -156,6 +157,29 @@ def obstacle_cost(m, static: list[dict], k: int, steps: int) -> list[dict]:
     return out
 
 
+ROBOTS = {  # the robot's costs: (robot, discs), each against the static point agent
+    "body 0.5": (Robot(radius=0.5), 0),
+    "diff drive, body 0.5, turned patch, 8 discs": (Robot(radius=0.5, drive="diff"), 8),
+    "64-beam lidar, 8 discs": (Robot(sensor="lidar"), 8),
+    "diff drive, body 0.5, 64-beam lidar, 8 discs": (Robot(radius=0.5, drive="diff", sensor="lidar"), 8),
+}
+
+
+def robot_cost(m, n: int, steps: int) -> dict:
+    """Env steps/s at n envs of each `ROBOTS` case and of the static point agent, every observation consumed."""
+    static = env_throughput(nav.make_params(m), [n], steps)[0]["steps_per_s"]
+    rows = []
+    for name, (robot, k) in ROBOTS.items():
+        rate = env_throughput(nav.make_params(m, discs=k, robot=robot), [n], steps)[0]["steps_per_s"]
+        rows.append({"robot": name, "steps_per_s": rate, "fraction_of_static": rate / static})
+    return {"num_envs": n, "static_steps_per_s": static, "rows": rows}
+
+
+def robot_lines(r: dict) -> list[str]:
+    return [f"env steps/s at {r['num_envs']} envs, the static point agent: {r['static_steps_per_s']:,.0f}"] + [
+        f"  {row['robot']}: {row['steps_per_s']:,.0f} ({row['fraction_of_static']:.1%} of static)" for row in r["rows"]]
+
+
 def controller_cost(name: str, n: int, k: int, window: int, network: dict | None = None) -> dict:
     """Milliseconds of one decision for n agents (observation included) with k obstacles: the policy (the
     default network, or `network`'s fields; its cost does not depend on training), the follower and the
@@ -256,6 +280,7 @@ def measure(quick: bool) -> dict:
                                     20 if quick else 200)
     res["obstacles"] = obstacle_cost(m, [r for r in res["env"] if r["num_envs"] in (64, 512, 4096)][-2:], 8,
                                      20 if quick else 200)
+    res["robot"] = robot_cost(m, 512 if quick else 4096, 20 if quick else 100)
     res["controllers"] = controller_cost("room16.png" if quick else "heldout/clutter.png", 16 if quick else 1000, 8,
                                          4 if quick else 12, QUICK_NETWORK if quick else None)
     side = 512 if quick else 2048  # the peak: the faster of XLA's defaults and the project's options
@@ -352,6 +377,7 @@ def table(res: dict) -> str:
               geodesic_line(res["geodesic"]),
               *[f"env steps/s with {o['obstacles']} moving obstacles at {o['num_envs']} envs: {o['steps_per_s']:,.0f} "
                 f"against {o['static_steps_per_s']:,.0f} without ({o['fraction_of_static']:.0%})" for o in res["obstacles"]],
+              *robot_lines(res["robot"]),
               controller_line(res["controllers"]),
               f"fp32 matmul peak {res['matmul_peak_gflops']:.0f} GFLOP/s (XLA defaults "
               f"{res['matmul_gflops']['xla_defaults']:.0f}, project options {res['matmul_gflops']['project']:.0f}: "
@@ -379,6 +405,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only-geodesic", action="store_true", help="only the geodesic-guidance costs (maze2, 256 goals)")
     p.add_argument("--devices", default=None, metavar="N,N,...",
                    help="only the trainer against the number of devices, e.g. 1,2,4 (forced host devices on CPU)")
+    p.add_argument("--only-robot", action="store_true", help="only the robot's environment costs (4,096 envs)")
     p.add_argument("--devices-child", type=int, default=None, help=argparse.SUPPRESS)
     ns = p.parse_args(argv)
     if ns.devices_child is not None:
@@ -391,6 +418,13 @@ def main(argv: list[str] | None = None) -> int:
             json.dump(res, f, indent=1)
         print(f"machine: {res['machine']['cpu']}, {res['machine']['cores']} cores, {res['machine']['backend']}\n"
               + devices_table(res["devices"]))
+        return 0
+    if ns.only_robot:
+        m = load_map(resolve_map_path("train.png"))
+        res = {"machine": machine(), "robot": robot_cost(m, 512 if ns.quick else 4096, 20 if ns.quick else 100)}
+        with open(ns.json, "w") as f:
+            json.dump(res, f, indent=1)
+        print(f"machine: {res['machine']['cpu']}, {res['machine']['cores']} cores\n" + "\n".join(robot_lines(res["robot"])))
         return 0
     if ns.only_geodesic:
         res = {"machine": machine(), "geodesic": geodesic_cost("maze2.png", 256, 512, 200)}

@@ -136,3 +136,20 @@ def test_map_options_pass_through_make_and_from_map(capfd):
     far = gymnax_env.GymnaxNavEnv.from_map("room16.png", min_goal_dist=8.0).default_params.pairs
     dist = lambda p: np.linalg.norm(np.asarray(p[:, :2] - p[:, 2:], float), axis=1)
     assert dist(near).min() < 8.0 <= dist(far).min()
+
+
+@pytest.mark.slow
+def test_a_robot_passes_the_gymnasium_env_checker():
+    """A diff-drive robot with a body and lidar: the spaces hold the scan and the four-entry goal part."""
+    from gymnasium.utils.env_checker import check_env
+
+    from jaxnav.robot import Robot
+    robot = Robot(radius=0.5, drive="diff", sensor="lidar", beams=32)
+    env = gymnasium.make("jaxnav/Nav-v0", map="room16.png", max_steps=30, robot=robot, discs=2,
+                         disable_env_checker=True)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=1)
+    assert obs["patch"].shape == (32, 2) and obs["goal"].shape == (4,) and env.observation_space.contains(obs)
+    genv = gymnax_env.GymnaxNavEnv.from_map("room16.png", robot=robot, flatten=True, max_steps=20)
+    o, s = genv.reset(jax.random.PRNGKey(0), genv.default_params)
+    assert o.shape == (32 + 4,) and bool(genv.observation_space(genv.default_params).contains(o))

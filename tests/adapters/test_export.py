@@ -23,6 +23,7 @@ def export(*args):
     return code, out.getvalue(), err.getvalue()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("robot", [{}, ROBOT], ids=["point", "diff-lidar"])
 def test_onnx_actions_equal_jax_on_recorded_observations(tmp_path, robot):
     path = saved(tmp_path, **robot)

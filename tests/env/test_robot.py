@@ -65,6 +65,7 @@ def test_body_stops_where_it_touches_a_wall_and_slides(jit):
     np.testing.assert_allclose(np.asarray(new), [3.0, 4.5 - body.PUSH], atol=1e-5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("radius", [0.3, 0.5, 0.9])
 def test_body_motion_against_brute_force(radius):
     """No missed collision: along the whole motion the body keeps clear of every blocked cell; no false
@@ -174,6 +175,7 @@ def march(blocked, p, u, rng_max, centres=(), radius=1.0, h=1e-3):
     return t[np.argmax(hit)] if hit.any() else rng_max
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("jit", JIT)
 def test_lidar_against_a_brute_force_ray_march(jit):
     rng = np.random.default_rng(3)

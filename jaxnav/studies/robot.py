@@ -1,0 +1,97 @@
+"""The robot study: a trained robot against the baselines under its kinematics, on the held-out map
+families (`jaxnav.maps.families`), with 8 and 24 moving discs, every controller on the same episodes.
+
+    python train.py --drive diff --robot-radius 0.5 --sensor lidar --obstacles 8 --out runs/robot
+    python -m jaxnav.studies.robot runs/robot --episodes 500 --json docs/robot.json
+
+Starts and goals need the clearance a jittered start of the body needs (`--min-clearance`, default
+radius + 0.64 rounded up to a tenth); a map with no such cell is skipped and named.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+from jaxnav.evaluation import evaluate
+from jaxnav.maps.errors import MapError
+from jaxnav.maps.families import FAMILIES
+from jaxnav.robot import START_JITTER
+from jaxnav.train import checkpoint
+
+WINDOW = 12  # the replanners plan on the 25 x 25 cells around the robot (the whole map: about 30x the compute)
+CONTROLLERS = [("policy", 0, "learned"), ("follow", 0, "follow the guidance"), ("replan", 0, "replan every step"),
+               ("replan", 16, "replan, foreseeing 16 steps")]  # (controller, horizon, label)
+
+
+def row(ev: evaluate.Evaluation) -> dict:
+    """Success, collision, timeout (means over the episodes; over seeds for a policy) and decision cost."""
+    mean = lambda k: sum(s[k]["mean"] for s in ev.per_seed) / len(ev.per_seed)
+    return {"success": mean("success"), "collision": mean("collision"), "timeout": mean("timeout"),
+            "decision_ms": ev.decision_ms}
+
+
+def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float | None, seed: int = 0) -> dict:
+    """{map: {discs: {controller label: row}}} and the maps skipped, with why."""
+    loaded = checkpoint.load(run)
+    cfg = loaded.config
+    clearance = min_clearance or math.ceil(10 * (cfg.robot_radius + START_JITTER)) / 10
+    folder = os.path.join("maps", "families")
+    results, skipped = {}, {}
+    for name in FAMILIES:
+        path = os.path.join(folder, name)
+        for k in discs:
+            scene = evaluate.Scene.of(cfg, count=k)
+            for controller, horizon, label in CONTROLLERS:
+                try:
+                    ev = evaluate.on_map(loaded, path, episodes, cfg.max_steps, seed, n_pictures=0,
+                                         controller=controller, scene=scene, window=WINDOW, horizon=horizon,
+                                         start_rules={"min_clearance": clearance})
+                except (MapError, ValueError) as e:
+                    skipped[name] = str(e)
+                    break
+                results.setdefault(name, {}).setdefault(str(k), {})[label] = row(ev)
+                print(f"{name} {k:2d} discs  {label:28s} success {row(ev)['success']:6.1%}  collision "
+                      f"{row(ev)['collision']:6.1%}", flush=True)
+            if name in skipped:
+                break
+    return {"run": run, "episodes": episodes, "min_clearance": clearance, "results": results, "skipped": skipped}
+
+
+def table(out: dict) -> str:
+    """A markdown table: one row per map and disc count, success / collision per controller."""
+    labels = [label for _, _, label in CONTROLLERS]
+    lines = ["| map | discs | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
+    for name, by_k in out["results"].items():
+        for k, rows in by_k.items():
+            cells = [f"{rows[lb]['success']:.1%} / {rows[lb]['collision']:.1%}" for lb in labels]
+            lines.append(f"| {name} | {k} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m jaxnav.studies.robot", description=__doc__.split("\n")[0])
+    p.add_argument("run", help="the robot's run folder")
+    p.add_argument("--episodes", type=int, default=500)
+    p.add_argument("--discs", default="8,24", help="disc counts, comma-separated (default: %(default)s)")
+    p.add_argument("--min-clearance", type=float, default=None)
+    p.add_argument("--json", default=None, help="write the results here")
+    ns = p.parse_args(argv)
+    try:
+        out = study(ns.run, ns.episodes, tuple(int(k) for k in ns.discs.split(",")), ns.min_clearance)
+    except (checkpoint.CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(table(out))
+    for name, why in out["skipped"].items():
+        print(f"skipped {name}: {why}")
+    if ns.json:
+        with open(ns.json, "w") as f:
+            json.dump(evaluate.jsonable(out), f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,40 @@
+"""A diff-drive robot with a body learns the tiny room: the robot's learning test."""
+import dataclasses
+import os
+
+import jax
+import numpy as np
+import pytest
+from conftest import MAPS
+from helpers import learning_jit
+from test_trainer import LEARN, keys
+
+from jaxnav.control import rollout
+from jaxnav.env import nav
+from jaxnav.learn import ddpg
+from jaxnav.maps.grid import load_map
+from jaxnav.train import trainer
+
+ROBOT = dataclasses.replace(LEARN, drive="diff", robot_radius=0.3, total_steps=64 * 800)
+
+
+def robot_success(room_path: str, seeds) -> np.ndarray:
+    """Per seed (vmapped in one program, 51,200 steps each): the target actor's greedy success on 500 fresh
+    pairs of the room, driving a diff-drive robot of radius 0.3 (patch turned with it)."""
+    m = load_map(room_path, min_goal_dist=4.0, body=ROBOT.robot_radius)
+    params = nav.make_params(m, robot=ROBOT.robot, max_steps=100)
+    ts, _ = learning_jit(jax.vmap(trainer.make_train(ROBOT, params)))(keys(*seeds))
+    act = trainer.greedy_act(ddpg.make_networks(ROBOT))
+    run_one = lambda p: rollout.run_greedy(act, p, params, jax.random.PRNGKey(99), 500).success
+    return np.asarray(learning_jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
+
+
+@pytest.mark.slow
+def test_a_diff_drive_robot_learns_the_tiny_room():
+    """Three seeds vmapped; the median seed reaches the margin below. Measured with
+    `tests/learning_margins.py --only robot` (see the figures written beside MARGIN)."""
+    rates = robot_success(os.path.join(MAPS, "room16.png"), (0, 1, 2))
+    assert np.median(rates) >= MARGIN, f"greedy success per seed {np.round(rates, 3)} after training"
+
+
+MARGIN = 0.5
