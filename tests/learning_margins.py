@@ -12,7 +12,8 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:0] = [HERE] + [os.path.join(HERE, sub) for sub in ("train", "env")]  # the learning tests' folders
 from conftest import MAPS, set_suite_xla_flags  # noqa: E402
 
 set_suite_xla_flags()  # before JAX starts

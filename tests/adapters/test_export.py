@@ -47,6 +47,7 @@ def test_export_refuses_bad_input_with_one_line(tmp_path):
     assert not list(tmp_path.glob("*.onnx")) and not list(tmp_path.glob(".tmp-*"))
 
 
+@pytest.mark.slow
 def test_robot_policy_act_builds_the_environment_observation(tmp_path):
     path = saved(tmp_path, **ROBOT)
     pi = policy.load(path)
