@@ -33,7 +33,8 @@ def row(ev: evaluate.Evaluation) -> dict:
             "decision_ms": ev.decision_ms}
 
 
-def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float | None, seed: int = 0) -> dict:
+def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float | None, seed: int = 0,
+          controllers: list = CONTROLLERS) -> dict:
     """{map: {discs: {controller label: row}}} and the maps skipped, with why."""
     loaded = checkpoint.load(run)
     cfg = loaded.config
@@ -44,7 +45,7 @@ def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float 
         path = os.path.join(folder, name)
         for k in discs:
             scene = evaluate.Scene.of(cfg, count=k)
-            for controller, horizon, label in CONTROLLERS:
+            for controller, horizon, label in controllers:
                 try:
                     ev = evaluate.on_map(loaded, path, episodes, cfg.max_steps, seed, n_pictures=0,
                                          controller=controller, scene=scene, window=WINDOW, horizon=horizon,
@@ -62,7 +63,7 @@ def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float 
 
 def table(out: dict) -> str:
     """A markdown table: one row per map and disc count, success / collision per controller."""
-    labels = [label for _, _, label in CONTROLLERS]
+    labels = list(next(iter(next(iter(out["results"].values())).values())))  # the controllers, as the results hold them
     lines = ["| map | discs | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
     for name, by_k in out["results"].items():
         for k, rows in by_k.items():
@@ -78,9 +79,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--discs", default="8,24", help="disc counts, comma-separated (default: %(default)s)")
     p.add_argument("--min-clearance", type=float, default=None)
     p.add_argument("--json", default=None, help="write the results here")
+    p.add_argument("--policy-only", default=None, metavar="LABEL", help="evaluate only the run's policy, as LABEL, and "
+                   "add its rows to the results in --json (the baselines' episodes are the same for every run)")
     ns = p.parse_args(argv)
     try:
-        out = study(ns.run, ns.episodes, tuple(int(k) for k in ns.discs.split(",")), ns.min_clearance)
+        ctrls = [("policy", 0, ns.policy_only)] if ns.policy_only else CONTROLLERS
+        out = study(ns.run, ns.episodes, tuple(int(k) for k in ns.discs.split(",")), ns.min_clearance, controllers=ctrls)
+        if ns.policy_only and ns.json and os.path.exists(ns.json):
+            with open(ns.json) as f:
+                old = json.load(f)
+            for name, by_k in out["results"].items():
+                for k, rows in by_k.items():
+                    old["results"].setdefault(name, {}).setdefault(k, {}).update(rows)
+            old.setdefault("runs", {})[ns.policy_only] = ns.run
+            out = old
     except (checkpoint.CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -242,3 +242,55 @@ def test_lidar_crossings_equal_the_dda_loop():
     fast = jax.jit(jax.vmap(lidar.wall_hits, (None, 0, None, None)), static_argnums=3)(occ, p, dirs, 7.5)
     loop = jax.jit(jax.vmap(lidar.trace, (None, 0, None, None)), static_argnums=3)(occ, p, dirs, 7.5)
     np.testing.assert_allclose(np.asarray(fast), np.asarray(loop), atol=1e-4)
+
+
+@pytest.mark.slow
+def test_the_robot_runs_on_ros_and_moving_ai_maps(tmp_path):
+    """A diff-drive robot with a body and lidar steps on a ROS map_server map and a Moving AI map, keeping
+    clear of their walls."""
+    from PIL import Image
+
+    from jaxnav.env import nav
+    from jaxnav.maps.grid import load_map
+    from jaxnav.robot import Robot
+    b = np.zeros((40, 40), bool)
+    b[:, :2] = b[:, -2:] = b[:2] = b[-2:] = True
+    b[15:22, 8:30] = True
+    Image.fromarray(np.where(b, 0, 254).astype(np.uint8)).save(tmp_path / "office.pgm")
+    (tmp_path / "office.yaml").write_text("image: office.pgm\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\n"
+                                          "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    rows = ["".join("@" if c else "." for c in r) for r in b]
+    (tmp_path / "arena.map").write_text("type octile\nheight 40\nwidth 40\nmap\n" + "\n".join(rows) + "\n")
+    robot = Robot(radius=0.5, drive="diff", sensor="lidar", beams=16)
+    step = jax.jit(nav.vector_step)
+    for path in ("office.yaml", "arena.map"):
+        m = load_map(str(tmp_path / path), body=0.5, min_clearance=1.2, min_goal_dist=5.0)
+        np.testing.assert_array_equal(m.blocked, b)
+        params = nav.make_params(m, discs=2, robot=robot)
+        obs, state = nav.vector_reset(jax.random.PRNGKey(0), params, 32)
+        pts = [np.asarray(state.pos)]
+        for t in range(30):
+            obs, state, *_ = step(jax.random.PRNGKey(t), state, nav.random_actions(jax.random.PRNGKey(100 + t), 32), params)
+            pts.append(np.asarray(state.pos))
+        assert obs.patch.shape == (32, 16, 2) and obs.goal.shape == (32, 4)
+        assert clearance_np(b, np.concatenate(pts)).min() >= 0.5 - 1e-4
+
+
+@pytest.mark.slow
+def test_the_turned_and_spaced_patch():
+    """At heading 0 and spacing 1 the robot's patch is the map-frame patch; at heading pi/2 its sample
+    (i, j) lies at offsets (j, -i), so it is that patch rotated (np.rot90: out[i, j] = in[j, n-1-i]);
+    spacing s samples the map at s times the offsets."""
+    rng = np.random.default_rng(2)
+    occ = jnp.asarray(physics.pad_occupancy(random_map(rng, 30, 0.3)))
+    pos = jnp.array([14.5, 15.5], jnp.float32)
+    sample = jax.jit(lambda h, s: physics.sample_occupancy(occ, physics.patch_points(pos, h, 11, s)), static_argnums=1)
+    flat = np.asarray(physics.patch_map_coordinates(occ, pos, 11))
+    np.testing.assert_allclose(np.asarray(sample(jnp.float32(0.0), 1.0)), flat, atol=1e-6)
+    turned = np.asarray(sample(jnp.float32(np.pi / 2), 1.0))
+    np.testing.assert_allclose(turned, np.rot90(flat), atol=1e-5)
+    wide = np.asarray(sample(jnp.float32(0.0), 2.0))
+    off = np.arange(11) - 5
+    want = np.asarray(jax.vmap(jax.vmap(lambda p: physics.sample_occupancy(occ, p)))(
+        pos + 2.0 * jnp.stack(jnp.meshgrid(off, off, indexing="ij"), -1).astype(jnp.float32)))
+    np.testing.assert_allclose(wide, want, atol=1e-6)
