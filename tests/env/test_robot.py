@@ -294,3 +294,26 @@ def test_the_turned_and_spaced_patch():
     want = np.asarray(jax.vmap(jax.vmap(lambda p: physics.sample_occupancy(occ, p)))(
         pos + 2.0 * jnp.stack(jnp.meshgrid(off, off, indexing="ij"), -1).astype(jnp.float32)))
     np.testing.assert_allclose(wide, want, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_a_body_hits_a_disc_at_the_sum_of_the_radii():
+    """A robot of radius 0.5 passing a still disc of radius 1: its centre's closest approach decides, against
+    1.5, not 1; the body's clearance is what r_margin reads."""
+    from jaxnav.discs import Discs
+    from jaxnav.env import nav, obstacles
+    from jaxnav.maps.grid import build_map
+    from jaxnav.robot import Robot
+    m = build_map(np.zeros((30, 30), bool), min_clearance=2.0, min_goal_dist=5.0, body=0.5)
+    params = nav.make_params(m, discs=Discs(count=1, speed=0.0), robot=Robot(radius=0.5))
+    step = jax.jit(nav.step_env)
+    for gap, hit in [(1.45, True), (1.55, False)]:  # the disc's centre this far beside the robot's path
+        centre = jnp.array([[10.0 + gap, 15.0]])
+        disc = obstacles.Obstacles(pos=centre, vel=jnp.zeros((1, 2)), prev=centre)
+        state = nav.EnvState(pos=jnp.array([10.0, 14.5]), goal=jnp.array([25.0, 25.0]), time=jnp.int32(0),
+                             slot=jnp.int32(0), obstacles=disc)
+        _, _, terminated, info = step(state, jnp.array([0.0, 1.0]), params)  # along +col, past the disc
+        assert bool(info["collision"]) == hit and bool(terminated) == hit
+        if not hit:
+            # it ends at (10, 15.5), 0.5 cells past the disc's column: the body's clearance from the disc
+            assert float(info["d_wall"]) == pytest.approx(np.hypot(gap, 0.5) - 1.0 - 0.5, abs=1e-4)
