@@ -62,6 +62,8 @@ class TrainConfig:
     # the robot (the defaults: the paper's point agent)
     robot_radius: float = _f(0.0, "the robot's body, a disc of this radius in cells (0: a point); it collides with a "
                                   "wall when the disc touches a blocked cell, with a moving obstacle at the sum of radii")
+    robot_radius_m: float = _f(0.0, "the body's radius in metres, for ROS maps: sets --robot-radius from the maps' "
+                                    "resolution (every --map a ROS .yaml, all of one resolution; 0: use --robot-radius)")
     drive: str = _f("holonomic", "holonomic (the action is the velocity on each axis) or diff (differential drive: the "
                                  "action is the linear and angular velocity, the robot has a heading)")
     max_speed: float = _f(1.0, "top speed, cells per step (holonomic: on each axis)")
@@ -152,7 +154,8 @@ RANGES = {"num_envs": (1, 1 << 30), "total_steps": (1, 1 << 40), "num_seeds": (1
           "tau": (1e-12, 1.0), "reward_scale": (1e-12, 1000.0),
           "expl_noise": (0.0, 10.0), "target_noise": (0.0, 10.0), "noise_clip": (0.0, 10.0), "lr_decay": (0.0, 1.0),
           "action_reg": (0.0, 100.0), "warmup_steps": (0, 1 << 40), "collision_penalty": (0.0, 10_000.0),
-          "procedural_size": (16, 1024)}  # (learning rates and the gradient clip: any positive value; the NaN
+          "procedural_size": (16, 1024),
+          "robot_radius_m": (0.0, 1000.0)}  # (learning rates and the gradient clip: any positive value; the NaN
 # guard names a run they make diverge)
 
 

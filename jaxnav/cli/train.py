@@ -182,7 +182,11 @@ def resolve(ns: argparse.Namespace, argv: list[str]) -> tuple[TrainConfig, str, 
                   file=sys.stderr)
             cfg = dataclasses.replace(cfg, devices=0)
         return config.validate(cfg), ns.resume, loaded
-    cfg = config.validate(config.from_args(ns))
+    cfg = config.from_args(ns)
+    if cfg.robot_radius_m:  # metres on ROS maps: the maps' resolution gives the radius in cells
+        from jaxnav.train import bank
+        cfg = bank.radius_in_cells(cfg)
+    cfg = config.validate(cfg)
     out = cfg.out or default_out(cfg)
     return dataclasses.replace(cfg, out=out), out, None
 

@@ -1,15 +1,16 @@
 """The training bank of a config: its maps, start/goal tables and environment params."""
 from __future__ import annotations
 
+import dataclasses
 import glob
 
 import numpy as np
 
-from jaxnav.config import TrainConfig
+from jaxnav.config import ConfigError, TrainConfig
 from jaxnav.env import nav, obstacles
-from jaxnav.maps import mapgen
+from jaxnav.maps import mapgen, rosmap
 from jaxnav.maps.errors import MapError
-from jaxnav.maps.files import resolve_map_path
+from jaxnav.maps.files import ROS_SUFFIXES, resolve_map_path
 from jaxnav.maps.grid import MapData, build_map, goal_pairs, load_map
 
 STARTS_PER_GOAL = 256  # rows per goal cell in a geodesic start/goal table
@@ -37,6 +38,28 @@ def bank_for(cfg: TrainConfig, stored: list[tuple[str, np.ndarray]] | None = Non
         except ValueError as e:
             raise MapError(str(e)) from None
     return maps
+
+
+def radius_in_cells(cfg: TrainConfig) -> TrainConfig:
+    """The config with --robot-radius set from --robot-radius-m and its ROS maps' resolution (unchanged
+    when --robot-radius-m is 0). ConfigError naming the flag or the map that cannot give a resolution."""
+    if not cfg.robot_radius_m:
+        return cfg
+    if cfg.robot_radius:
+        raise ConfigError("--robot-radius-m sets --robot-radius from the maps' resolution: give one of them")
+    if cfg.procedural_maps or not cfg.map:
+        raise ConfigError("--robot-radius-m needs ROS maps (--map office.yaml): generated maps have no resolution")
+    resolutions = {}
+    for name in cfg.map_names:
+        path = resolve_map_path(name)
+        if not path.lower().endswith(ROS_SUFFIXES):
+            raise ConfigError(f"--robot-radius-m needs ROS maps (.yaml): {name} is not one")
+        resolutions[name] = rosmap.read_ros(path, cfg.unknown_free)[1].resolution
+    if len(set(resolutions.values())) > 1:
+        listed = ", ".join(f"{n} {r:g} m" for n, r in resolutions.items())
+        raise ConfigError(f"--robot-radius-m: the maps' resolutions differ ({listed})")
+    res = next(iter(resolutions.values()))
+    return dataclasses.replace(cfg, robot_radius=cfg.robot_radius_m / res)
 
 
 def tables_for(maps: list[MapData], cfg: TrainConfig, seed: int, n_goals: int) -> list[np.ndarray]:

@@ -92,6 +92,7 @@ def test_eval_refuses(tmp_path, flags, needle):
     assert not os.path.exists(tmp_path / "ev")
 
 
+@pytest.mark.slow
 def test_a_map_the_robot_fits_nowhere_is_one_error(tmp_path):
     img = np.zeros((16, 16), np.uint8)  # black: blocked; one white corridor 2 cells wide
     img[2:14, 7:9] = 255
@@ -106,3 +107,28 @@ def test_a_map_the_robot_fits_nowhere_is_one_error(tmp_path):
 
 def test_the_catalogue_is_long():
     assert len(TRAIN) + len(EVAL) >= 100
+
+
+@pytest.mark.slow
+def test_robot_radius_in_metres_on_a_ros_map(tmp_path):
+    """--robot-radius-m with a ROS map sets --robot-radius from its resolution; refused, one line each, with
+    an image map, with both flags and with maps of two resolutions."""
+    from jaxnav.config import TrainConfig
+    from jaxnav.train import bank
+    img = np.full((24, 24), 254, np.uint8)
+    img[[0, -1], :] = img[:, [0, -1]] = 0
+    Image.fromarray(img).save(tmp_path / "office.pgm")
+    for name, res in (("office", 0.05), ("coarse", 0.1)):
+        (tmp_path / f"{name}.yaml").write_text(f"image: office.pgm\nresolution: {res}\norigin: [0, 0, 0]\nnegate: 0\n"
+                                               "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    office, coarse = str(tmp_path / "office.yaml"), str(tmp_path / "coarse.yaml")
+    cfg = bank.radius_in_cells(TrainConfig(map=office, robot_radius_m=0.025))
+    assert cfg.robot_radius == pytest.approx(0.5) and bank.radius_in_cells(TrainConfig(map=office)).robot_radius == 0.0
+    out = tmp_path / "o"
+    flags = [f for f in TINY if f not in ("--map", "room16.png")]
+    for extra, needle in [(["--map", "room16.png", "--robot-radius-m", "0.1"], "room16.png is not one"),
+                          (["--map", office, "--robot-radius-m", "0.1", "--robot-radius", "1"], "give one of them"),
+                          (["--map", office, "--map", coarse, "--robot-radius-m", "0.1"], "resolutions differ"),
+                          (["--robot-radius-m", "0.1", "--procedural", "2"], "generated maps")]:
+        assert_clean_error(inproc("train.py", *flags, *extra, "--out", str(out)), needle)
+        assert not out.exists()
