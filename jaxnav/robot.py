@@ -80,11 +80,6 @@ class Robot:
                              f"lies up to {START_JITTER:.2f} from its cell's centre), got {min_clearance:g}")
         return self
 
-    @property
-    def is_point(self) -> bool:
-        """The paper's agent: no body, holonomic, the one-cell patch."""
-        return self == Robot()
-
 
 def fits(wall_dist, radius: float):
     """bool[H, W]: the cells whose centre the body can occupy without touching a wall (`wall_dist` >

@@ -139,10 +139,7 @@ def observations(params: nav.EnvParams, fields: jax.Array | None, slots, pos, go
         else:
             dist, grad = geodesic.sample(fields, i, p)
             vec = geodesic.guidance_vector(dist, grad, p, g, params.goal_scale)
-        if d is None:
-            return patch, vec
-        own = jnp.stack([d.speed / params.max_speed, d.turn / params.max_turn])
-        return patch, jnp.concatenate([drive.to_robot(vec, d.heading), own])
+        return patch, nav.goal_part(vec, d, params)
 
     return jax.vmap(one)(slots, pos, goal, now, prev, d)
 

@@ -64,8 +64,7 @@ def square_entry(p: jax.Array, v: jax.Array, corner: jax.Array, r: jax.Array) ->
     lo, hi = corner, corner + 1.0
     grow_r = jnp.array([r, 0.0])
     grow_c = jnp.array([0.0, r])
-    ends = jnp.stack([jnp.stack([lo[0], lo[1]]), jnp.stack([lo[0], hi[1]]), jnp.stack([hi[0], lo[1]]),
-                      jnp.stack([hi[0], hi[1]])])
+    ends = lo + jnp.array([[0.0, 0.0], [0.0, 1.0], [1.0, 0.0], [1.0, 1.0]])  # the square's corners
     t = jnp.minimum(box_entry(p, v, lo - grow_r, hi + grow_r), box_entry(p, v, lo - grow_c, hi + grow_c))
     t = jnp.minimum(t, jnp.min(jax.vmap(disc_entry, (None, None, 0, None))(p, v, ends, r)))
     gap = p - jnp.clip(p, lo, hi)  # from the square's nearest point to the centre
@@ -87,13 +86,6 @@ def contact(occ: jax.Array, p: jax.Array, v: jax.Array, radius: float, k: int) -
     gap = q - jnp.clip(q, corners[i], corners[i] + 1.0)
     n = gap / jnp.maximum(jnp.linalg.norm(gap), 1e-12)
     return tc, jnp.where(hit, n, 0.0), hit
-
-
-def clearance(occ: jax.Array, p: jax.Array, k: int) -> jax.Array:
-    """Distance from p to the nearest blocked square within `k` cells of p's (exact there)."""
-    corners, blocked = window(occ, p, k)
-    gap = p - jnp.clip(p, corners, corners + 1.0)
-    return jnp.sqrt(jnp.min(jnp.where(blocked, jnp.sum(gap * gap, -1), jnp.inf)))
 
 
 def stop(p: jax.Array, v: jax.Array, t: jax.Array, n: jax.Array, hit: jax.Array) -> jax.Array:

@@ -96,8 +96,3 @@ def to_robot(vec: jax.Array, heading: jax.Array) -> jax.Array:
     c, s = jnp.cos(heading), jnp.sin(heading)
     return jnp.stack([c * vec[0] - s * vec[1], s * vec[0] + c * vec[1]])
 
-
-def to_map(vec: jax.Array, heading: jax.Array) -> jax.Array:
-    """The inverse of `to_robot`."""
-    c, s = jnp.cos(heading), jnp.sin(heading)
-    return jnp.stack([c * vec[0] + s * vec[1], -s * vec[0] + c * vec[1]])

@@ -67,12 +67,12 @@ def disc_hits(p: jax.Array, dirs: jax.Array, centres: jax.Array, radius) -> jax.
     return jnp.min(t, axis=1, initial=jnp.inf)
 
 
-def scan(occ: jax.Array, p: jax.Array, heading: jax.Array, beams: int, max_range, centres: jax.Array | None = None,
-         radius=1.0, walls: jax.Array | None = None) -> jax.Array:
-    """float32[B]: the readings in (0, 1], distance / range (the discs at `centres` [K, 2] seen too);
-    `walls` passes `wall_hits` already cast from this pose (the two frames share it)."""
+def scan(occ: jax.Array, p: jax.Array, heading: jax.Array, beams: int, max_range: float, frames: tuple = (),
+         radius=1.0) -> jax.Array:
+    """The readings in (0, 1], distance / range: float32[B] against the walls; with `frames` (disc centres
+    [K, 2] each, e.g. now and one step earlier) float32[B, len(frames)], the walls cast once for all."""
     dirs = directions(heading, beams)
-    dist = wall_hits(occ, p, dirs, max_range) if walls is None else walls
-    if centres is not None:
-        dist = jnp.minimum(dist, disc_hits(p, dirs, centres, radius))
-    return dist / max_range
+    walls = wall_hits(occ, p, dirs, max_range)
+    if not frames:
+        return walls / max_range
+    return jnp.stack([jnp.minimum(walls, disc_hits(p, dirs, c, radius)) for c in frames], axis=-1) / max_range

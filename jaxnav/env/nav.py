@@ -154,19 +154,17 @@ def make_params(m: MapData, patch_size: int = PATCH_SIZE, guidance: str = "eucli
     return make_bank_params([m], [m.pairs], patch_size, guidance, discs, robot, **consts)
 
 
+# the `Robot` fields EnvParams holds as static fields, by their EnvParams names (max_speed and max_turn are
+# traced leaves, set in make_bank_params)
+ROBOT_STATICS = {"radius": "robot_radius", "drive": "drive", "reverse": "reverse", "accel": "accel",
+                 "turn_accel": "turn_accel", "sensor": "sensor", "beams": "beams", "lidar_range": "lidar_range",
+                 "patch_spacing": "patch_spacing"}
+
+
 def robot_of(params: EnvParams) -> Robot:
     """The robot spec that made `params` (on the host)."""
-    return Robot(radius=params.robot_radius, drive=params.drive, max_speed=float(params.max_speed),
-                 max_turn=float(params.max_turn), reverse=params.reverse, accel=params.accel,
-                 turn_accel=params.turn_accel, sensor=params.sensor, beams=params.beams,
-                 lidar_range=params.lidar_range, patch_spacing=params.patch_spacing)
-
-
-def _robot_fields(r: Robot) -> dict:
-    """EnvParams' static robot fields of a spec (max_speed and max_turn are traced: see `_scalars`)."""
-    return dict(robot_radius=float(r.radius), drive=r.drive, reverse=bool(r.reverse), accel=float(r.accel),
-                turn_accel=float(r.turn_accel), sensor=r.sensor, beams=int(r.beams), lidar_range=float(r.lidar_range),
-                patch_spacing=float(r.patch_spacing))
+    return Robot(max_speed=float(params.max_speed), max_turn=float(params.max_turn),
+                 **{name: getattr(params, field) for name, field in ROBOT_STATICS.items()})
 
 
 def _scalars(consts: dict, d: Discs) -> dict:
@@ -261,7 +259,7 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
                      obstacle_count=jnp.asarray(count), patch_size=patch_size, guidance=guidance, map_hw=(h, w),
                      n_obstacles=d.count, min_obstacles=d.min_count, obstacle_turn=float(d.turn),
                      obstacle_tumble=float(d.tumble), obstacle_stop=float(d.stop), max_turn=jnp.float32(robot.max_turn),
-                     **_robot_fields(robot), **scalars)
+                     **{field: getattr(robot, name) for name, field in ROBOT_STATICS.items()}, **scalars)
 
 
 def num_maps(params: EnvParams) -> int:
@@ -293,29 +291,20 @@ def patch(params: EnvParams, pos: jax.Array, now: jax.Array, prev: jax.Array,
     """The sensor's reading at `pos` with the obstacle centres `now` and `prev` ([K, 2]): the patch [P, P]
     without obstacles, else [P, P, 2] (walls and obstacles now, walls and obstacles one step earlier); the
     lidar's scan [B] or [B, 2] likewise. Under diff drive both turn with the robot's `heading`."""
+    h = jnp.float32(0.0) if heading is None else heading  # a holonomic robot senses in the map's frame
     if params.sensor == "lidar":
-        return _scan(params, pos, now, prev, jnp.float32(0.0) if heading is None else heading)
+        frames = (now, prev) if params.n_obstacles else ()
+        return lidar.scan(params.occupancy, pos, h, params.beams, params.lidar_range, frames, params.obstacle_radius)
     if heading is None and params.patch_spacing == 1.0:
         walls = physics.patch_slice(params.occupancy, pos, params.patch_size)
         disc = lambda c: obstacles.footprint(pos, c, params.obstacle_radius, params.patch_size)
     else:  # samples off the grid's pitch or turned with the robot: bilinear at every point
-        points = physics.patch_points(pos, jnp.float32(0.0) if heading is None else heading, params.patch_size,
-                                      params.patch_spacing)
+        points = physics.patch_points(pos, h, params.patch_size, params.patch_spacing)
         walls = physics.sample_occupancy(params.occupancy, points)
         disc = lambda c: obstacles.footprint_at(points, c, params.obstacle_radius)
     if not params.n_obstacles:
         return walls
     return jnp.stack([jnp.maximum(walls, disc(now)), jnp.maximum(walls, disc(prev))], axis=-1)
-
-
-def _scan(params: EnvParams, pos: jax.Array, now: jax.Array, prev: jax.Array, heading: jax.Array) -> jax.Array:
-    """The lidar's part of `patch`: the walls cast once, the discs now and one step earlier."""
-    dirs = lidar.directions(heading, params.beams)
-    walls = lidar.wall_hits(params.occupancy, pos, dirs, params.lidar_range)
-    if not params.n_obstacles:
-        return walls / params.lidar_range
-    seen = lambda c: jnp.minimum(walls, lidar.disc_hits(pos, dirs, c, params.obstacle_radius)) / params.lidar_range
-    return jnp.stack([seen(now), seen(prev)], axis=-1)
 
 
 def heading_of(state: EnvState) -> jax.Array | None:
@@ -325,13 +314,17 @@ def heading_of(state: EnvState) -> jax.Array | None:
 
 def observed_goal(params: EnvParams, pos: jax.Array, goal: jax.Array, slot: jax.Array,
                   d: drive.Drive | None) -> jax.Array:
-    """The observation's goal part: the guidance vector, under diff drive in the robot's frame and
-    followed by its velocities over their limits."""
-    g = goal_signal(pos, goal, slot, params)[0]
+    """The observation's goal part: the guidance vector (`goal_part`)."""
+    return goal_part(goal_signal(pos, goal, slot, params)[0], d, params)
+
+
+def goal_part(vec: jax.Array, d: drive.Drive | None, params: EnvParams) -> jax.Array:
+    """A guidance vector as the observation holds it: as it is for a holonomic robot; under diff drive in
+    the robot's frame, followed by its speed and turn rate over their limits."""
     if d is None:
-        return g
+        return vec
     own = jnp.stack([d.speed / params.max_speed, d.turn / params.max_turn])
-    return jnp.concatenate([drive.to_robot(g, d.heading), own])
+    return jnp.concatenate([drive.to_robot(vec, d.heading), own])
 
 
 def observe(state: EnvState, params: EnvParams) -> Observation:

@@ -1,9 +1,9 @@
-"""Held-out map families: kinds of map that no training generator (`mapgen`) draws, for testing on maps
-nobody tuned to. `python -m jaxnav.maps.families` writes them into maps/families/.
+"""Held-out map families: kinds of map that no training bank (`mapgen.procedural_map`) draws, for testing on
+maps nobody tuned to. `python -m jaxnav.maps.families` writes them into maps/families/.
 
 - scatter: single cells blocked uniformly at random (10-20%), no shapes;
 - doors: rooms from a binary space partition, 1-cell walls, one door 2-4 cells wide in each;
-- maze: a recursive-backtracker maze with corridors 2-4 cells wide and 1-cell walls;
+- maze: mapgen's depth-first maze with corridors 2-4 cells wide and 1-cell walls (the bank's: 7-9 wide);
 - caves: open, game-like caverns grown by a cellular automaton.
 
 Each generator is a pure function of its seed; seeds from FAMILY_SEED on, apart from mapgen's.
@@ -16,7 +16,7 @@ import sys
 
 import numpy as np
 
-from jaxnav.maps.mapgen import save_png
+from jaxnav.maps.mapgen import maze_map, save_png
 
 FAMILY_SEED = 2_000_000
 
@@ -54,34 +54,11 @@ def doors(size: int, seed: int, smallest: int = 10) -> np.ndarray:
 
 
 def maze(size: int, corridor: int, seed: int) -> np.ndarray:
-    """A perfect maze carved by a depth-first walk: corridors `corridor` cells wide, walls 1 cell."""
-    rng = np.random.default_rng(seed)
-    pitch = corridor + 1
-    n = (size - 1) // pitch
-    blocked = np.ones((size, size), bool)
-    seen = np.zeros((n, n), bool)
-
-    def carve(i, j):
-        blocked[1 + i * pitch:1 + i * pitch + corridor, 1 + j * pitch:1 + j * pitch + corridor] = False
-
-    stack = [(0, 0)]
-    seen[0, 0] = True
-    carve(0, 0)
-    while stack:
-        i, j = stack[-1]
-        nxt = [(i + di, j + dj) for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))
-               if 0 <= i + di < n and 0 <= j + dj < n and not seen[i + di, j + dj]]
-        if not nxt:
-            stack.pop()
-            continue
-        a, b = nxt[int(rng.integers(len(nxt)))]
-        seen[a, b] = True
-        carve(a, b)
-        r0, c0 = 1 + min(i, a) * pitch, 1 + min(j, b) * pitch  # open the wall between the two
-        h, w = (corridor if i == a else pitch + corridor), (corridor if j == b else pitch + corridor)
-        blocked[r0:r0 + h, c0:c0 + w] = False
-        stack.append((a, b))
-    return blocked
+    """`mapgen.maze_map`'s depth-first maze with corridors `corridor` cells wide and 1-cell walls, as many
+    cells as fit in `size`, the rest rock (the training bank's mazes have corridors 7-9 wide)."""
+    n = (size - 1) // (corridor + 1)
+    inner = maze_map(seed, cells=n, corridor=corridor, wall=1)
+    return np.pad(inner, ((0, size - inner.shape[0]), (0, size - inner.shape[1])), constant_values=True)
 
 
 def caves(size: int, seed: int, fill: float = 0.42, rounds: int = 5) -> np.ndarray:

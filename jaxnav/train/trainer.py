@@ -78,15 +78,11 @@ def rebuild_batch(t: buffer.Transition, env_params: nav.EnvParams) -> ddpg.Batch
     """Observations of sampled transitions: patches are recomputed from the stored positions (and obstacle
     centres: t.obstacles[:, 0 / 1 / 2] are one step before, at and after the step)."""
     o = t.obstacles
-    if t.heading is None:
-        patch = jax.vmap(nav.patch, (None, 0, 0, 0))
-        now, nxt = patch(env_params, t.pos, o[:, 1], o[:, 0]), patch(env_params, t.next_pos, o[:, 2], o[:, 1])
-    else:  # the robot's own frame: its heading before and after the step
-        patch = jax.vmap(nav.patch, (None, 0, 0, 0, 0))
-        now = patch(env_params, t.pos, o[:, 1], o[:, 0], t.heading[:, 0])
-        nxt = patch(env_params, t.next_pos, o[:, 2], o[:, 1], t.heading[:, 1])
-    return ddpg.Batch(patch=now, goal=t.goal, action=t.action, reward=t.reward, terminated=t.terminated,
-                      next_patch=nxt, next_goal=t.next_goal)
+    patch = jax.vmap(nav.patch, (None, 0, 0, 0, 0))
+    before, after = (None, None) if t.heading is None else (t.heading[:, 0], t.heading[:, 1])  # diff drive: its frame
+    return ddpg.Batch(patch=patch(env_params, t.pos, o[:, 1], o[:, 0], before), goal=t.goal, action=t.action,
+                      reward=t.reward, terminated=t.terminated,
+                      next_patch=patch(env_params, t.next_pos, o[:, 2], o[:, 1], after), next_goal=t.next_goal)
 
 
 def explore(ts: TrainState, key: jax.Array, nets: ddpg.Networks, cfg: TrainConfig) -> tuple[jax.Array, jax.Array]:

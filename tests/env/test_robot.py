@@ -196,7 +196,7 @@ def test_lidar_against_a_brute_force_ray_march(jit):
             centres = centres[np.linalg.norm(centres - p, axis=1) > 0.8]
             heading = float(rng.uniform(-np.pi, np.pi))
             got = np.asarray(call(lidar.scan, jit, occ, jnp.asarray(p), jnp.float32(heading), 32, 6.0,
-                                  jnp.asarray(centres), jnp.float32(0.7)))
+                                  (jnp.asarray(centres),), jnp.float32(0.7)))[:, 0]
             dirs = np.asarray(lidar.directions(jnp.float32(heading), 32))
             want = np.array([march(b, p, u, 6.0, centres, 0.7) for u in dirs]) / 6.0
             np.testing.assert_allclose(got, want, atol=2e-3 / 6.0 + 1e-5)
