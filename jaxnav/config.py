@@ -13,6 +13,7 @@ from jaxnav.discs import FIELDS, DiscError, Discs
 # The defaults differ from it only here; a checkpoint from before they did, missing one of these, had it.
 PAPER = {"procedural": 0, "guidance": "euclidean", "action_reg": 0.0}
 DEFAULT_PROCEDURAL = 32  # generated maps in the default bank (the guidance study's)
+NEIGHBOURS = 8  # a fleet's robot sees, and is collision-tested against, its nearest others, at most this many
 
 
 def _f(default: Any, help: str) -> Any:
@@ -76,6 +77,13 @@ class TrainConfig:
     beams: int = _f(64, "lidar beams")
     lidar_range: float = _f(8.0, "lidar range, in cells")
     patch_spacing: float = _f(1.0, "cells between the patch's samples (a fine ROS map is seen over a useful distance)")
+    # the fleet (the default: one robot)
+    agents: int = _f(1, "robots per environment, on one map, each the others' moving obstacle, all driven by the one "
+                        "policy, every robot's transitions in the one buffer (> 1 needs --robot-radius > 0)")
+    fleet: str = _f("episodic", "with --agents > 1: episodic (a robot at its goal, in a collision or out of time leaves "
+                                "the map; the episode ends when all have) or lifelong (a robot at its goal gets a new "
+                                "one at once, one in a collision is put back elsewhere; the episode is --horizon steps)")
+    horizon: int = _f(2000, "--fleet lifelong: steps of a fleet's episode")
     # learner
     batch_size: int = _f(256, "transitions per gradient step")
     updates_per_iter: int = _f(4, "gradient steps per environment step (of all envs)")
@@ -134,14 +142,25 @@ class TrainConfig:
         return robots.Robot(**{name: getattr(self, field) for name, field in robots.FIELDS.items()})
 
     @property
+    def discs_seen(self) -> int:
+        """Discs in a robot's view (the patch's obstacle channels): the moving obstacles, or in a fleet its
+        nearest others."""
+        return min(self.agents - 1, NEIGHBOURS) if self.agents > 1 else self.obstacles
+
+    @property
+    def steps_per_iter(self) -> int:
+        """Robot steps per iteration (all envs: --num-envs x --agents), each a transition."""
+        return self.num_envs * self.agents
+
+    @property
     def iterations(self) -> int:
-        """Environment steps of all envs together, rounded up to whole iterations."""
-        return -(-self.total_steps // self.num_envs)
+        """Environment steps of all envs together (robot steps, for a fleet), rounded up to whole iterations."""
+        return -(-self.total_steps // self.steps_per_iter)
 
     @property
     def steps_run(self) -> int:
         """The environment steps a run takes: --total-steps rounded up to whole chunks."""
-        return -(-self.iterations // self.chunk_iters) * self.chunk_iters * self.num_envs
+        return -(-self.iterations // self.chunk_iters) * self.chunk_iters * self.steps_per_iter
 
 
 # the ranges a setting can work in (inclusive), past which a run fails late, runs out of memory or means
@@ -155,8 +174,9 @@ RANGES = {"num_envs": (1, 1 << 30), "total_steps": (1, 1 << 40), "num_seeds": (1
           "expl_noise": (0.0, 10.0), "target_noise": (0.0, 10.0), "noise_clip": (0.0, 10.0), "lr_decay": (0.0, 1.0),
           "action_reg": (0.0, 100.0), "warmup_steps": (0, 1 << 40), "collision_penalty": (0.0, 10_000.0),
           "procedural_size": (16, 1024),
-          "robot_radius_m": (0.0, 1000.0)}  # (learning rates and the gradient clip: any positive value; the NaN
-# guard names a run they make diverge)
+          "robot_radius_m": (0.0, 1000.0), "agents": (1, 65_536),
+          "horizon": (1, 1_000_000)}  # (learning rates and the gradient clip: any positive value; the NaN guard names
+# a run they make diverge)
 
 
 def number(x: float) -> str:
@@ -189,6 +209,12 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--procedural must be -1 (the default bank) or in [0, 100000], got {cfg.procedural}")
     if cfg.guidance not in ("euclidean", "geodesic"):
         raise ConfigError(f"--guidance must be euclidean or geodesic, got {cfg.guidance!r}")
+    if cfg.fleet not in ("episodic", "lifelong"):
+        raise ConfigError(f"--fleet must be episodic or lifelong, got {cfg.fleet!r}")
+    if cfg.agents > 1 and not (cfg.robot_radius or cfg.robot_radius_m):
+        raise ConfigError(f"--agents {cfg.agents} needs a body (--robot-radius > 0): point robots never meet")
+    if cfg.agents > 1 and cfg.obstacles:
+        raise ConfigError("--agents > 1 with --obstacles is not supported: the fleet's robots are its moving obstacles")
     if cfg.policy not in ("target", "online"):
         raise ConfigError(f"--policy must be target or online, got {cfg.policy!r}")
     for name in ["actor_lr", "critic_lr", "max_grad_norm"]:

@@ -196,3 +196,66 @@ def gif_bytes(frames: Sequence[Image.Image], ms_per_frame: int = 80) -> bytes:
     durations = [ms_per_frame] * (len(pal) - 1) + [1000]
     pal[0].save(out, format="GIF", save_all=True, append_images=pal[1:], duration=durations, loop=0, optimize=True)
     return out.getvalue()
+
+
+def robot_colour(i: int) -> tuple[int, int, int]:
+    """A distinct colour for robot i of a fleet (hues spread by the golden angle)."""
+    h = (i * 0.618034) % 1.0
+    k = lambda n: (n + h * 6) % 6
+    f = lambda n: int(255 * (0.85 - 0.6 * max(0.0, min(k(n), 4 - k(n), 1))))
+    return f(5), f(3), f(1)
+
+
+def fleet_frame(base: Image.Image, pos: np.ndarray, goal: np.ndarray, trail: np.ndarray, radius: float, scale: int,
+                label: str, top: int = 14) -> Image.Image:
+    """A fleet at one step: each robot (rows of `pos` [N, 2], NaN when it has left) a disc of its own
+    colour with its recent `trail` [k, N, 2] and its goal (`goal` [N, 2]) a square of that colour."""
+    img = Image.new("RGB", (base.width, base.height + top), (255, 255, 255))
+    img.paste(base.convert("RGB"), (0, top))
+    d = ImageDraw.Draw(img)
+    xy = lambda p: (float(p[1]) * scale, float(p[0]) * scale + top)
+    d.text((2, 1), label, fill=(0, 0, 0))
+    rr = max(radius * scale, 2.0)
+    for i in range(pos.shape[0]):
+        c = robot_colour(i)
+        pts = [xy(p) for p in trail[:, i] if np.all(np.isfinite(p))]
+        if len(pts) > 1:
+            d.line(pts, fill=c, width=1)
+        if np.all(np.isfinite(pos[i])):
+            gx, gy = xy(goal[i])
+            d.rectangle([gx - 2, gy - 2, gx + 2, gy + 2], fill=c, outline=(0, 0, 0))
+            x, y = xy(pos[i])
+            d.ellipse([x - rr, y - rr, x + rr, y + rr], fill=c, outline=(0, 0, 0))
+    return img
+
+
+def fleet_frames(blocked: np.ndarray, path: np.ndarray, goal: np.ndarray, radius: float, scale: int = 4,
+                 title: str = "", trail: int = 12) -> list[Image.Image]:
+    """Animation frames of one fleet: positions and goals [T + 1, N, 2] (NaN where a robot has left)."""
+    base = map_image(blocked, scale)
+    return [fleet_frame(base, path[t], goal[t], path[max(0, t - trail): t + 1], radius, scale,
+                        f"{title} step {t}".strip()) for t in range(path.shape[0])]
+
+
+def fleet_picture(blocked: np.ndarray, path: np.ndarray, goal: np.ndarray, scale: int = 6,
+                  title: str = "") -> Image.Image:
+    """One fleet's whole run: each robot's path in its own colour from its start (a disc) to where it
+    left or ended, its goals as squares of that colour."""
+    img = Image.new("RGB", (blocked.shape[1] * scale, blocked.shape[0] * scale + 16), (255, 255, 255))
+    img.paste(map_image(blocked, scale).convert("RGB"), (0, 16))
+    d = ImageDraw.Draw(img)
+    d.text((4, 2), title, fill=(0, 0, 0))
+    xy = lambda p: (float(p[1]) * scale, float(p[0]) * scale + 16)
+    for i in range(path.shape[1]):
+        c = robot_colour(i)
+        ok = np.all(np.isfinite(path[:, i]), axis=1)
+        pts = [xy(p) for p in path[ok, i]]
+        if len(pts) > 1:
+            d.line(pts, fill=c, width=2)
+        for g in np.unique(goal[ok, i], axis=0):
+            gx, gy = xy(g)
+            d.rectangle([gx - 3, gy - 3, gx + 3, gy + 3], fill=c, outline=(0, 0, 0))
+        if pts:
+            x, y = pts[0]
+            d.ellipse([x - 4, y - 4, x + 4, y + 4], fill=c, outline=(0, 0, 0))
+    return img

@@ -55,7 +55,7 @@ class Policy:
         """Actions for observations: one ([P, P(, 2)], [2]) or a batch ([n, P, P(, 2)], [n, 2])."""
         patch, goal = jnp.asarray(patch, jnp.float32), jnp.asarray(goal, jnp.float32)
         single = goal.ndim == 1
-        want = nav.patch_shape(nav.PATCH_SIZE, self.config.obstacles, self.config.robot)
+        want = nav.patch_shape(nav.PATCH_SIZE, self.config.discs_seen, self.config.robot)
         g = nav.goal_size(self.config.robot)
         lead = () if single else goal.shape[:1]
         if goal.shape != lead + (g,) or patch.shape != lead + want:

@@ -15,9 +15,8 @@ import numpy as np
 from jaxnav import compiler, config, plot
 from jaxnav import robot as robots
 from jaxnav.config import TrainConfig
-from jaxnav.control import controllers
 from jaxnav.discs import FIELDS, MOTION, Discs
-from jaxnav.evaluation import evaluate
+from jaxnav.evaluation import evaluate, fleet_eval
 from jaxnav.maps import rosmap, scenarios
 from jaxnav.maps.errors import MapError
 from jaxnav.maps.files import ROS_SUFFIXES, read_blocked, resolve_map_path
@@ -27,6 +26,7 @@ METRICS = ["success", "collision", "timeout", "contact", "length_ratio", "min_cl
 GIF_STEPS = 200  # the animation shows at most this many steps
 EVAL_RANGES = {"episodes": (1, 100_000), "max_steps": (1, 100_000), "paths": (0, 1000), "gif_episodes": (1, 16),
                "seed": (0, 2**31 - 1)}
+FLEET_RANGES = {"agents": (1, 65_536), "horizon": (1, 1_000_000)}  # each None: the checkpoint's
 MAX_WINDOW = 128  # the replanner's window radius: (2 x 128 + 1)^2 cells per agent, past which memory runs out
 # the disc flags (each None: the checkpoint's) and the `Discs` fields they set
 DISC_FLAGS = {field: name for name, field in FIELDS.items() if name != "min_count"}  # every disc in every episode
@@ -42,9 +42,16 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--map", default=None, help="map: a name in maps/ or a path (default: the training map, "
                                                 "when there was one)")
     p.add_argument("--checkpoint", default=None, help="checkpoint file or run folder (default: latest under runs/)")
-    p.add_argument("--controller", default="policy", choices=controllers.NAMES,
+    p.add_argument("--controller", default="policy", choices=fleet_eval.NAMES,
                    help="policy: the checkpoint's; follow: full speed along the observed goal vector; replan: "
-                        "shortest path on the current occupancy, replanned every step (default: %(default)s)")
+                        "shortest path on the current occupancy, replanned every step; prioritized (fleets): "
+                        "foreseeing replanning robot by robot in a fixed order (default: %(default)s)")
+    p.add_argument("--agents", type=int, default=None, help="robots per fleet, each the others' moving obstacle "
+                   "(default: the checkpoint's, 1 without one); --episodes then counts robots")
+    p.add_argument("--fleet", default=None, choices=("episodic", "lifelong"), help="with --agents > 1 (default: the "
+                   "checkpoint's, episodic without one)")
+    p.add_argument("--horizon", type=int, default=None, help="--fleet lifelong: steps of each fleet (default: the "
+                   "checkpoint's, 2000 without one)")
     p.add_argument("--guidance", default=None, choices=("euclidean", "geodesic"),
                    help="goal guidance (default: the checkpoint's, geodesic without one)")
     p.add_argument("--obstacles", type=int, default=None, help="moving obstacles per episode (default: the "
@@ -124,6 +131,10 @@ def check(ns: argparse.Namespace) -> None:
         if v is not None and not lo <= v <= hi:
             raise ValueError(f"--{flag.replace('_', '-')} must be in [{config.number(lo)}, {config.number(hi)}] cells, "
                              f"got {v}")
+    for flag, (lo, hi) in FLEET_RANGES.items():
+        v = getattr(ns, flag)
+        if v is not None and not lo <= v <= hi:
+            raise ValueError(f"--{flag} must be in [{lo}, {hi}], got {v}")
     if not 0 <= ns.replan_window <= MAX_WINDOW:
         raise ValueError(f"--replan-window must be in [0, {MAX_WINDOW}] (0: the whole map), got {ns.replan_window}")
     if not 0 <= ns.replan_horizon <= 64:
@@ -178,6 +189,58 @@ def write_outputs(files: dict[str, bytes], flags: dict[str, str]) -> None:
             raise ValueError(f"{flags[path]} {path}: cannot write it ({e.strerror}); the results above stand") from None
 
 
+def fleet_config(ns: argparse.Namespace, cfg: TrainConfig, agents: int, robot: robots.Robot,
+                 loaded: checkpoint.Loaded | None) -> TrainConfig:
+    """The evaluation's fleet config (ValueError naming a flag that cannot work)."""
+    if agents < 2:
+        raise ValueError(f"--controller {ns.controller}: a fleet's controller; pass --agents > 1")
+    if ns.scenarios:
+        raise ValueError("--scenarios: fleets draw their own starts and goals")
+    if ns.obstacles:
+        raise ValueError("--obstacles: a fleet's robots are its moving obstacles")
+    if loaded is not None and ns.controller == "policy" and loaded.config.agents < 2:
+        raise ValueError(f"--agents {agents}: the checkpoint's policy was trained alone and cannot see other robots; "
+                         f"train it with --agents")
+    if not robot.radius:
+        raise ValueError(f"--agents {agents} needs a body (--robot-radius > 0): point robots never meet")
+    mode = ns.fleet or cfg.fleet
+    horizon = ns.horizon if ns.horizon is not None else cfg.horizon
+    rules = {k: getattr(ns, k) for k in ("min_clearance", "min_goal_dist") if getattr(ns, k) is not None}
+    return fleet_eval.fleet_config(dataclasses.replace(cfg, **rules), agents, mode, horizon, ns.max_steps, robot)
+
+
+def fleet_table(ev: fleet_eval.FleetEvaluation) -> str:
+    """A text table of the fleet metrics, one row per seed of a policy."""
+    keys = [k for k in ev.per_seed[0] if k != "robots"]
+    lines = [f"map {ev.map_name}, {ev.mode} fleets of {ev.agents} robots, controller {ev.controller}: one decision "
+             f"for all robots takes {ev.decision_ms:.3g} ms", f"{'':>6} " + " ".join(f"{k:>20}" for k in keys)]
+    for s, res in enumerate(ev.per_seed):
+        name = str(s) if ev.controller == "policy" else ev.controller
+        lines.append(f"{name:>6} " + " ".join(f"{res[k]:>20.4g}" for k in keys))
+    return "\n".join(lines)
+
+
+def fleet_main(ns: argparse.Namespace, loaded, path, cfg: TrainConfig, map_name: str, blocked, out: str,
+               stem: str) -> int:
+    """eval.py for fleets: the table, the JSON, the first fleet's picture and animation."""
+    fleets = -(-ns.episodes // cfg.agents)
+    ev = fleet_eval.on_map(loaded, cfg, map_name, blocked, fleets, ns.seed, ns.controller)
+    result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "agents": cfg.agents,
+              "fleet": cfg.fleet, "horizon": cfg.horizon, "fleets": fleets, "max_steps": cfg.max_steps,
+              "seed": ns.seed, **{flag: getattr(cfg.robot, name) for flag, name in ROBOT_FLAGS.items()},
+              "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
+    buf = io.BytesIO()
+    plot.side_by_side(ev.pictures).save(buf, format="PNG")
+    animation = plot.gif_bytes(fleet_eval.frames(ev, cfg.robot_radius, GIF_STEPS)) if ns.gif else None
+    print(fleet_table(ev), flush=True)
+    json_path, png_path = os.path.join(out, f"{stem}.json"), os.path.join(out, f"{stem}.png")
+    files = {json_path: json.dumps(evaluate.jsonable(result), indent=1).encode(), png_path: buf.getvalue(),
+             **({ns.gif: animation} if animation is not None else {})}
+    write_outputs(files, {json_path: "--out", png_path: "--out", ns.gif: "--gif"})
+    print(f"wrote {json_path} and {png_path}" + (f" and {ns.gif}" if ns.gif else ""))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ns = parser().parse_args(argv)
     try:
@@ -208,6 +271,13 @@ def main(argv: list[str] | None = None) -> int:
         stem = os.path.splitext(os.path.basename(map_name))[0] + ("" if ns.controller == "policy" else f"-{ns.controller}")
         run_dir = None if path is None else path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
         out = ns.out or os.path.join(run_dir or "runs", "eval")
+        agents = ns.agents if ns.agents is not None else cfg.agents
+        if agents > 1 or ns.controller == "prioritized":
+            fleet_cfg = fleet_config(ns, cfg, agents, robot, loaded)
+            check_outputs(out, ns.gif)
+            return fleet_main(ns, loaded, path, fleet_cfg, map_name, blocked, out, stem)
+        if ns.fleet is not None or ns.horizon is not None:
+            raise ValueError(f"--{'fleet' if ns.fleet is not None else 'horizon'}: only with --agents > 1")
         check_outputs(out, ns.gif)
         ev = evaluate.on_map(loaded, map_name, n, ns.max_steps, ns.seed, pairs=pairs, blocked=blocked,
                              n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window,

@@ -23,6 +23,7 @@ its centre fits in, and treat a disc as larger by the robot's radius.
 """
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -242,6 +243,44 @@ def replan_one(p: ReplanParams, state: nav.EnvState) -> jax.Array:
 def replan_act(p: ReplanParams, obs: nav.Observation, state: nav.EnvState) -> jax.Array:
     """Plan every agent's path on the current occupancy and steer along it (a batch)."""
     return jax.vmap(lambda s: replan_one(p, s))(state)
+
+
+def prioritized(replanner: Controller, env_params: nav.EnvParams, agents: int) -> Controller:
+    """Prioritized replanning for fleets of `agents` robots (`env_params`: one robot's, `fleet.env_of`).
+
+    In a fixed order, robot 0 first, each robot plans with `replanner` (foreseeing: it needs a horizon
+    to use velocities) around the others it sees: the robots before it at the velocity the action they
+    have just chosen gives them this step (`nav.agent_motion`), the rest at their last step's."""
+    if not replanner.params.horizon:
+        raise ValueError("prioritized replanning needs a foreseeing replanner (horizon > 0): it plans on velocities")
+    act = functools.partial(prioritized_act, agents=agents)
+    return Controller("prioritized", act, (replanner.params, env_params))
+
+
+def _fleet_order(p: ReplanParams, env_params: nav.EnvParams, robots: nav.EnvState) -> jax.Array:
+    """One fleet's actions [N, 2], robot by robot in priority order."""
+    n = robots.pos.shape[0]
+    seen = robots.obstacles  # [N, M, 2]: each robot's nearest others; which robots they are, from their centres
+    who = jnp.argmin(jnp.sum((seen.pos[:, :, None] - robots.pos[None, None]) ** 2, axis=-1), axis=-1)  # [N, M]
+
+    def body(carry, i):
+        vel, decided = carry
+        me = jax.tree_util.tree_map(lambda x: x[i], robots)
+        nb = who[i]
+        known = jnp.where(decided[nb][:, None], vel[nb], seen.vel[i])
+        a = replan_one(p, me.replace(obstacles=me.obstacles.replace(vel=known)))
+        moved = nav.agent_motion(me, a, env_params)[0]
+        return (vel.at[i].set(moved - me.pos), decided.at[i].set(True)), a
+
+    start = (jnp.zeros((n, 2), jnp.float32), jnp.zeros(n, bool))
+    return jax.lax.scan(body, start, jnp.arange(n))[1]
+
+
+def prioritized_act(params, obs: nav.Observation, state: nav.EnvState, agents: int) -> jax.Array:
+    """Every fleet's actions (a flat batch of robots, `agents` per fleet)."""
+    p, env_params = params
+    fleets = jax.tree_util.tree_map(lambda x: x.reshape((-1, agents) + x.shape[1:]), state)
+    return jax.vmap(lambda r: _fleet_order(p, env_params, r))(fleets).reshape(-1, 2)
 
 
 def learned(act: Callable, actor_params) -> Controller:

@@ -197,11 +197,13 @@ def make_controllers(name: str, loaded: checkpoint.Loaded | None, cfg: TrainConf
         return [controllers.replan(params, blocked, np.asarray(starts.goal), window, horizon)]
     if loaded is None:
         raise checkpoint.CheckpointError("the policy controller needs a checkpoint: train first or pass --checkpoint")
-    if loaded.config.obstacles and not params.n_obstacles or params.n_obstacles and not loaded.config.obstacles:
-        trained = "with" if loaded.config.obstacles else "without"
-        raise ValueError(f"--obstacles: the checkpoint's policy was trained {trained}"
-                         f" moving obstacles and sees {'two patch channels' if loaded.config.obstacles else 'one'}; "
-                         f"evaluate it {'with' if loaded.config.obstacles else 'without'} them")
+    seen = loaded.config.discs_seen  # moving obstacles, or a fleet's others
+    if seen and not params.n_obstacles or params.n_obstacles and not seen:
+        trained = "with" if seen else "without"
+        flag, what = ("agents", "other robots") if loaded.config.agents > 1 else ("obstacles", "moving obstacles")
+        raise ValueError(f"--{flag}: the checkpoint's policy was trained {trained} {what}"
+                         f" and sees {'two patch channels' if seen else 'one'}; "
+                         f"evaluate it {'with' if seen else 'without'} them")
     nets = ddpg.make_networks(cfg)
     actor = checked_actor(loaded, nets, params.patch_size)
     act = trainer.greedy_act(nets)

@@ -51,13 +51,20 @@ def init(capacity: int, n_obstacles: int = 0, goal_size: int = 2, heading: bool 
     return Buffer(data=data, insert=jnp.int32(0), size=jnp.int32(0))
 
 
-def add(buf: Buffer, batch: Transition) -> Buffer:
-    """Write a batch of transitions (leading axis n <= capacity) at the insert point, wrapping around."""
+def add(buf: Buffer, batch: Transition, valid: jax.Array | None = None) -> Buffer:
+    """Write a batch of transitions (leading axis n <= capacity) at the insert point, wrapping around;
+    with `valid` (bool[n]) only those rows, one after another in their order."""
     cap = buf.data.reward.shape[0]
     n = batch.reward.shape[0]
-    idx = (buf.insert + jnp.arange(n, dtype=jnp.int32)) % cap
-    data = jax.tree_util.tree_map(lambda store, x: store.at[idx].set(x), buf.data, batch)
-    return Buffer(data=data, insert=(buf.insert + n) % cap, size=jnp.minimum(buf.size + n, cap))
+    if valid is None:
+        idx = (buf.insert + jnp.arange(n, dtype=jnp.int32)) % cap
+        count = n
+        data = jax.tree_util.tree_map(lambda store, x: store.at[idx].set(x), buf.data, batch)
+    else:  # the others are scattered past the end, and dropped
+        count = jnp.sum(valid, dtype=jnp.int32)
+        idx = jnp.where(valid, (buf.insert + jnp.cumsum(valid, dtype=jnp.int32) - 1) % cap, cap)
+        data = jax.tree_util.tree_map(lambda store, x: store.at[idx].set(x, mode="drop"), buf.data, batch)
+    return Buffer(data=data, insert=(buf.insert + count) % cap, size=jnp.minimum(buf.size + count, cap))
 
 
 def sample(buf: Buffer, key: jax.Array, batch_size: int) -> Transition:

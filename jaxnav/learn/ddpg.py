@@ -138,7 +138,7 @@ def make_hyper(cfg: TrainConfig) -> Hyper:
 
 def patch_template(cfg: TrainConfig, patch_size: int) -> jax.Array:
     """A zero sensor batch of one with the config's channels (two with moving obstacles)."""
-    return jnp.zeros((1,) + nav.patch_shape(patch_size, cfg.obstacles, cfg.robot))
+    return jnp.zeros((1,) + nav.patch_shape(patch_size, cfg.discs_seen, cfg.robot))
 
 
 def goal_template(cfg: TrainConfig) -> jax.Array:

@@ -216,6 +216,27 @@ def utrap_map(size: int = 60) -> np.ndarray:
     return blocked
 
 
+def warehouse_map(size: int = 256, seed: int = 5, shelf: tuple[int, int] = (2, 10), aisle: int = 3, gap: int = 4,
+                  cross_every: int = 6, cross: int = 6, dock: int = 16, missing: float = 0.1) -> np.ndarray:
+    """A warehouse floor: rows of `shelf` (rows x columns) blocks with `aisle`-cell aisles between the
+    rows and `gap`-cell gaps between the blocks, a `cross`-cell cross aisle after every `cross_every`
+    rows, a free loading dock of `dock` columns on the left, a fraction `missing` of the blocks left out."""
+    rng = np.random.default_rng(seed)
+    blocked = np.zeros((size, size), bool)
+    blocked[0], blocked[-1], blocked[:, 0], blocked[:, -1] = True, True, True, True
+    sh, sw = shelf
+    r, row = 1 + aisle, 0
+    while r + sh < size - aisle:
+        c = dock
+        while c + sw < size - gap:
+            if rng.random() >= missing:
+                blocked[r:r + sh, c:c + sw] = True
+            c += sw + gap
+        row += 1
+        r += sh + aisle + (cross - aisle if row % cross_every == 0 else 0)
+    return blocked
+
+
 HELDOUT_SEED = 1_000_000  # validation and held-out maps use seeds from here on; training banks use seeds below it
 
 MAPS = {
@@ -224,6 +245,7 @@ MAPS = {
     "corridor.png": corridor_map,
     "maze2.png": maze_map,
     "room16.png": room_map,
+    "warehouse.png": warehouse_map,  # the fleets' big map
     # validation maps: used to choose settings of the geodesic agent (never trained on)
     "validation/clutter.png": lambda: scattered(80, 80, HELDOUT_SEED, target=0.18, r_min=1.5, r_max=4.0),
     "validation/rooms.png": lambda: rooms_map(80, 80, HELDOUT_SEED + 1),

@@ -7,7 +7,7 @@ import glob
 import numpy as np
 
 from jaxnav.config import ConfigError, TrainConfig
-from jaxnav.env import nav, obstacles
+from jaxnav.env import fleet, nav, obstacles
 from jaxnav.maps import mapgen, rosmap
 from jaxnav.maps.errors import MapError
 from jaxnav.maps.files import ROS_SUFFIXES, resolve_map_path
@@ -80,12 +80,17 @@ def env_consts(cfg: TrainConfig) -> dict:
                 collision_penalty=cfg.collision_penalty, robot=cfg.robot)
 
 
-def env_params_for(maps: list[MapData], cfg: TrainConfig, seed: int = 0, n_goals: int | None = None) -> nav.EnvParams:
-    """Training-environment params of a config: the bank, its tables (drawn with `seed`), the constants.
-    Raises MapError naming a map without room for the config's moving obstacles."""
+def env_params_for(maps: list[MapData], cfg: TrainConfig, seed: int = 0,
+                   n_goals: int | None = None) -> nav.EnvParams | fleet.FleetParams:
+    """Training-environment params of a config: the bank, its tables (drawn with `seed`), the constants;
+    for --agents > 1 the fleet's. Raises MapError naming a map without room for the config's moving
+    obstacles or its fleet."""
     tables = tables_for(maps, cfg, seed, n_goals or cfg.goals_per_map)
     try:
-        return nav.make_bank_params(maps, tables, guidance=cfg.guidance, **env_consts(cfg))
+        params = nav.make_bank_params(maps, tables, guidance=cfg.guidance, **env_consts(cfg))
+        if cfg.agents == 1:
+            return params
+        return fleet.make_fleet_params(params, maps, cfg.agents, cfg.fleet, cfg.horizon)
     except ValueError as e:
         raise MapError(str(e)) from None
 

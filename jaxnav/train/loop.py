@@ -15,7 +15,7 @@ import jax
 import numpy as np
 
 from jaxnav.config import TrainConfig
-from jaxnav.env import nav
+from jaxnav.env import fleet, nav
 from jaxnav.learn import buffer, ddpg
 from jaxnav.maps.grid import MapData
 from jaxnav.train import checkpoint, parallel, trainer
@@ -36,7 +36,7 @@ def nonfinite(m: trainer.IterMetrics, ts: trainer.TrainState, cfg: TrainConfig, 
         bad = ~np.isfinite(v)
         if bad.any():
             s, it = np.argwhere(bad)[0]
-            return f"non-finite {name} at env step {start_steps + (it + 1) * cfg.num_envs:,} (seed {s})"
+            return f"non-finite {name} at env step {start_steps + (it + 1) * cfg.steps_per_iter:,} (seed {s})"
     for name, tree in (("actor parameters", ts.learner.actor), ("critic parameters", ts.learner.critic)):
         if not all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(tree)):  # host arrays
             return f"non-finite {name} after env step {int(np.max(np.asarray(ts.env_steps))):,}"
@@ -70,9 +70,10 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
         ts = parallel.put(checkpoint.restore_into(template, state, ckpt_path), layout)
         rows, timing, first = resumed.extra["rows"], resumed.extra["timing"], resumed.extra["chunks"]
     offset = timing[-1]["elapsed_s"] if timing else 0.0  # wall time of the earlier processes of this run
-    fields = setup.params.fields.shape[0] if cfg.guidance == "geodesic" else 0
-    print(f"map bank: {len(maps)} map(s) of {setup.params.map_hw[0]}x{setup.params.map_hw[1]}, {fields:,} distance "
-          f"fields, {nav.nbytes(setup.params) / 2**20:.1f} MiB (training tables; evaluation has its own)",
+    env = fleet.env_of(setup.params)
+    fields = env.fields.shape[0] if cfg.guidance == "geodesic" else 0
+    print(f"map bank: {len(maps)} map(s) of {env.map_hw[0]}x{env.map_hw[1]}, {fields:,} distance "
+          f"fields, {nav.nbytes(env) / 2**20:.1f} MiB (training tables; evaluation has its own)",
           file=log, flush=True)
     mb = buffer.nbytes(jax.tree_util.tree_map(lambda x: x[0], ts.buffer)) / 2**20
     per = "device" if layout.mode == "data" else "seed"
@@ -91,10 +92,11 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
     print(f"compiled the training program in {compile_s:.1f} s" + (f" (compilation cache: {cache})" if cache else ""),
           file=log, flush=True)
     total = cfg.steps_run
-    n_chunks = total // (cfg.chunk_iters * cfg.num_envs)
+    n_chunks = total // (cfg.chunk_iters * cfg.steps_per_iter)
     if total != cfg.total_steps:
         print(f"--total-steps {cfg.total_steps:,} rounds up to {total:,}: whole chunks of --chunk-iters "
-              f"{cfg.chunk_iters} iterations of --num-envs {cfg.num_envs} steps", file=log, flush=True)
+              f"{cfg.chunk_iters} iterations of --num-envs {cfg.num_envs} steps"
+              + (f" of --agents {cfg.agents} robots" if cfg.agents > 1 else ""), file=log, flush=True)
     status = "finished"
     state = parallel.gather(ts)  # the state on the host, after every chunk: checks, rows, checkpoint
     with Stop() as stop:
@@ -112,7 +114,7 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
             rows += new
             dt = time.time() - tc
             timing.append({"chunk": c, "wall_s": dt, "elapsed_s": offset + time.time() - t_start,
-                           "env_steps_per_s": cfg.chunk_iters * cfg.num_envs * cfg.num_seeds / dt})
+                           "env_steps_per_s": cfg.chunk_iters * cfg.steps_per_iter * cfg.num_seeds / dt})
             if writer:
                 save_outputs(out_dir, cfg, setup.maps, state, rows, timing, c + 1)
             steps = int(steps_of(state).max())

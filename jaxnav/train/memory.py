@@ -14,7 +14,7 @@ from jaxnav.train.bank import STARTS_PER_GOAL
 def estimate_bytes(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1) -> dict[str, int]:
     """Memory a run needs, from shapes alone: replay buffer, map bank and per-environment state."""
     per_transition = sum(int(np.prod(x.shape)) * x.dtype.itemsize
-                         for x in jax.tree_util.tree_leaves(buffer.transition_spec(cfg.obstacles, nav.goal_size(cfg.robot),
+                         for x in jax.tree_util.tree_leaves(buffer.transition_spec(cfg.discs_seen, nav.goal_size(cfg.robot),
                                                                                cfg.drive == "diff")))
     buf = cfg.buffer_size * per_transition * cfg.num_seeds
     h, w = map_shape
@@ -27,7 +27,8 @@ def estimate_bytes(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1
     maps = 2 * n_maps * per_map  # training and evaluation copies
     # per env and step: observation, state, action, transition and their auto-reset copies (~4 KB, twice
     # that with the obstacles' patch channel, plus their centres)
-    envs = (cfg.num_envs + cfg.eval_episodes) * cfg.num_seeds * (4096 * (2 if cfg.obstacles else 1) + 256 * cfg.obstacles)
+    seen = cfg.discs_seen
+    envs = (cfg.steps_per_iter + cfg.eval_episodes) * cfg.num_seeds * (4096 * (2 if seen else 1) + 256 * seen)
     # the device copy, the host copy made for the checkpoint and its serialised bytes
     return {"buffer": buf, "maps": maps, "envs": envs, "total": 3 * buf + maps + envs + 256 * 2**20}
 

@@ -16,12 +16,12 @@ COLUMNS = ["seed", "chunk", "env_steps", "greedy_success", "success_rate", "ep_r
            "reward", "contact", "saturation", "critic_loss", "actor_loss", "q_mean"]
 
 
-OBSTACLE_COLUMNS = ["greedy_collision", "collision_rate"]  # appended when the run has moving obstacles
+OBSTACLE_COLUMNS = ["greedy_collision", "collision_rate"]  # appended when the run has moving obstacles or a fleet
 
 
 def columns(cfg: TrainConfig) -> list[str]:
     """metrics.csv's columns for a config (the static environment's are unchanged)."""
-    return COLUMNS + (OBSTACLE_COLUMNS if cfg.obstacles else [])
+    return COLUMNS + (OBSTACLE_COLUMNS if cfg.discs_seen else [])
 
 
 def metric_rows(m: trainer.IterMetrics, greedy: np.ndarray, chunk: int, env_steps: np.ndarray,

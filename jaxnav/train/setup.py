@@ -11,7 +11,7 @@ from flax import serialization
 
 from jaxnav import compiler
 from jaxnav.config import TrainConfig
-from jaxnav.control import rollout
+from jaxnav.control import fleet_rollout, rollout
 from jaxnav.env import nav
 from jaxnav.learn import ddpg
 from jaxnav.maps.grid import MapData
@@ -38,7 +38,12 @@ def make_setup(cfg: TrainConfig, maps: list[MapData]) -> Setup:
     params = env_params_for(maps, cfg)
     eval_params = eval_params_for(maps, cfg)
     act = trainer.greedy_act(ddpg.make_networks(cfg))
-    greedy = jax.vmap(lambda ap, k: rollout.run_greedy(act, ap, eval_params, k, cfg.eval_episodes), in_axes=(0, None))
+    if cfg.agents > 1:  # whole fleets, as many robots as --eval-episodes asks for
+        e = max(1, cfg.eval_episodes // cfg.agents)
+        fleets = lambda ap, k: fleet_rollout.run(act, ap, eval_params, fleet_rollout.starts(k, eval_params, e), k)[0]
+        greedy = jax.vmap(fleets, in_axes=(0, None))
+    else:
+        greedy = jax.vmap(lambda ap, k: rollout.run_greedy(act, ap, eval_params, k, cfg.eval_episodes), in_axes=(0, None))
     if layout.mode == "data":
         local = parallel.local_config(cfg, layout)
         nets = ddpg.make_networks(local, axis_name=parallel.AXIS)

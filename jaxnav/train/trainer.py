@@ -19,7 +19,7 @@ from flax import struct
 
 from jaxnav import compiler
 from jaxnav.config import TrainConfig
-from jaxnav.env import nav
+from jaxnav.env import fleet, nav
 from jaxnav.learn import buffer, ddpg
 
 
@@ -29,9 +29,9 @@ class TrainState:
 
     learner: ddpg.LearnerState
     buffer: buffer.Buffer
-    env_state: nav.EnvState  # leaves [num_envs, ...]
-    obs: nav.Observation  # leaves [num_envs, ...]
-    ep_return: jax.Array  # float32[num_envs], return of each running episode so far
+    env_state: nav.EnvState | fleet.FleetState  # leaves [num_envs, ...] (a fleet's robots: [num_envs, agents, ...])
+    obs: nav.Observation  # leaves [n, ...], n = num_envs x agents: one row per robot
+    ep_return: jax.Array  # float32[n], return of each robot's running episode so far
     env_steps: jax.Array  # int32[], environment steps taken (all envs)
     key: jax.Array
 
@@ -67,16 +67,19 @@ def init_state(key: jax.Array, env_params: nav.EnvParams, cfg: TrainConfig, repl
     k_learn, k_env, k_run = jax.random.split(key, 3)
     if replica is not None:
         k_env, k_run = jax.random.fold_in(k_env, replica), jax.random.fold_in(k_run, replica)
-    obs, state = nav.vector_reset(k_env, env_params, cfg.num_envs)
-    return TrainState(learner=ddpg.init_learner(k_learn, cfg, env_params.patch_size),
-                      buffer=buffer.init(cfg.buffer_size, cfg.obstacles, nav.goal_size(cfg.robot), cfg.drive == "diff"),
+    resetting = fleet.vector_reset if cfg.agents > 1 else nav.vector_reset
+    obs, state = resetting(k_env, env_params, cfg.num_envs)
+    return TrainState(learner=ddpg.init_learner(k_learn, cfg, fleet.env_of(env_params).patch_size),
+                      buffer=buffer.init(cfg.buffer_size, cfg.discs_seen, nav.goal_size(cfg.robot), cfg.drive == "diff"),
                       env_state=state, obs=obs,
-                      ep_return=jnp.zeros(cfg.num_envs, jnp.float32), env_steps=jnp.int32(0), key=k_run)
+                      ep_return=jnp.zeros(cfg.steps_per_iter, jnp.float32), env_steps=jnp.int32(0), key=k_run)
 
 
-def rebuild_batch(t: buffer.Transition, env_params: nav.EnvParams) -> ddpg.Batch:
+def rebuild_batch(t: buffer.Transition, env_params: nav.EnvParams | fleet.FleetParams) -> ddpg.Batch:
     """Observations of sampled transitions: patches are recomputed from the stored positions (and obstacle
-    centres: t.obstacles[:, 0 / 1 / 2] are one step before, at and after the step)."""
+    centres: t.obstacles[:, 0 / 1 / 2] are one step before, at and after the step; a fleet's robot: its
+    nearest others)."""
+    env_params = fleet.env_of(env_params)
     o = t.obstacles
     patch = jax.vmap(nav.patch, (None, 0, 0, 0, 0))
     before, after = (None, None) if t.heading is None else (t.heading[:, 0], t.heading[:, 1])  # diff drive: its frame
@@ -101,6 +104,17 @@ def headings(state: nav.EnvState, info: dict) -> jax.Array | None:
     return jnp.stack([state.drive.heading, info["final_drive"].heading], axis=1)
 
 
+def rows_mean(valid: jax.Array | None) -> Callable:
+    """The mean over the batch's rows (`valid`: over a fleet's robots on the map only)."""
+    if valid is None:
+        return jnp.mean
+    def mean(x):
+        per_row = x.size // x.shape[0]
+        return jnp.sum(jnp.where(valid.reshape(valid.shape + (1,) * (x.ndim - 1)), x, 0.0)) / jnp.maximum(
+            jnp.sum(valid) * per_row, 1)
+    return mean
+
+
 def learn(ls: ddpg.LearnerState, buf: buffer.Buffer, key: jax.Array, env_params: nav.EnvParams,
           nets: ddpg.Networks, cfg: TrainConfig) -> tuple[ddpg.LearnerState, dict]:
     """`cfg.updates_per_iter` gradient steps on fresh minibatches; metrics averaged over them."""
@@ -118,29 +132,32 @@ def iteration(ts: TrainState, env_params: nav.EnvParams, nets: ddpg.Networks,
     """Step every environment once, store the transitions, then learn."""
     key, k_act, k_step, k_learn = jax.random.split(ts.key, 4)
     action, pi = explore(ts, k_act, nets, cfg)
-    obs, state, r, term, trunc, info = nav.vector_step(k_step, ts.env_state, action, env_params)
-    centres = jnp.stack([ts.env_state.obstacles.prev, ts.env_state.obstacles.pos, info["final_obstacles"].pos], 1)
+    stepping = fleet.vector_step if cfg.agents > 1 else nav.vector_step
+    obs, state, r, term, trunc, info = stepping(k_step, ts.env_state, action, env_params)
+    before = fleet.robots_of(ts.env_state)  # each robot's state before the step
+    centres = jnp.stack([before.obstacles.prev, before.obstacles.pos, info["final_obstacles"].pos], 1)
     # a collision ends the episode but is no terminal state for the TD target: bootstrapping through it (as
     # through a time limit) makes its value the penalty plus the value of where it happened, never less
     # costly than going on; with a terminal value the goal distance's cost would stop there, and a far
     # agent would gain by hitting an obstacle
-    tr = buffer.Transition(pos=ts.env_state.pos, goal=ts.obs.goal, action=action, reward=r,
+    tr = buffer.Transition(pos=before.pos, goal=ts.obs.goal, action=action, reward=r,
                            terminated=(term & ~info["collision"]).astype(jnp.float32), next_pos=info["final_pos"],
-                           next_goal=info["final_obs"].goal, obstacles=centres, heading=headings(ts.env_state, info))
-    buf = buffer.add(ts.buffer, tr)
+                           next_goal=info["final_obs"].goal, obstacles=centres, heading=headings(before, info))
+    buf = buffer.add(ts.buffer, tr, info.get("valid"))  # a fleet's finished robots add nothing
     learner, lm = learn(ts.learner, buf, k_learn, env_params, nets, cfg)
     ret = ts.ep_return + r
     done = term | trunc
+    mean = rows_mean(info.get("valid"))
     m = IterMetrics(
-        reward=jnp.mean(r), episodes=jnp.sum(done).astype(jnp.float32),
+        reward=mean(r), episodes=jnp.sum(done).astype(jnp.float32),
         successes=jnp.sum(term & ~info["collision"]).astype(jnp.float32),
         collisions=jnp.sum(info["collision"]).astype(jnp.float32),
         return_sum=jnp.sum(jnp.where(done, ret, 0.0)),
         length_sum=jnp.sum(jnp.where(done, info["length"], 0)).astype(jnp.float32),
-        contact=jnp.mean(info["contact"].astype(jnp.float32)),
-        saturation=jnp.mean((jnp.abs(pi) > 0.99).astype(jnp.float32)), **lm)
+        contact=mean(info["contact"].astype(jnp.float32)),
+        saturation=mean((jnp.abs(pi) > 0.99).astype(jnp.float32)), **lm)
     ts = ts.replace(learner=learner, buffer=buf, env_state=state, obs=obs, ep_return=jnp.where(done, 0.0, ret),
-                    env_steps=ts.env_steps + cfg.num_envs, key=key)
+                    env_steps=ts.env_steps + cfg.steps_per_iter, key=key)
     return ts, m
 
 
