@@ -5,7 +5,7 @@ quote what this printed under both compiler settings:
     python tests/learning_margins.py --seeds 16
     JAXNAV_XLA_DEFAULTS=1 python tests/learning_margins.py --seeds 16
 
-`--only room` (or `trap`, `straight`, `obstacles`, `robot`) measures one test. `XLA_FLAGS=--xla_cpu_max_isa=AVX2` in
+`--only room` (or `trap`, `straight`, `obstacles`, `robot`, `fleet`) measures one test. `XLA_FLAGS=--xla_cpu_max_isa=AVX2` in
 front of either holds XLA's generated code to AVX2, as on a CPU without AVX-512."""
 import argparse
 import os
@@ -22,6 +22,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 import numpy as np  # noqa: E402
 import test_bank  # noqa: E402
 import test_obstacles  # noqa: E402
+import test_fleet_learning  # noqa: E402
 import test_robot_learning  # noqa: E402
 import test_trainer  # noqa: E402
 
@@ -50,7 +51,13 @@ def robot(seeds):
     return f"diff-drive robot: greedy success per seed {np.round(rates, 3)}; median {np.median(rates):.3f}"
 
 
-MEASURES = {"robot": robot, "room": room, "trap": trap, "straight": lambda s: trap(s, "euclidean"), "obstacles": obstacles}
+def fleet(seeds):
+    success, collided = test_fleet_learning.fleet_rates(seeds)
+    return (f"fleet of 3: success per seed {np.round(success, 3)}; median {np.median(success):.3f}; collisions per "
+            f"seed {np.round(collided, 3)}; median {np.median(collided):.3f}")
+
+
+MEASURES = {"fleet": fleet, "robot": robot, "room": room, "trap": trap, "straight": lambda s: trap(s, "euclidean"), "obstacles": obstacles}
 
 
 def main():

@@ -84,14 +84,21 @@ def _map_rows(env: nav.EnvParams) -> np.ndarray:
 
 
 def capacity(m: MapData, separation: float) -> int:
-    """How many robots a map's start table places greedily at least `separation` apart (a lower bound
-    on what it holds; the reset draws at random, so it is given some slack)."""
-    cells = np.unique(m.pairs[:, :2], axis=0).astype(np.float64) + 0.5
-    taken = np.zeros((0, 2))
-    for c in cells:
-        if not len(taken) or np.min(np.sum((taken - c) ** 2, axis=1)) >= (separation + 1.0) ** 2:
-            taken = np.concatenate([taken, c[None]])
-    return len(taken)
+    """How many robots a map's start cells hold greedily, in raster order, their centres more than
+    `separation` + 1 apart (a lower bound on what it holds; the reset draws at random, so it is given
+    some slack)."""
+    cells = np.unique(m.pairs[:, :2], axis=0)
+    reach = int(np.ceil(separation + 1.0))
+    off = np.argwhere(np.ones((2 * reach + 1, 2 * reach + 1), bool)) - reach
+    off = off[np.sum(off * off, axis=1) <= (separation + 1.0) ** 2]  # the cells too near an accepted one
+    h, w = m.blocked.shape
+    taken = np.zeros((h + 2 * reach, w + 2 * reach), bool)
+    count = 0
+    for r, c in cells:
+        if not taken[r + reach, c + reach]:
+            count += 1
+            taken[r + reach + off[:, 0], c + reach + off[:, 1]] = True
+    return count
 
 
 def make_fleet_params(env: nav.EnvParams, maps: list[MapData], agents: int, mode: str = "episodic",

@@ -72,7 +72,7 @@ def on_map(loaded: checkpoint.Loaded | None, cfg: TrainConfig, map_path: str, bl
     m, fp, starts = fleets_for(cfg, map_path, blocked, seed, fleets)
     ctrls = make_controllers(controller, loaded, cfg, fp, m)
     act = ctrls[0].act
-    record = min(RECORD, fp.horizon if fp.mode == "lifelong" else fp.env.max_steps)
+    record = min(RECORD, cfg.horizon if cfg.fleet == "lifelong" else cfg.max_steps)
     run = compiler.jit(lambda p, s: fleet_rollout.run(act, p, fp, s, jax.random.PRNGKey(seed), record))
     per_seed, pictures, recorded = [], [], []
     for s, ctrl in enumerate(ctrls):
