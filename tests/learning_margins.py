@@ -21,8 +21,8 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import numpy as np  # noqa: E402
 import test_bank  # noqa: E402
-import test_obstacles  # noqa: E402
 import test_fleet_learning  # noqa: E402
+import test_obstacles  # noqa: E402
 import test_robot_learning  # noqa: E402
 import test_trainer  # noqa: E402
 
@@ -57,7 +57,8 @@ def fleet(seeds):
             f"seed {np.round(collided, 3)}; median {np.median(collided):.3f}")
 
 
-MEASURES = {"fleet": fleet, "robot": robot, "room": room, "trap": trap, "straight": lambda s: trap(s, "euclidean"), "obstacles": obstacles}
+MEASURES = {"fleet": fleet, "robot": robot, "room": room, "trap": trap, "straight": lambda s: trap(s, "euclidean"),
+            "obstacles": obstacles}
 
 
 def main():

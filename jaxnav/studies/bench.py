@@ -165,11 +165,14 @@ ROBOTS = {  # the robot's costs: (robot, discs), each against the static point a
 }
 
 
-def robot_cost(m, n: int, steps: int) -> dict:
-    """Env steps/s at n envs of each `ROBOTS` case and of the static point agent, every observation consumed."""
+def robot_cost(m, n: int, steps: int, cases: list[str] | None = None) -> dict:
+    """Env steps/s at n envs of each `ROBOTS` case (or of `cases`) and of the static point agent, every
+    observation consumed."""
     static = env_throughput(nav.make_params(m), [n], steps)[0]["steps_per_s"]
     rows = []
     for name, (robot, k) in ROBOTS.items():
+        if cases is not None and name not in cases:
+            continue
         rate = env_throughput(nav.make_params(m, discs=k, robot=robot), [n], steps)[0]["steps_per_s"]
         rows.append({"robot": name, "steps_per_s": rate, "fraction_of_static": rate / static})
     return {"num_envs": n, "static_steps_per_s": static, "rows": rows}
@@ -252,15 +255,15 @@ def as_flags(fields: dict) -> list[str]:
     return [a for k, v in fields.items() for a in ("--" + k.replace("_", "-"), str(v))]
 
 
-def training_memory(total_steps: int, extra: list[str] = ()) -> dict:
+def training_memory(total_steps: int, extra: list[str] = (), cached: bool = False) -> dict:
     """Peak resident set of a `train.py --paper` run (plus `extra` flags) in a child process, and the
-    replay buffer's share."""
+    replay buffer's share; compiled afresh, as a first run is, unless `cached`."""
     root = ROOT
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, os.path.join(root, "train.py"), "--paper", "--total-steps", str(total_steps), "--out",
                os.path.join(out, "run"), "--eval-episodes", "100", *extra]
-        fresh = {**os.environ, compiler.CACHE_ENV: ""}  # compiled afresh, as a first run is
-        subprocess.run(cmd, check=True, capture_output=True, cwd=root, env=fresh)
+        env = os.environ if cached else {**os.environ, compiler.CACHE_ENV: ""}
+        subprocess.run(cmd, check=True, capture_output=True, cwd=root, env=env)
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
     buf = buffer.nbytes(buffer.init(TrainConfig().buffer_size))
     return {"peak_rss_bytes": peak, "buffer_bytes": buf, "buffer_share": buf / peak, "flags": list(extra)}
@@ -280,7 +283,8 @@ def measure(quick: bool) -> dict:
                                     20 if quick else 200)
     res["obstacles"] = obstacle_cost(m, [r for r in res["env"] if r["num_envs"] in (64, 512, 4096)][-2:], 8,
                                      20 if quick else 200)
-    res["robot"] = robot_cost(m, 512 if quick else 4096, 20 if quick else 100)
+    whole = ["diff drive, body 0.5, 64-beam lidar, 8 discs"]  # --quick: the case that runs every part of the robot
+    res["robot"] = robot_cost(m, 512 if quick else 4096, 20 if quick else 100, whole if quick else None)
     res["controllers"] = controller_cost("room16.png" if quick else "heldout/clutter.png", 16 if quick else 1000, 8,
                                          4 if quick else 12, QUICK_NETWORK if quick else None)
     side = 512 if quick else 2048  # the peak: the faster of XLA's defaults and the project's options
@@ -302,7 +306,7 @@ def measure(quick: bool) -> dict:
     res["trainer"] = [trainer_throughput(dataclasses.replace(tcfg, num_envs=n, buffer_size=50_000), params,
                                          5 if quick else 50) for n in ([64] if quick else [64, 512, 4096])]
     quick_flags = as_flags({**QUICK_NETWORK, "chunk_iters": 5}) if quick else []
-    res["memory"] = training_memory(5120 if quick else 256_000, quick_flags)
+    res["memory"] = training_memory(5120 if quick else 256_000, quick_flags, cached=quick)  # --quick: a smoke test
     return res
 
 

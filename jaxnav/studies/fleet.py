@@ -22,8 +22,8 @@ import time
 import jax
 
 from jaxnav import compiler
-from jaxnav.evaluation import evaluate, fleet_eval
 from jaxnav.env import fleet, nav
+from jaxnav.evaluation import evaluate, fleet_eval
 from jaxnav.maps.errors import MapError
 from jaxnav.maps.families import FAMILIES
 from jaxnav.maps.files import read_blocked
@@ -41,9 +41,8 @@ def run_on(loaded, cfg, path: str, fleets: int, seed: int, controllers=CONTROLLE
     blocked = read_blocked(path)
     for controller, label in controllers:
         ev = fleet_eval.on_map(loaded, cfg, path, blocked, fleets, seed, controller)
-        row = {**ev.per_seed[0], "decision_ms": ev.decision_ms}
-        if len(ev.per_seed) > 1:
-            row = {k: sum(s[k] for s in ev.per_seed) / len(ev.per_seed) for k in ev.per_seed[0]} | {"decision_ms": ev.decision_ms}
+        mean = {k: sum(s[k] for s in ev.per_seed) / len(ev.per_seed) for k in ev.per_seed[0]}  # over a policy's seeds
+        row = {**mean, "decision_ms": ev.decision_ms}
         out[label] = row
         print(f"{os.path.basename(path):14s} {label:24s} " + "  ".join(f"{k} {v:.4g}" for k, v in row.items()), flush=True)
     return out

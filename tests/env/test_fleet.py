@@ -12,6 +12,7 @@ from jaxnav.maps.grid import build_map
 from jaxnav.robot import Robot
 
 RADIUS = 0.5
+slow = pytest.mark.slow  # compiles a fleet's step or rollout (the quick tier keeps one cheap test)
 
 
 def open_map(size=24, **kw):
@@ -21,9 +22,9 @@ def open_map(size=24, **kw):
 
 
 @functools.lru_cache
-def fleet_params(agents=4, mode="episodic", size=24, horizon=60, drive="holonomic", max_steps=400):
+def fleet_params(agents=4, mode="episodic", size=24, horizon=60, drive="holonomic", max_steps=400, sensor="patch"):
     m = open_map(size)
-    env = nav.make_params(m, robot=Robot(radius=RADIUS, drive=drive), max_steps=max_steps)
+    env = nav.make_params(m, robot=Robot(radius=RADIUS, drive=drive, sensor=sensor, beams=16), max_steps=max_steps)
     return fleet.make_fleet_params(env, [m], agents, mode, horizon), m
 
 
@@ -44,6 +45,7 @@ def brute_collision(p0, a0, p1, a1, hit, n=2000):
     return bool(np.min(np.linalg.norm(d, axis=1)) < hit)
 
 
+@slow
 def test_robot_robot_collision_matches_brute_force():
     """Two robots' straight moves across an open room collide exactly when subdividing the step finds
     them closer than the sum of their radii, including crossings where both ends are far apart."""
@@ -68,6 +70,7 @@ def test_robot_robot_collision_matches_brute_force():
     assert agree > 40 and 5 < hits < agree - 5  # both outcomes were tested
 
 
+@slow
 def test_no_two_robots_start_or_aim_within_the_separation():
     fp, m = fleet_params(agents=8, size=32)
     reset = jitted()[2]
@@ -91,6 +94,7 @@ def test_too_small_a_map_for_the_fleet_is_one_error_naming_it():
         fleet.make_fleet_params(nav.make_params(m), [m], 2)
 
 
+@slow
 def test_a_robots_patch_shows_the_others_where_they_are_and_were():
     """Robot 0's obstacle channels: robot 1 two cells below it now, and one cell further one step earlier."""
     fp, _ = fleet_params(agents=2)
@@ -108,6 +112,22 @@ def test_a_robots_patch_shows_the_others_where_they_are_and_were():
     assert before[c + 2, c] == 1.0 and before[c + 3, c] < 1.0
 
 
+@slow
+def test_a_robots_lidar_sees_the_others():
+    """Robot 0's first beam (along +col) meets robot 1's body 3 cells away at 3 - r; a finished robot is
+    seen by no one."""
+    fp, _ = fleet_params(agents=2, sensor="lidar")
+    p = np.array([[10.5, 10.5], [10.5, 13.5]])
+    fs = jitted()[3](jax.random.PRNGKey(0), fp, f32(p), f32(p + np.array([[6.0, 0.0], [6.0, 0.0]])))
+    scan = np.asarray(fleet.observe(fs, fp).patch)  # [N, beams, 2]: now, one step earlier
+    assert scan.shape == (2, 16, 2)
+    np.testing.assert_allclose(scan[0, 0], (3.0 - RADIUS) / float(fp.env.lidar_range), atol=1e-5)
+    np.testing.assert_allclose(scan[1, 8], (3.0 - RADIUS) / float(fp.env.lidar_range), atol=1e-5)  # beam 8: -col
+    alone = jax.jit(fleet.with_view)(fs.robots, fs.prev, jnp.array([True, False]), fs.clock, fp)
+    assert float(fleet.observe(alone, fp).patch[0, 0, 0]) == 1.0  # robot 1 removed: nothing within range
+
+
+@slow
 def test_episodic_robots_leave_at_their_goal_and_the_fleet_ends_when_all_have():
     fp, _ = fleet_params(agents=2)
     step_fn = jitted()[1]
@@ -131,6 +151,7 @@ def test_episodic_robots_leave_at_their_goal_and_the_fleet_ends_when_all_have():
     assert int(fs.clock) == 0 and np.asarray(fs.active).all()  # all finished: a fresh fleet
 
 
+@slow
 def test_lifelong_renewal_keeps_goals_valid_apart_and_in_reach():
     """Robots driven straight at their goals get new goals at once: each a goal cell of the table, apart
     from the others' goals, in the robot's component; the fleet ends after its horizon."""
@@ -157,6 +178,7 @@ def test_lifelong_renewal_keeps_goals_valid_apart_and_in_reach():
     assert np.asarray(trunc).all() and int(fs.clock) == 0  # the horizon: every robot truncated, a fresh fleet
 
 
+@slow
 def test_a_lifelong_collision_puts_both_robots_back_apart():
     fp, _ = fleet_params(agents=2, mode="lifelong")
     step_fn, at = jitted()[1], jitted()[3]
@@ -170,6 +192,7 @@ def test_a_lifelong_collision_puts_both_robots_back_apart():
     assert np.array_equal(np.asarray(fs2.prev), pos)  # put back: no trail from where they were
 
 
+@slow
 def test_metrics_on_hand_made_fleets():
     """A robot that reaches its goal at step 2, one that is held still (a deadlock, no goal): success,
     lengths, makespan and sum of costs at the limit, deadlock counted."""
@@ -193,6 +216,7 @@ def test_metrics_on_hand_made_fleets():
     assert np.isnan(np.asarray(path)[3, 0]).all() and not np.isnan(np.asarray(path)[3, 1]).any()
 
 
+@slow
 def test_lifelong_throughput_counts_goals_per_robot_per_thousand_steps():
     fp, _ = fleet_params(agents=4, mode="lifelong", size=32, horizon=100)
     fs = fleet_rollout.starts(jax.random.PRNGKey(0), fp, 2)
@@ -204,6 +228,7 @@ def test_lifelong_throughput_counts_goals_per_robot_per_thousand_steps():
     assert s["throughput"] > 20  # an open room: a goal every few dozen steps
 
 
+@slow
 def test_prioritized_replanning_waits_for_the_robot_before_it():
     """Two robots crossing head-on in a corridor-free room: prioritized replanning (foreseeing, with
     the first robot's chosen velocity) collides less than the follower over the same fleets."""

@@ -24,6 +24,8 @@ def test_quick_benchmark(tmp_path, capsys):
     geo = res["geodesic"]
     assert geo["ms_per_field"] > 0 and all(r > 0 for r in geo["env_steps_per_s"].values())
     assert res["memory"]["peak_rss_bytes"] > res["memory"]["buffer_bytes"] > 0
+    assert [r["robot"] for r in res["robot"]["rows"]] == ["diff drive, body 0.5, 64-beam lidar, 8 discs"]
+    assert 0 < res["robot"]["rows"][0]["fraction_of_static"] < 1.5
     moving = res["obstacles"][0]
     assert 0 < moving["steps_per_s"] and 0 < moving["fraction_of_static"] < 1.5
     ms = res["controllers"]["decision_ms"]
