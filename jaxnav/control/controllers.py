@@ -34,7 +34,7 @@ import numpy as np
 from flax import struct
 
 from jaxnav import compiler
-from jaxnav.env import drive, nav, obstacles
+from jaxnav.env import drive, nav, obstacles, sparse
 from jaxnav.maps import geodesic
 from jaxnav.maps.grid import wall_distance
 from jaxnav.robot import fits
@@ -258,22 +258,30 @@ def prioritized(replanner: Controller, env_params: nav.EnvParams, agents: int) -
 
 
 def _fleet_order(p: ReplanParams, env_params: nav.EnvParams, robots: nav.EnvState) -> jax.Array:
-    """One fleet's actions [N, 2], robot by robot in priority order."""
+    """One fleet's actions [N, 2] in priority order. A robot's plan depends only on the robots before it
+    that it sees, so it is made as soon as theirs are: in rounds, every robot whose earlier neighbours
+    have all chosen plans at once (the same actions as one robot after another, in a few batched rounds)."""
     n = robots.pos.shape[0]
     seen = robots.obstacles  # [N, M, 2]: each robot's nearest others; which robots they are, from their centres
     who = jnp.argmin(jnp.sum((seen.pos[:, :, None] - robots.pos[None, None]) ** 2, axis=-1), axis=-1)  # [N, M]
+    earlier = who < jnp.arange(n)[:, None]
 
-    def body(carry, i):
-        vel, decided = carry
-        me = jax.tree_util.tree_map(lambda x: x[i], robots)
-        nb = who[i]
-        known = jnp.where(decided[nb][:, None], vel[nb], seen.vel[i])
-        a = replan_one(p, me.replace(obstacles=me.obstacles.replace(vel=known)))
-        moved = nav.agent_motion(me, a, env_params)[0]
-        return (vel.at[i].set(moved - me.pos), decided.at[i].set(True)), a
+    def plan_rows(rows, vel, decided):
+        me = jax.tree_util.tree_map(lambda x: x[rows], robots)
+        nb = who[rows]
+        known = jnp.where(decided[nb][..., None], vel[nb], seen.vel[rows])
+        a = jax.vmap(replan_one, (None, 0))(p, me.replace(obstacles=me.obstacles.replace(vel=known)))
+        moved = jax.vmap(nav.agent_motion, (0, 0, None))(me, a, env_params)[0]
+        return a, moved - me.pos
 
-    start = (jnp.zeros((n, 2), jnp.float32), jnp.zeros(n, bool))
-    return jax.lax.scan(body, start, jnp.arange(n))[1]
+    def round_(carry):
+        act, vel, decided = carry
+        ready = ~decided & jnp.all(decided[who] | ~earlier, axis=1)  # independent of each other
+        act, vel = sparse.update_where(ready, lambda rows: plan_rows(rows, vel, decided), (act, vel), max(1, n // 4))
+        return act, vel, decided | ready
+
+    start = (jnp.zeros((n, 2), jnp.float32), jnp.zeros((n, 2), jnp.float32), jnp.zeros(n, bool))
+    return jax.lax.while_loop(lambda c: ~jnp.all(c[2]), round_, start)[0]
 
 
 def prioritized_act(params, obs: nav.Observation, state: nav.EnvState, agents: int) -> jax.Array:

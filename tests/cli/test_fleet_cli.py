@@ -59,11 +59,11 @@ def test_fleets_train_and_evaluate_in_both_modes_on_every_map_format(tmp_path):
 def test_fleet_baselines_need_no_checkpoint_and_bad_fleet_flags_are_one_line(tmp_path):
     write_maps(tmp_path)
     hall = str(tmp_path / "hall.png")
-    proc = inproc("eval.py", "--controller", "prioritized", "--map", hall, "--agents", "4", "--robot-radius", "0.4",
+    proc = inproc("eval.py", "--controller", "replan", "--map", hall, "--agents", "4", "--robot-radius", "0.4",
                   "--episodes", "8", "--max-steps", "80", "--min-clearance", "1.5", "--out", str(tmp_path / "ev"),
                   cwd=str(tmp_path))
     assert proc.returncode == 0, proc.stderr[-3000:]
-    res = json.load(open(tmp_path / "ev" / "hall-prioritized.json"))
+    res = json.load(open(tmp_path / "ev" / "hall-replan.json"))
     assert res["checkpoint"] is None and res["per_seed"][0]["robots"] == 8
     base = ["--controller", "follow", "--map", hall, "--min-clearance", "1.5"]
     for flags, needle in ((["--agents", "4"], "--robot-radius"), (["--fleet", "lifelong"], "--fleet: only with --agents"),

@@ -228,6 +228,41 @@ def test_lifelong_throughput_counts_goals_per_robot_per_thousand_steps():
     assert s["throughput"] > 20  # an open room: a goal every few dozen steps
 
 
+def sequential_order(p, env_params, robots):
+    """Prioritized replanning one robot after another, in index order: the reference."""
+    seen = robots.obstacles
+    who = jnp.argmin(jnp.sum((seen.pos[:, :, None] - robots.pos[None, None]) ** 2, axis=-1), axis=-1)
+
+    def body(carry, i):
+        vel, decided = carry
+        me = jax.tree_util.tree_map(lambda x: x[i], robots)
+        known = jnp.where(decided[who[i]][:, None], vel[who[i]], seen.vel[i])
+        a = controllers.replan_one(p, me.replace(obstacles=me.obstacles.replace(vel=known)))
+        moved = nav.agent_motion(me, a, env_params)[0]
+        return (vel.at[i].set(moved - me.pos), decided.at[i].set(True)), a
+
+    n = robots.pos.shape[0]
+    return jax.lax.scan(body, (jnp.zeros((n, 2), jnp.float32), jnp.zeros(n, bool)), jnp.arange(n))[1]
+
+
+@slow
+def test_prioritized_rounds_equal_one_robot_after_another():
+    """The batched rounds of prioritized replanning choose what planning robot by robot would, on fleets
+    of 8 in motion (velocities from a few follower steps)."""
+    fp, m = fleet_params(agents=8, size=24, max_steps=120)
+    fs = fleet_rollout.starts(jax.random.PRNGKey(5), fp, 6)
+    step = jax.jit(jax.vmap(fleet.step, (0, 0, 0, None)))
+    for k in range(3):
+        act = controllers.full_speed(fs.robots.goal - fs.robots.pos)
+        _, fs, *_ = step(jax.random.split(jax.random.PRNGKey(k), 6), fs, act, fp)
+    goals = np.unique(np.asarray(fp.env.pairs)[:, 2:], axis=0) + 0.5
+    rp = controllers.replan(fp.env, m.blocked, goals, window=8, horizon=6).params
+    rounds = jax.jit(jax.vmap(lambda r: controllers._fleet_order(rp, fp.env, r)))(fs.robots)
+    one_by_one = jax.jit(jax.vmap(lambda r: sequential_order(rp, fp.env, r)))(fs.robots)
+    np.testing.assert_allclose(np.asarray(rounds), np.asarray(one_by_one), atol=1e-5)
+    assert np.abs(np.asarray(rounds)).max() > 0.5  # they move
+
+
 @slow
 def test_prioritized_replanning_waits_for_the_robot_before_it():
     """Two robots crossing head-on in a corridor-free room: prioritized replanning (foreseeing, with
