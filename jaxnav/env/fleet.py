@@ -244,24 +244,50 @@ def reset(key: jax.Array, fp: FleetParams) -> tuple[nav.Observation, FleetState]
     return observe(fs, fp), fs
 
 
+def moves(fs: FleetState, action: jax.Array, fp: FleetParams) -> tuple:
+    """Every robot's motion over the step (`nav.agent_motion`): (new position, bend, contact, times [N, 4],
+    points [N, 4, 2], drive); a finished robot stays where it is parked."""
+    r, live = fs.robots, fs.active
+    new_pos, bend, contact, times, points, d = jax.vmap(nav.agent_motion, (0, 0, None))(r, action, fp.env)
+    keep = lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b)
+    points = keep(points, jnp.broadcast_to(r.pos[:, None], points.shape))
+    d = None if d is None else jax.tree_util.tree_map(keep, d, r.drive)
+    return keep(new_pos, r.pos), bend, contact & live, times, points, d
+
+
+def collisions(times: jax.Array, points: jax.Array, nb: jax.Array, radius: jax.Array) -> jax.Array:
+    """bool[N]: which robots' motions come closer than `radius` to one of those they see (`nb` [N, M])
+    over the step, exactly."""
+    return jax.vmap(obstacles.collides, (0, 0, 0, 0, None))(times, points, times[nb], points[nb], radius)
+
+
+def may_meet(points: jax.Array, nb: jax.Array, radius: jax.Array) -> jax.Array:
+    """bool[N, M]: False only where two robots surely stay `radius` apart over the step: each stays within
+    its path's L1 length of its start (`obstacles.reach`), so they are never closer than their starts'
+    distance less both reaches."""
+    reach = jax.vmap(obstacles.reach)(points)
+    d = points[:, None, 0] - points[nb][:, :, 0]
+    far = radius + reach[:, None] + reach[nb] + 1e-3
+    return jnp.sum(d * d, axis=-1) < far * far
+
+
+def outcome(fs: FleetState, mv: tuple, collision: jax.Array, fp: FleetParams):
+    """The robots' (stepped states, reward [N], terminated [N], info) from their motions and collisions;
+    a finished robot's outputs are masked off (`info["valid"]`)."""
+    p, r, live = fp.env, fs.robots, fs.active
+    new_pos, bend, contact, times, points, d = mv
+    nb = fs.neighbours
+    mo = nav.Motion(pos=new_pos, bend=bend, contact=contact, times=times, points=points,
+                    obstacles=view(new_pos, r.pos, nb), o_times=times[nb], o_points=points[nb], drive=d)
+    stepped, reward, term, info = jax.vmap(nav.outcome, (0, 0, 0, None))(r, mo, collision & live, p)
+    return stepped, jnp.where(live, reward, 0.0), term & live, {**info, "valid": live}
+
+
 def step_env(fs: FleetState, action: jax.Array, fp: FleetParams):
     """Every robot's step, without renewing or resetting anything: (stepped robots, reward [N], terminated
     [N], info). A finished robot stays where it is parked and its outputs are masked off (`info["valid"]`)."""
-    p, r = fp.env, fs.robots
-    new_pos, bend, contact, times, points, d = jax.vmap(nav.agent_motion, (0, 0, None))(r, action, p)
-    live = fs.active
-    keep = lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b)
-    new_pos = keep(new_pos, r.pos)
-    points = keep(points, jnp.broadcast_to(r.pos[:, None], points.shape))
-    if d is not None:
-        d = jax.tree_util.tree_map(keep, d, r.drive)
-    nb = fs.neighbours
-    collision = jax.vmap(obstacles.collides, (0, 0, 0, 0, None))(times, points, times[nb], points[nb],
-                                                                 nav.hit_radius(p)) & live
-    mo = nav.Motion(pos=new_pos, bend=bend, contact=contact & live, times=times, points=points,
-                    obstacles=view(new_pos, r.pos, nb), o_times=times[nb], o_points=points[nb], drive=d)
-    stepped, reward, term, info = jax.vmap(nav.outcome, (0, 0, 0, None))(r, mo, collision, p)
-    return stepped, jnp.where(live, reward, 0.0), term & live, {**info, "valid": live}
+    mv = moves(fs, action, fp)
+    return outcome(fs, mv, collisions(mv[3], mv[4], fs.neighbours, nav.hit_radius(fp.env)), fp)
 
 
 def _renew(key: jax.Array, fp: FleetParams, fs: FleetState, stepped: nav.EnvState, term: jax.Array,
@@ -280,7 +306,12 @@ def _renew(key: jax.Array, fp: FleetParams, fs: FleetState, stepped: nav.EnvStat
 def _advance(key: jax.Array, fs: FleetState, action: jax.Array, fp: FleetParams):
     """A fleet's step with renewal but no reset: (next state, reward, terminated, truncated, info, whether
     the fleet's episode is over)."""
-    stepped, r, term, info = step_env(fs, action, fp)
+    return _renewed(key, fs, step_env(fs, action, fp), fp)
+
+
+def _renewed(key: jax.Array, fs: FleetState, stepped_out: tuple, fp: FleetParams):
+    """`_advance` from the step's (stepped robots, reward, terminated, info)."""
+    stepped, r, term, info = stepped_out
     live = info["valid"]
     out_of_time = (stepped.time >= fp.env.max_steps) & live & ~term
     robots, prev, active = _renew(key, fp, fs, stepped, term, info["collision"], out_of_time)
@@ -315,12 +346,33 @@ def vector_reset(key: jax.Array, fp: FleetParams, n: int) -> tuple[nav.Observati
     return flat(obs, n, fp.agents), fs
 
 
+def vector_collisions(fs: FleetState, times: jax.Array, points: jax.Array, radius: jax.Array) -> jax.Array:
+    """`collisions` for n fleets ([n, N, ...]), the exact test run only for the pairs that `may_meet`,
+    a 32nd of all pairs at a time (`sparse.update_where`): the same results."""
+    n, agents, m = fs.neighbours.shape
+    near = jax.vmap(may_meet, (0, 0, None))(points, fs.neighbours, radius).reshape(-1)
+    flat_t, flat_p = times.reshape(n * agents, 4), points.reshape(n * agents, 4, 2)
+    other = (fs.neighbours + agents * jnp.arange(n)[:, None, None]).reshape(-1)  # each pair's other robot, flat
+
+    def exact(rows):
+        me = rows // m
+        d2 = jax.vmap(obstacles.closest_approach_sq)(flat_t[me], flat_p[me], flat_t[other[rows]], flat_p[other[rows]])
+        return d2 < radius * radius
+
+    hit = sparse.update_where(near, exact, jnp.zeros(n * agents * m, bool), max(1, n * agents * m // 32))
+    return jnp.any(hit.reshape(n, agents, m), axis=-1)
+
+
 def vector_step(key: jax.Array, fs: FleetState, action: jax.Array, fp: FleetParams):
-    """`step` for `n` fleets (actions and every output flat, one row per robot [n N, ...]); the fleets
-    whose episode ended are reset, and only those computed (`sparse.update_where`): the same results."""
+    """`step` for `n` fleets (actions and every output flat, one row per robot [n N, ...]): the exact
+    collision test only for the pairs close enough to meet (`vector_collisions`), and only the fleets whose
+    episode ended reset (`sparse.update_where`): the same results."""
     n = fs.clock.shape[0]
     keys = jax.random.split(key, n)
-    nxt, r, term, trunc, info, over = jax.vmap(_advance, (0, 0, 0, None))(keys, fs, action.reshape(n, fp.agents, -1), fp)
+    mv = jax.vmap(moves, (0, 0, None))(fs, action.reshape(n, fp.agents, -1), fp)
+    hit = vector_collisions(fs, mv[3], mv[4], nav.hit_radius(fp.env))
+    stepped = jax.vmap(outcome, (0, 0, 0, None))(fs, mv, hit, fp)
+    nxt, r, term, trunc, info, over = jax.vmap(_renewed, (0, 0, 0, None))(keys, fs, stepped, fp)
     reset_keys = jax.vmap(jax.random.fold_in, (0, None))(keys, RESET_STREAM)
     fresh = lambda rows: jax.vmap(reset_state, (0, None))(reset_keys[rows], fp)
     nxt = sparse.update_where(over, fresh, nxt, max(1, n // 8))

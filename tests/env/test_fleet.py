@@ -246,31 +246,22 @@ def sequential_order(p, env_params, robots):
 
 
 @slow
-def test_prioritized_rounds_equal_one_robot_after_another():
-    """The batched rounds of prioritized replanning choose what planning robot by robot would, on fleets
-    of 8 in motion (velocities from a few follower steps)."""
+def test_prioritized_replanning_equals_robot_by_robot_and_avoids_the_others():
+    """Its batched rounds choose what planning robot by robot would, on fleets of 8 in motion (velocities
+    from a few follower steps); over whole fleets it collides less than the follower, and reaches goals."""
     fp, m = fleet_params(agents=8, size=24, max_steps=120)
     fs = fleet_rollout.starts(jax.random.PRNGKey(5), fp, 6)
     step = jax.jit(jax.vmap(fleet.step, (0, 0, 0, None)))
+    moved = fs
     for k in range(3):
-        act = controllers.full_speed(fs.robots.goal - fs.robots.pos)
-        _, fs, *_ = step(jax.random.split(jax.random.PRNGKey(k), 6), fs, act, fp)
+        act = controllers.full_speed(moved.robots.goal - moved.robots.pos)
+        _, moved, *_ = step(jax.random.split(jax.random.PRNGKey(k), 6), moved, act, fp)
     goals = np.unique(np.asarray(fp.env.pairs)[:, 2:], axis=0) + 0.5
-    rp = controllers.replan(fp.env, m.blocked, goals, window=8, horizon=6).params
-    rounds = jax.jit(jax.vmap(lambda r: controllers._fleet_order(rp, fp.env, r)))(fs.robots)
-    one_by_one = jax.jit(jax.vmap(lambda r: sequential_order(rp, fp.env, r)))(fs.robots)
+    rp = controllers.replan(fp.env, m.blocked, goals, window=8, horizon=6)
+    rounds = jax.jit(jax.vmap(lambda r: controllers._fleet_order(rp.params, fp.env, r)))(moved.robots)
+    one_by_one = jax.jit(jax.vmap(lambda r: sequential_order(rp.params, fp.env, r)))(moved.robots)
     np.testing.assert_allclose(np.asarray(rounds), np.asarray(one_by_one), atol=1e-5)
     assert np.abs(np.asarray(rounds)).max() > 0.5  # they move
-
-
-@slow
-def test_prioritized_replanning_waits_for_the_robot_before_it():
-    """Two robots crossing head-on in a corridor-free room: prioritized replanning (foreseeing, with
-    the first robot's chosen velocity) collides less than the follower over the same fleets."""
-    fp, m = fleet_params(agents=4, size=24, max_steps=120)
-    fs = fleet_rollout.starts(jax.random.PRNGKey(3), fp, 16)
-    goals = np.unique(np.asarray(fp.env.pairs)[:, 2:], axis=0)
-    rp = controllers.replan(fp.env, m.blocked, goals + 0.5, window=8, horizon=6)
     pri = controllers.prioritized(rp, fp.env, fp.agents)
     run = jax.jit(fleet_rollout.run, static_argnums=(0, 5))
     follow = controllers.follow()
@@ -278,3 +269,32 @@ def test_prioritized_replanning_waits_for_the_robot_before_it():
     ep_p = run(pri.act, pri.params, fp, fs, jax.random.PRNGKey(1), 0)[0]
     assert float(np.mean(ep_p.collided)) < float(np.mean(ep_f.collided))
     assert float(np.mean(ep_p.success)) > 0.5
+
+
+@slow
+def test_the_batched_step_equals_stepping_each_fleet():
+    """`vector_step` (the exact collision test only for pairs that may meet, resets only where a fleet
+    ended) gives what `step` gives each fleet, over 40 random steps of crowded fleets with collisions:
+    every flag and count equal, every number to 1e-5 (two programs round their own ways)."""
+    fp, _ = fleet_params(agents=8, size=20, max_steps=30)
+    n = 16
+    obs, fs = jax.jit(fleet.vector_reset, static_argnums=2)(jax.random.PRNGKey(0), fp, n)
+    one = fs
+    vec, each = jax.jit(fleet.vector_step), jax.jit(jax.vmap(fleet.step, (0, 0, 0, None)))
+    hits = resets = 0
+    for t in range(40):
+        key = jax.random.PRNGKey(100 + t)
+        a = jax.random.uniform(jax.random.fold_in(key, 7), (n * 8, 2), minval=-1.0, maxval=1.0)
+        out_v = vec(key, fs, a, fp)
+        out_e = each(jax.random.split(key, n), one, a.reshape(n, 8, 2), fp)
+        flat_e = (fleet.flat(out_e[0], n, 8), out_e[1], *fleet.flat(out_e[2:], n, 8))
+        for x, y in zip(jax.tree_util.tree_leaves(out_v), jax.tree_util.tree_leaves(flat_e)):
+            x, y = np.asarray(x), np.asarray(y)
+            if x.dtype.kind == "f":  # two programs: the same operations, fused and rounded their own ways
+                np.testing.assert_allclose(x, y, atol=1e-5)
+            else:
+                np.testing.assert_array_equal(x, y)
+        fs, one = out_v[1], out_e[1]
+        hits += int(np.sum(out_v[5]["collision"]))
+        resets += int(np.sum(np.asarray(fs.clock) == 0))
+    assert hits > 10 and resets > 0
