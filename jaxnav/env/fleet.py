@@ -177,11 +177,17 @@ def _place_one(key: jax.Array, fp: FleetParams, m: jax.Array, robots: nav.EnvSta
 def place(key: jax.Array, fp: FleetParams, m: jax.Array, robots: nav.EnvState, goal_only: jax.Array,
           start_too: jax.Array) -> nav.EnvState:
     """`robots` with those in `goal_only` given a new goal and those in `start_too` a new start and goal,
-    one after another (each clear of those placed before it)."""
-    def body(i, r):
-        return jax.lax.cond(goal_only[i] | start_too[i],
-                            lambda r: _place_one(jax.random.fold_in(key, i), fp, m, r, i, start_too[i]), lambda r: r, r)
-    return jax.lax.fori_loop(0, fp.agents, body, robots)
+    one after another in index order (each clear of those placed before it); a loop over those robots
+    only, so a lifelong step of a big fleet places the few that need it."""
+    need = goal_only | start_too
+    order = sparse.first_rows(need, fp.agents)
+
+    def body(carry):
+        k, r = carry
+        i = order[k]
+        return k + 1, _place_one(jax.random.fold_in(key, i), fp, m, r, i, start_too[i])
+
+    return jax.lax.while_loop(lambda c: c[0] < jnp.sum(need), body, (jnp.int32(0), robots))[1]
 
 
 def nearest(pos: jax.Array, m: int) -> jax.Array:
