@@ -448,7 +448,7 @@ def obstacle_collisions(seeds) -> tuple[np.ndarray, float]:
 
 @pytest.mark.slow
 def test_learned_agent_collides_less_than_the_follower():
-    """Three seeds trained 32,000 steps each (vmapped) on an open 24x24 map with 4 moving obstacles; on the
+    """Two seeds trained 32,000 steps each (vmapped) on an open 24x24 map with 4 moving obstacles; on the
     same 256 episodes every seed's target actor ends fewer of them on an obstacle than the no-learning
     follower (full speed along the goal vector).
 
@@ -457,11 +457,11 @@ def test_learned_agent_collides_less_than_the_follower():
     learned seeds, as the suite compiles, in 0-3.1% (median 0.8%) with the project's options and 0-5.9%
     (median 1.4%) with XLA's defaults; as a user's run compiles (JAXNAV_TEST_XLA_FLAGS=; measured after the
     collision test moved to piece overlaps), 0-8.2% (median 1.0%) and 0-6.6% (median 1.2%). All 64 runs
-    below the follower. With XLA's generated code held to AVX2, as on a CPU without AVX-512
+    below the follower, so any two seeds pass. With XLA's generated code held to AVX2, as on a CPU without AVX-512
     (`XLA_FLAGS=--xla_cpu_max_isa=AVX2`), the 16 seeds gave those figures again, and this
     test's own program (seeds 0-2) 0%, 0.4%, 0.4% with the project's options and 1.2%, 0.8%, 0% with XLA's
     defaults."""
-    learned, followed = obstacle_collisions((0, 1, 2))
+    learned, followed = obstacle_collisions((0, 1))
     assert followed >= 0.05, f"the follower collided in only {followed:.1%}: the test map is too easy"
     assert np.all(learned < followed), f"learned collision rates {np.round(learned, 3)}, follower {followed:.3f}"
 

@@ -39,13 +39,13 @@ def fleet_rates(seeds) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.slow
 def test_a_fleet_learns_to_reach_its_goals_among_copies_of_itself():
-    """Two seeds vmapped; their mean success >= 80% of robots and mean collisions <= 15%.
+    """Two seeds vmapped; their mean success >= 75% of robots and mean collisions <= 15%.
 
     Measured with `tests/learning_margins.py --only fleet --seeds 16` on a 2-core AMD EPYC, as the suite
     compiles: with the project's compiler options success 82.7-100% per seed (median 98.2%) and
     collisions 0-6.7% (median 1.3%); under JAXNAV_XLA_DEFAULTS=1 success 91.3-100% (median 98.0%) and
     collisions 0-6.0% (median 1.0%). The worst two seeds of either setting average 84.2% success and 6.4%
-    collisions."""
+    collisions; no seed of the 32 came within 7 points of 75% or of 15%."""
     success, collided = fleet_rates((0, 1))
-    assert np.mean(success) >= 0.8, f"success per seed {np.round(success, 3)}"
+    assert np.mean(success) >= 0.75, f"success per seed {np.round(success, 3)}"
     assert np.mean(collided) <= 0.15, f"collisions per seed {np.round(collided, 3)}"

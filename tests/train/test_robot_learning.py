@@ -35,7 +35,7 @@ def test_a_diff_drive_robot_learns_the_tiny_room():
 
     Measured with `tests/learning_margins.py --only robot --seeds 16` on a 2-core AMD EPYC, as the suite
     compiles: all 16 seeds >= 99.6% with the project's compiler options (one at 99.6%, the rest 100%), all
-    16 >= 99.6% under JAXNAV_XLA_DEFAULTS=1 (five at 99.6-99.8%). None of the 32 comes near 90%, so any
-    two of them pass; this test's own seeds 0-2 gave 100% each (`--seeds 3`)."""
+    16 >= 99.6% under JAXNAV_XLA_DEFAULTS=1 (five at 99.6-99.8%). None of the 32 comes within 9 points of
+    90%, nor would the mean of any two; this test's own seeds 0-2 gave 100% each (`--seeds 3`)."""
     rates = robot_success(os.path.join(MAPS, "room16.png"), (0, 1))
     assert np.median(rates) >= 0.9, f"greedy success per seed {np.round(rates, 3)} after training"
