@@ -48,13 +48,14 @@ def run_on(loaded, cfg, path: str, fleets: int, seed: int, controllers=CONTROLLE
     return out
 
 
-def held_out(loaded, agents: int, fleets: int, min_clearance: float, seed: int) -> tuple[dict, dict]:
+def held_out(loaded, agents: int, fleets: int, min_clearance: float, seed: int,
+             controllers=CONTROLLERS) -> tuple[dict, dict]:
     cfg = dataclasses.replace(loaded.config, min_clearance=min_clearance)
     cfg = fleet_eval.fleet_config(cfg, agents, "episodic", cfg.horizon, cfg.max_steps, cfg.robot)
     results, skipped = {}, {}
     for name in FAMILIES:
         try:
-            results[name] = run_on(loaded, cfg, os.path.join("maps", "families", name), fleets, seed)
+            results[name] = run_on(loaded, cfg, os.path.join("maps", "families", name), fleets, seed, controllers)
         except (MapError, ValueError) as e:
             skipped[name] = str(e)
             print(f"skipped {name}: {e}", flush=True)
@@ -125,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--big", type=int, default=2000, help="robots of the one big warehouse fleet timed (0: skip it)")
     p.add_argument("--parts", default="held_out,lifelong,speed")
     p.add_argument("--json", default=None, help="write the results here (parts not run are kept from it)")
+    p.add_argument("--policy-only", default=None, metavar="LABEL", help="held out: evaluate only the run's policy, as "
+                   "LABEL, and add its rows to those in --json (the baselines' fleets are the same for every run)")
     ns = p.parse_args(argv)
     try:
         loaded = checkpoint.load(ns.run)
@@ -132,9 +135,14 @@ def main(argv: list[str] | None = None) -> int:
         if ns.json and os.path.exists(ns.json):
             with open(ns.json) as f:
                 out = json.load(f)
-        out["run"] = ns.run
+        out.setdefault("run", ns.run)
         parts = ns.parts.split(",")
-        if "held_out" in parts:
+        if "held_out" in parts and ns.policy_only:
+            rows, _ = held_out(loaded, 8, ns.fleets, ns.min_clearance, 0, [("policy", ns.policy_only)])
+            for name, by_ctrl in rows.items():
+                out.setdefault("held_out", {}).setdefault(name, {}).update(by_ctrl)
+            out.setdefault("runs", {})[ns.policy_only] = ns.run
+        elif "held_out" in parts:
             out["held_out"], out["skipped"] = held_out(loaded, 8, ns.fleets, ns.min_clearance, 0)
             out["held_out_settings"] = {"fleets": ns.fleets, "agents": 8, "min_clearance": ns.min_clearance}
         if "lifelong" in parts and ns.robots:

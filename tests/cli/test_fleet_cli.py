@@ -29,30 +29,37 @@ def write_maps(tmp_path):
 
 
 def test_fleets_train_and_evaluate_in_both_modes_on_every_map_format(tmp_path):
-    """A lifelong fleet trains on a ROS map; its policy is evaluated lifelong there and episodic on the
-    same room as a PNG; a baseline runs lifelong on it as a Moving AI map."""
+    """A lifelong fleet trains on a ROS map and an episodic one on a Moving AI map; each policy is evaluated
+    on its own map in its own mode and in the other mode on the same room as a PNG; a baseline runs on it
+    as a Moving AI map."""
     write_maps(tmp_path)
-    run = tmp_path / "run"
-    proc = inproc("train.py", "--map", str(tmp_path / "office.yaml"), "--agents", "3", "--robot-radius", "0.4", "--fleet",
-                  "lifelong", "--horizon", "150", *FAST, "--out", str(run), cwd=str(tmp_path))
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    head, *rows = open(run / "metrics.csv").read().splitlines()
-    assert "greedy_collision" in head and len(rows) == 2  # 8 envs x 3 robots x 50 iterations a chunk
-    assert int(rows[-1].split(",")[2]) == 2400  # robot steps
-    for name, mode, controller in (("office.yaml", "lifelong", "policy"), ("hall.png", "episodic", "policy"),
-                                   ("arena.map", "lifelong", "follow")):
-        gif = tmp_path / f"{name}.gif"
+    runs = {}
+    for name, mode in (("office.yaml", "lifelong"), ("arena.map", "episodic")):
+        run = runs[name] = tmp_path / f"run-{mode}"
+        proc = inproc("train.py", "--map", str(tmp_path / name), "--agents", "3", "--robot-radius", "0.4", "--fleet",
+                      mode, "--horizon", "150", *FAST, "--out", str(run), cwd=str(tmp_path))
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        head, *rows = open(run / "metrics.csv").read().splitlines()
+        assert "greedy_collision" in head and len(rows) == 2  # 8 envs x 3 robots x 50 iterations a chunk
+        assert int(rows[-1].split(",")[2]) == 2400  # robot steps
+    for name, mode, controller, trained in (("office.yaml", "lifelong", "policy", "office.yaml"),
+                                            ("hall.png", "episodic", "policy", "office.yaml"),
+                                            ("arena.map", "episodic", "policy", "arena.map"),
+                                            ("hall.png", "lifelong", "policy", "arena.map"),
+                                            ("arena.map", "lifelong", "follow", "office.yaml")):
+        run = runs[trained]
+        stem = os.path.splitext(name)[0] + ("" if controller == "policy" else f"-{controller}")
+        gif, out = tmp_path / f"{stem}-{mode}.gif", tmp_path / f"ev-{mode}-{trained}"
         proc = inproc("eval.py", "--checkpoint", str(run), "--map", str(tmp_path / name), "--fleet", mode,
                       "--controller", controller, "--horizon", "60", "--episodes", "9", "--max-steps", "60",
-                      "--gif", str(gif), "--out", str(tmp_path / "ev"), cwd=str(tmp_path))
+                      "--gif", str(gif), "--out", str(out), cwd=str(tmp_path))
         assert proc.returncode == 0, proc.stderr[-3000:]
-        stem = os.path.splitext(name)[0] + ("" if controller == "policy" else f"-{controller}")
-        res = json.load(open(tmp_path / "ev" / f"{stem}.json"))
+        res = json.load(open(out / f"{stem}.json"))
         assert res["agents"] == 3 and res["fleet"] == mode and res["fleets"] == 3
         row = res["per_seed"][0]
         assert row["robots"] == 9 and 0 <= row["success"] <= 1 and 0 <= row["collision"] <= 1
         assert ("throughput" in row) == (mode == "lifelong") and ("makespan" in row) == (mode == "episodic")
-        assert gif.stat().st_size > 1000 and (tmp_path / "ev" / f"{stem}.png").exists()
+        assert gif.stat().st_size > 1000 and (out / f"{stem}.png").exists()
         assert "fleets of 3 robots" in proc.stdout
 
 
