@@ -73,8 +73,9 @@ class Policy:
         key = np.packbits(blocked).tobytes() + bytes(str(blocked.shape), "ascii")
         if key not in self._maps:
             m = build_map(blocked, name="map", min_clearance=0.0, min_goal_dist=0.0, max_pairs=1)
-            self._maps[key] = (m, nav.make_params(m, discs=Discs(radius=self.config.obstacle_radius),
-                                                  robot=self.config.robot))
+            fleet = self.config.agents > 1  # a fleet's robot sees the others: discs of its own radius
+            radius = self.config.robot_radius if fleet else self.config.obstacle_radius
+            self._maps[key] = (m, nav.make_params(m, discs=Discs(radius=radius), robot=self.config.robot))
         return (key,) + self._maps[key]
 
     def _field(self, key: bytes, m: MapData, goal: np.ndarray) -> jax.Array:
@@ -89,7 +90,8 @@ class Policy:
         """The action at `position` [2] with `goal` [2] on the map `blocked` (bool[H, W]), or n actions for
         n agents ([n, 2] each); for a run trained with moving obstacles, their centres `centres` [K, 2] now
         and `previous` [K, 2] one step earlier ([n, K, 2] for n agents); for a diff-drive run, the robot's
-        `heading` (radians, `jaxnav.env.drive`) and `velocity` (speed, turn rate) of its last step."""
+        `heading` (radians, `jaxnav.env.drive`) and `velocity` (speed, turn rate) of its last step. A fleet's
+        policy sees the other robots as a moving-obstacle policy sees its discs: pass their centres."""
         key, m, params = self._environment(np.asarray(blocked, bool))
         pos, g = np.asarray(position, np.float32), np.asarray(goal, np.float32)
         single = pos.ndim == 1
@@ -97,8 +99,10 @@ class Policy:
         if pos.ndim != 2 or pos.shape[1:] != (2,) or g.shape != pos.shape:
             raise ValueError(f"act: expected a position and a goal of shape [2], or [n, 2] each; got "
                              f"{list(np.shape(position))} and {list(np.shape(goal))}")
-        if self.config.obstacles and centres is None:
-            raise ValueError("act: this policy was trained with moving obstacles; pass their centres now and "
+        seen = self.config.discs_seen  # moving obstacles, or a fleet's other robots
+        if seen and centres is None:
+            what = "other robots (a fleet)" if self.config.agents > 1 else "moving obstacles"
+            raise ValueError(f"act: this policy was trained with {what}; pass their centres now and "
                              "one step earlier (centres=, previous=)")
         n = pos.shape[0]
         if self.config.drive == "diff":
@@ -111,8 +115,8 @@ class Policy:
             d = None
         now = np.zeros((n, 0, 2), np.float32) if centres is None else np.asarray(centres, np.float32).reshape(n, -1, 2)
         prev = now if previous is None else np.asarray(previous, np.float32).reshape(now.shape)
-        params = params.replace(n_obstacles=self.config.obstacles and now.shape[1])
-        stack = bool(self.config.obstacles and not now.shape[1])  # no obstacle in sight: the second channel too
+        params = params.replace(n_obstacles=seen and now.shape[1])
+        stack = bool(seen and not now.shape[1])  # no obstacle in sight: the second channel too
         fields, slots = None, np.zeros(n, np.int32)
         if self.config.guidance == "geodesic":  # one field per distinct goal cell, agents index into them
             cells, slots = np.unique(np.floor(g).astype(np.int32), axis=0, return_inverse=True)
