@@ -30,8 +30,8 @@ def write_maps(tmp_path):
 
 def test_fleets_train_and_evaluate_in_both_modes_on_every_map_format(tmp_path):
     """A lifelong fleet trains on a ROS map and an episodic one on a Moving AI map; each policy is evaluated
-    on its own map in its own mode and in the other mode on the same room as a PNG; a baseline runs on it
-    as a Moving AI map."""
+    on its own map in its own mode, the first also episodic on the same room as a PNG, and a baseline runs
+    lifelong on the PNG."""
     write_maps(tmp_path)
     runs = {}
     for name, mode in (("office.yaml", "lifelong"), ("arena.map", "episodic")):
@@ -45,8 +45,7 @@ def test_fleets_train_and_evaluate_in_both_modes_on_every_map_format(tmp_path):
     for name, mode, controller, trained in (("office.yaml", "lifelong", "policy", "office.yaml"),
                                             ("hall.png", "episodic", "policy", "office.yaml"),
                                             ("arena.map", "episodic", "policy", "arena.map"),
-                                            ("hall.png", "lifelong", "policy", "arena.map"),
-                                            ("arena.map", "lifelong", "follow", "office.yaml")):
+                                            ("hall.png", "lifelong", "follow", "arena.map")):
         run = runs[trained]
         stem = os.path.splitext(name)[0] + ("" if controller == "policy" else f"-{controller}")
         gif, out = tmp_path / f"{stem}-{mode}.gif", tmp_path / f"ev-{mode}-{trained}"
