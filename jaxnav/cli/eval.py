@@ -201,8 +201,6 @@ def fleet_config(ns: argparse.Namespace, cfg: TrainConfig, agents: int, robot: r
     if loaded is not None and ns.controller == "policy" and loaded.config.agents < 2:
         raise ValueError(f"--agents {agents}: the checkpoint's policy was trained alone and cannot see other robots; "
                          f"train it with --agents")
-    if not robot.radius:
-        raise ValueError(f"--agents {agents} needs a body (--robot-radius > 0): point robots never meet")
     mode = ns.fleet or cfg.fleet
     horizon = ns.horizon if ns.horizon is not None else cfg.horizon
     rules = {k: getattr(ns, k) for k in ("min_clearance", "min_goal_dist") if getattr(ns, k) is not None}

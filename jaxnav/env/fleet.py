@@ -180,14 +180,14 @@ def place(key: jax.Array, fp: FleetParams, m: jax.Array, robots: nav.EnvState, g
     one after another in index order (each clear of those placed before it); a loop over those robots
     only, so a lifelong step of a big fleet places the few that need it."""
     need = goal_only | start_too
-    order = sparse.first_rows(need, fp.agents)
+    order, count = sparse.first_rows(need, fp.agents), jnp.sum(need)
 
     def body(carry):
         k, r = carry
         i = order[k]
         return k + 1, _place_one(jax.random.fold_in(key, i), fp, m, r, i, start_too[i])
 
-    return jax.lax.while_loop(lambda c: c[0] < jnp.sum(need), body, (jnp.int32(0), robots))[1]
+    return jax.lax.while_loop(lambda c: c[0] < count, body, (jnp.int32(0), robots))[1]
 
 
 def nearest(pos: jax.Array, m: int) -> jax.Array:
