@@ -32,7 +32,7 @@ def room_map():
 # program: 10.4, 10.6 and 31.9 s to run), so the learning tests' programs, which run for minutes of the
 # suite, compile at -O1 (`helpers.learning_jit`; their margins were measured that way). Either way they
 # compute the same functions, rounded differently, as another CPU would: the tests are written to hold
-# across that (see README, "Tests and what is promised"). `JAXNAV_TEST_XLA_FLAGS= pytest` (empty)
+# across that (docs/testing.md). `JAXNAV_TEST_XLA_FLAGS= pytest` (empty)
 # compiles as a user's run does.
 FAST_LEVEL = "--xla_backend_optimization_level=0"
 FAST_COMPILE = f"{FAST_LEVEL} --xla_cpu_use_fusion_emitters=false"
