@@ -400,8 +400,8 @@ class Motion:
     times: jax.Array  # float32[4] and ...
     points: jax.Array  # ... float32[4, 2]: the agent's knots
     obstacles: obstacles.Obstacles  # where they end
-    o_times: jax.Array  # float32[K, 4] and ...
-    o_points: jax.Array  # ... float32[K, 4, 2]: theirs
+    o_times: jax.Array | None  # float32[K, 4] and ...
+    o_points: jax.Array | None  # ... float32[K, 4, 2]: theirs (None from `vector_step_env`, which tests as it moves)
     drive: drive.Drive | None = None  # the diff drive's state after the step (None: holonomic)
 
 
@@ -576,10 +576,9 @@ def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams, keys:
     discs = jax.vmap(turned, (0, None, 0))(state.obstacles, params, keys)  # as they are unless random
     new_pos, bend, contact, times, points, d = jax.vmap(agent_motion, (0, 0, None))(state, action, params)
     size = max(1, action.shape[0] * params.n_obstacles // SPARSE_DISCS)
-    moved, o_times, o_points, collision = obstacles.batch_step(params.obstacle_grid, discs, times, points,
-                                                               hit_radius(params), size)
+    moved, collision = obstacles.batch_step(params.obstacle_grid, discs, times, points, hit_radius(params), size)
     mo = Motion(pos=new_pos, bend=bend, contact=contact, times=times, points=points, obstacles=moved,
-                o_times=o_times, o_points=o_points, drive=d)
+                o_times=None, o_points=None, drive=d)  # the discs' knots served the collision test only
     return jax.vmap(outcome, (0, 0, 0, None))(state, mo, collision, params)
 
 

@@ -109,21 +109,32 @@ def bounce(grid: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.
     return p2, jnp.where(hit2, -v1, v1), times, jnp.stack([p, p1, p2, p2])
 
 
-def glide(grid: jax.Array, p: jax.Array, v: jax.Array) -> tuple[tuple, jax.Array]:
-    """`bounce`'s result for a disc that meets no wall this step, and whether this one surely does not.
+def glide(grid: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """`bounce`'s new centre for discs ([n, 2] centres and velocities) that meet no wall this step, and
+    whether each surely does not (bool[n]); a disc that meets no wall keeps its velocity.
 
     Slower than 1 cell per step on each axis, a centre crosses at most one row and one column boundary,
     into the cells whose blocking `physics.sweep` would check; where all of them are free, the sweep
-    stops nowhere and `bounce` reduces to what is computed here, operation for operation.
+    stops nowhere and `bounce` reduces to what is computed here, operation for operation. Computed per
+    axis on [n] columns: XLA:CPU is slow on the rows of 2 that `physics.crossings` would work on
+    (docs/speed.md#where-the-8-disc-steps-time-goes).
     """
-    cell, step, tmax, _ = physics.crossings(p, v)
-    cross = (tmax <= 1.0).astype(jnp.int32)  # bool[2] as 0 / 1
-    entered = lambda d: physics.is_blocked(grid, cell + d * step)
-    meets = (cross[0] * entered(jnp.array([1, 0])) | cross[1] * entered(jnp.array([0, 1]))
-             | cross[0] * cross[1] * entered(jnp.array([1, 1]))).astype(bool)
-    p1 = physics.settle(p + 1.0 * v, cell + cross * step)
-    times = jnp.stack([0.0, 1.0, 1.0, 1.0]).astype(p.dtype)
-    return (p1, v, times, jnp.stack([p, p1, p1, p1])), jnp.all(jnp.abs(v) < 1.0) & ~meets
+    def axis(pc, vc):  # physics.crossings on one axis: the first cell, its step and whether it is left
+        cell = jnp.floor(pc).astype(jnp.int32)
+        speed = jnp.abs(vc)
+        dist = jnp.where(vc > 0, cell + 1 - pc, pc - cell)
+        tmax = jnp.where(speed > 0, dist / jnp.where(speed > 0, speed, 1.0), jnp.inf)
+        return cell, jnp.sign(vc).astype(jnp.int32), (tmax <= 1.0).astype(jnp.int32)
+
+    def settled(pc, vc, cell):  # physics.settle on one axis
+        lo = cell.astype(jnp.float32)
+        return jnp.clip(pc + 1.0 * vc, lo, lo + 1.0 - physics.EDGE_EPS)
+
+    (cy, sy, xy), (cx, sx, xx) = axis(p[:, 0], v[:, 0]), axis(p[:, 1], v[:, 1])
+    entered = lambda dy, dx: physics.is_blocked(grid, jnp.stack([cy + dy, cx + dx]))
+    meets = (xy * entered(sy, 0) | xx * entered(0, sx) | xy * xx * entered(sy, sx)).astype(bool)
+    moved = jnp.stack([settled(p[:, 0], v[:, 0], cy + xy * sy), settled(p[:, 1], v[:, 1], cx + xx * sx)], axis=1)
+    return moved, (jnp.abs(v[:, 0]) < 1.0) & (jnp.abs(v[:, 1]) < 1.0) & ~meets
 
 
 def wander(obs: Obstacles, max_turn: float, key: jax.Array) -> Obstacles:
@@ -221,27 +232,27 @@ def may_touch(a_points: jax.Array, centre: jax.Array, vel: jax.Array, radius: ja
 
 
 def batch_step(grid: jax.Array, obs: Obstacles, a_times: jax.Array, a_points: jax.Array, radius: jax.Array,
-               size: int) -> tuple[Obstacles, jax.Array, jax.Array, jax.Array]:
+               size: int) -> tuple[Obstacles, jax.Array]:
     """`advance` and `collides` for n environments (obstacles [n, K, 2], the agents' motions [n, 4] and
-    [n, 4, 2]): (next obstacles, times [n, K, 4], points [n, K, 4, 2], collision bool[n]).
+    [n, 4, 2]): (next obstacles, collision bool[n]).
 
     `bounce` and the exact collision test run only for the discs that `glide` cannot vouch for or that
-    `may_touch` the agent, `size` at a time (`sparse.update_where`); the others glide and miss."""
+    `may_touch` the agent, `size` at a time (`sparse.update_where`); the others glide and miss. The
+    discs' knots are used only inside the test, so they are not kept."""
     n, k = obs.pos.shape[:2]
     p, v = obs.pos.reshape(n * k, 2), obs.vel.reshape(n * k, 2)
-    free_move, free = jax.vmap(glide, (None, 0, 0))(grid, p, v)
+    glided, free = glide(grid, p, v)
     near = jax.vmap(jax.vmap(may_touch, (None, 0, 0, None)), (0, 0, 0, None))(a_points, obs.pos, obs.vel, radius)
 
     def exact(rows):
         pos, vel, times, points = jax.vmap(bounce, (None, 0, 0))(grid, p[rows], v[rows])
         agent = rows // k
         d2 = jax.vmap(closest_approach_sq)(a_times[agent], a_points[agent], times, points)
-        return pos, vel, times, points, d2 < radius * radius
+        return pos, vel, d2 < radius * radius
 
-    pos, vel, times, points, hit = sparse.update_where(~free | near.reshape(-1), exact,
-                                                       (*free_move, jnp.zeros(n * k, bool)), size)
-    return (Obstacles(pos=pos.reshape(n, k, 2), vel=vel.reshape(n, k, 2), prev=obs.pos), times.reshape(n, k, 4),
-            points.reshape(n, k, 4, 2), jnp.any(hit.reshape(n, k), axis=1))
+    pos, vel, hit = sparse.update_where(~free | near.reshape(-1), exact, (glided, v, jnp.zeros(n * k, bool)), size)
+    return (Obstacles(pos=pos.reshape(n, k, 2), vel=vel.reshape(n, k, 2), prev=obs.pos),
+            jnp.any(hit.reshape(n, k), axis=1))
 
 
 def edge_distance(pos: jax.Array, centres: jax.Array, radius: jax.Array) -> jax.Array:
@@ -257,9 +268,11 @@ def footprint(pos: jax.Array, centres: jax.Array, radius: jax.Array, size: int) 
     bilinear sampling gives a wall's edge.
     """
     off = physics.patch_offsets(size)
-    dy = (pos[0] + off)[:, None] - centres[:, 0]  # [size, K]
-    dx = (pos[1] + off)[:, None] - centres[:, 1]
-    d2 = jnp.min(dy[:, None, :] ** 2 + dx[None, :, :] ** 2, axis=-1)  # the nearest centre: one root per cell
+    dy = (pos[0] + off)[None, :] - centres[:, 0:1]  # [K, size]: the discs leading, so XLA:CPU takes the minimum
+    dx = (pos[1] + off)[None, :] - centres[:, 1:2]  # over whole patches, not along rows of 8
+    # the squares stored once: fused, XLA would square again for every cell (docs/speed.md)
+    dy2, dx2 = jax.lax.optimization_barrier((dy * dy, dx * dx))
+    d2 = jnp.min(dy2[:, :, None] + dx2[:, None, :], axis=0)  # the nearest centre: one root per cell
     return jnp.clip(radius + 0.5 - jnp.sqrt(d2), 0.0, 1.0)
 
 

@@ -304,12 +304,12 @@ def test_batched_step_bounces_and_tests_only_the_discs_that_need_it():
     moved, o_times, o_points = jax.jit(jax.vmap(obstacles.advance, (None, 0)))(grid, o)
     every = jax.jit(jax.vmap(lambda *a: obstacles.collides(*a, 1.0)))(times, points, o_times, o_points)
     some = jax.jit(lambda o, t, q: obstacles.batch_step(grid, o, t, q, 1.0, 4))(o, times, points)
-    for x, y in zip(jax.tree_util.tree_leaves(some[:3]), jax.tree_util.tree_leaves((moved, o_times, o_points))):
+    for x, y in zip(jax.tree_util.tree_leaves(some[0]), jax.tree_util.tree_leaves(moved)):
         same_floats(x, y)
-    np.testing.assert_array_equal(some[3], every)
+    np.testing.assert_array_equal(some[1], every)
     near = np.asarray(jax.jit(jax.vmap(jax.vmap(lambda q, c, u: obstacles.may_touch(q, c, u, 1.0), (None, 0, 0))))(
         points, c, u))
-    free = np.asarray(jax.jit(jax.vmap(jax.vmap(obstacles.glide, (None, 0, 0)), (None, 0, 0)))(grid, c, u)[1])
+    free = np.asarray(jax.jit(obstacles.glide)(grid, c.reshape(-1, 2), u.reshape(-1, 2))[1]).reshape(64, 8)
     bounced = np.any(np.asarray(moved.vel) != np.asarray(u), axis=-1)
     assert 8 < int(np.sum(every)) < int(np.sum(near)) < 0.5 * near.size  # hits; near misses; most pairs far
     assert 0.2 < free.mean() < 0.8 and bounced.any() and not (free & bounced).any()
