@@ -8,11 +8,20 @@ from jaxnav.env import sparse
 
 
 @pytest.mark.parametrize("p", [0.0, 0.01, 0.3, 1.0])
-def test_first_rows_equals_nonzero(p):
-    mask = jax.random.uniform(jax.random.PRNGKey(0), (5000,)) < p
+@pytest.mark.parametrize("n", [1, 33, 5000])  # the mask packs 32 rows to a word: one, a word and one, many
+def test_first_rows_equals_nonzero(p, n):
+    mask = jax.random.uniform(jax.random.PRNGKey(0), (n,)) < p
     for size in (1, 16, 256):
         np.testing.assert_array_equal(jax.jit(sparse.first_rows, static_argnums=1)(mask, size),
-                                      jnp.nonzero(mask, size=size, fill_value=5000)[0])
+                                      jnp.nonzero(mask, size=size, fill_value=n)[0])
+
+
+def test_nth_bit_finds_every_set_bit():
+    words = np.array([1, 0x80000000, 0xFFFFFFFF, 0b1011000, 0x12345678], np.uint32)
+    for w in words:
+        set_bits = [b for b in range(32) if (int(w) >> b) & 1]
+        got = sparse.nth_bit(jnp.full(len(set_bits), w, jnp.uint32), jnp.arange(1, len(set_bits) + 1, dtype=jnp.int32))
+        np.testing.assert_array_equal(got, set_bits)
 
 
 def test_update_where_replaces_exactly_the_masked_rows_in_as_many_rounds_as_needed():
