@@ -79,25 +79,53 @@ def trainer_reads(obs: nav.Observation, r, terminated, truncated, info: dict) ->
             info["collision"], info["contact"], info["length"])
 
 
+def rollout(params: nav.EnvParams, n: int, steps: int) -> tuple:
+    """The benchmark's compiled rollout of n environments for `steps` steps with random actions, all that
+    the training loop uses of each step consumed (`trainer_reads`): (program, its arguments, compile s)."""
+    def roll(key, state):
+        def body(s, k):
+            k1, k2 = jax.random.split(k)
+            obs, s, r, te, tr, info = nav.vector_step(k2, s, nav.random_actions(k1, n), params)
+            return s, consumed(trainer_reads(obs, r, te, tr, info))
+        return jax.lax.scan(body, state, jax.random.split(key, steps))
+
+    state = reset(jax.random.PRNGKey(0), params, n)[1]
+    t = time.perf_counter()
+    fn = compiler.jit(roll).lower(jax.random.PRNGKey(1), state).compile()
+    return fn, (jax.random.PRNGKey(1), state), time.perf_counter() - t
+
+
 def env_throughput(params: nav.EnvParams, sizes: list[int], steps: int) -> list[dict]:
-    """Full environment steps per second (collision, reward, patch, auto-reset) with random actions, all that
-    the training loop uses of each step consumed (`trainer_reads`)."""
+    """Full environment steps per second (collision, reward, patch, auto-reset) with random actions
+    (`rollout`)."""
     out = []
     for n in sizes:
-        def roll(key, state):
-            def body(s, k):
-                k1, k2 = jax.random.split(k)
-                obs, s, r, te, tr, info = nav.vector_step(k2, s, nav.random_actions(k1, n), params)
-                return s, consumed(trainer_reads(obs, r, te, tr, info))
-            return jax.lax.scan(body, state, jax.random.split(key, steps))
-
-        state = reset(jax.random.PRNGKey(0), params, n)[1]
-        t = time.perf_counter()
-        fn = compiler.jit(roll).lower(jax.random.PRNGKey(1), state).compile()
-        compile_s = time.perf_counter() - t
-        dt = timed(fn, jax.random.PRNGKey(1), state)
-        out.append({"num_envs": n, "steps_per_s": n * steps / dt, "compile_s": compile_s})
+        fn, args, compile_s = rollout(params, n, steps)
+        out.append({"num_envs": n, "steps_per_s": n * steps / timed(fn, *args), "compile_s": compile_s})
     return out
+
+
+def timed_together(programs: list[tuple], rounds: int) -> list[float]:
+    """Best wall time of each `(program, args)` over `rounds` rounds that call each once in turn (after a
+    warm-up call each): the machine's slow and fast spells fall on all of them alike, so their ratios
+    hold steadier than timing one program after another (docs/speed.md)."""
+    for fn, args in programs:
+        jax.block_until_ready(fn(*args))
+    best = [float("inf")] * len(programs)
+    for _ in range(rounds):
+        for i, (fn, args) in enumerate(programs):
+            t = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            best[i] = min(best[i], time.perf_counter() - t)
+    return best
+
+
+def against_static(m, cases: list[tuple], n: int, steps: int, rounds: int) -> tuple[float, list[float]]:
+    """Env steps/s at n envs of the static point agent and of each `(discs, robot)` case, timed together."""
+    params = [nav.make_params(m)] + [nav.make_params(m, discs=k, robot=robot) for k, robot in cases]
+    best = timed_together([rollout(p, n, steps)[:2] for p in params], rounds)
+    rates = [n * steps / b for b in best]
+    return rates[0], rates[1:]
 
 
 def numpy_throughput(m, steps: int) -> float:
@@ -145,13 +173,11 @@ def geodesic_cost(name: str, n_goals: int, n_envs: int, steps: int) -> dict:
             "env_steps_per_s": rates}
 
 
-def obstacle_cost(m, static: list[dict], k: int, steps: int) -> list[dict]:
-    """The full env step with k moving obstacles against the static one (`static`: `env_throughput`'s
-    figures of this run), at each of its sizes."""
+def obstacle_cost(m, sizes: list[int], k: int, steps: int, rounds: int) -> list[dict]:
+    """The full env step with k moving obstacles against the static one, timed together, at each size."""
     out = []
-    for row in static:
-        n, static = row["num_envs"], row["steps_per_s"]
-        moving = env_throughput(nav.make_params(m, discs=k), [n], steps)[0]["steps_per_s"]
+    for n in sizes:
+        static, (moving,) = against_static(m, [(k, Robot())], n, steps, rounds)
         out.append({"num_envs": n, "obstacles": k, "static_steps_per_s": static, "steps_per_s": moving,
                     "fraction_of_static": moving / static})
     return out
@@ -165,16 +191,12 @@ ROBOTS = {  # the robot's costs: (robot, discs), each against the static point a
 }
 
 
-def robot_cost(m, n: int, steps: int, cases: list[str] | None = None) -> dict:
-    """Env steps/s at n envs of each `ROBOTS` case (or of `cases`) and of the static point agent, every
-    observation consumed."""
-    static = env_throughput(nav.make_params(m), [n], steps)[0]["steps_per_s"]
-    rows = []
-    for name, (robot, k) in ROBOTS.items():
-        if cases is not None and name not in cases:
-            continue
-        rate = env_throughput(nav.make_params(m, discs=k, robot=robot), [n], steps)[0]["steps_per_s"]
-        rows.append({"robot": name, "steps_per_s": rate, "fraction_of_static": rate / static})
+def robot_cost(m, n: int, steps: int, rounds: int, cases: list[str] | None = None) -> dict:
+    """Env steps/s at n envs of each `ROBOTS` case (or of `cases`) and of the static point agent, timed
+    together, every observation consumed."""
+    names = [name for name in ROBOTS if cases is None or name in cases]
+    static, rates = against_static(m, [ROBOTS[name][::-1] for name in names], n, steps, rounds)
+    rows = [{"robot": name, "steps_per_s": rate, "fraction_of_static": rate / static} for name, rate in zip(names, rates)]
     return {"num_envs": n, "static_steps_per_s": static, "rows": rows}
 
 
@@ -281,10 +303,9 @@ def measure(quick: bool) -> dict:
     res["patch"] = patch_throughput(params, 512 if quick else 4096)
     res["geodesic"] = geodesic_cost("room16.png" if quick else "maze2.png", 16 if quick else 256, 64 if quick else 512,
                                     20 if quick else 200)
-    res["obstacles"] = obstacle_cost(m, [r for r in res["env"] if r["num_envs"] in (64, 512, 4096)][-2:], 8,
-                                     20 if quick else 200)
+    res["obstacles"] = obstacle_cost(m, [64] if quick else [512, 4096], 8, 20 if quick else 200, 2 if quick else 8)
     whole = ["diff drive, body 0.5, 64-beam lidar, 8 discs"]  # --quick: the case that runs every part of the robot
-    res["robot"] = robot_cost(m, 512 if quick else 4096, 20 if quick else 100, whole if quick else None)
+    res["robot"] = robot_cost(m, 512 if quick else 4096, 20 if quick else 100, 2 if quick else 5, whole if quick else None)
     res["controllers"] = controller_cost("room16.png" if quick else "heldout/clutter.png", 16 if quick else 1000, 8,
                                          4 if quick else 12, QUICK_NETWORK if quick else None)
     side = 512 if quick else 2048  # the peak: the faster of XLA's defaults and the project's options
@@ -425,7 +446,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if ns.only_robot:
         m = load_map(resolve_map_path("train.png"))
-        res = {"machine": machine(), "robot": robot_cost(m, 512 if ns.quick else 4096, 20 if ns.quick else 100)}
+        res = {"machine": machine(), "robot": robot_cost(m, 512 if ns.quick else 4096, 20 if ns.quick else 100,
+                                                                2 if ns.quick else 5)}
         with open(ns.json, "w") as f:
             json.dump(res, f, indent=1)
         print(f"machine: {res['machine']['cpu']}, {res['machine']['cores']} cores\n" + "\n".join(robot_lines(res["robot"])))
