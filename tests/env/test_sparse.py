@@ -17,11 +17,11 @@ def test_first_rows_equals_nonzero(p, n):
 
 
 def test_nth_bit_finds_every_set_bit():
-    words = np.array([1, 0x80000000, 0xFFFFFFFF, 0b1011000, 0x12345678], np.uint32)
-    for w in words:
-        set_bits = [b for b in range(32) if (int(w) >> b) & 1]
-        got = sparse.nth_bit(jnp.full(len(set_bits), w, jnp.uint32), jnp.arange(1, len(set_bits) + 1, dtype=jnp.int32))
-        np.testing.assert_array_equal(got, set_bits)
+    words = [1, 0x80000000, 0xFFFFFFFF, 0b1011000, 0x12345678]
+    pairs = [(w, r + 1, b) for w in words for r, b in enumerate(b for b in range(32) if (w >> b) & 1)]
+    word, rank, bit = (np.array(c) for c in zip(*pairs))
+    got = jax.jit(sparse.nth_bit)(jnp.asarray(word, jnp.uint32), jnp.asarray(rank, jnp.int32))
+    np.testing.assert_array_equal(got, bit)
 
 
 def test_update_where_replaces_exactly_the_masked_rows_in_as_many_rounds_as_needed():
