@@ -116,24 +116,15 @@ def glide(grid: jax.Array, p: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.A
     Slower than 1 cell per step on each axis, a centre crosses at most one row and one column boundary,
     into the cells whose blocking `physics.sweep` would check; where all of them are free, the sweep
     stops nowhere and `bounce` reduces to what is computed here, operation for operation. Computed per
-    axis on [n] columns: XLA:CPU is slow on the rows of 2 that `physics.crossings` would work on
-    (docs/speed.md#where-the-8-disc-steps-time-goes).
+    axis on [n] columns (`physics.crossings` and `settle` work element-wise): XLA:CPU is slow on rows of
+    2, and on the transposed [2, n] arrays too (docs/speed.md#where-the-8-disc-steps-time-goes).
     """
-    def axis(pc, vc):  # physics.crossings on one axis: the first cell, its step and whether it is left
-        cell = jnp.floor(pc).astype(jnp.int32)
-        speed = jnp.abs(vc)
-        dist = jnp.where(vc > 0, cell + 1 - pc, pc - cell)
-        tmax = jnp.where(speed > 0, dist / jnp.where(speed > 0, speed, 1.0), jnp.inf)
-        return cell, jnp.sign(vc).astype(jnp.int32), (tmax <= 1.0).astype(jnp.int32)
-
-    def settled(pc, vc, cell):  # physics.settle on one axis
-        lo = cell.astype(jnp.float32)
-        return jnp.clip(pc + 1.0 * vc, lo, lo + 1.0 - physics.EDGE_EPS)
-
-    (cy, sy, xy), (cx, sx, xx) = axis(p[:, 0], v[:, 0]), axis(p[:, 1], v[:, 1])
+    (cy, sy, ty, _), (cx, sx, tx, _) = physics.crossings(p[:, 0], v[:, 0]), physics.crossings(p[:, 1], v[:, 1])
+    xy, xx = (ty <= 1.0).astype(jnp.int32), (tx <= 1.0).astype(jnp.int32)  # each axis's boundary crossed, as 0 / 1
     entered = lambda dy, dx: physics.is_blocked(grid, jnp.stack([cy + dy, cx + dx]))
     meets = (xy * entered(sy, 0) | xx * entered(0, sx) | xy * xx * entered(sy, sx)).astype(bool)
-    moved = jnp.stack([settled(p[:, 0], v[:, 0], cy + xy * sy), settled(p[:, 1], v[:, 1], cx + xx * sx)], axis=1)
+    moved = jnp.stack([physics.settle(p[:, 0] + 1.0 * v[:, 0], cy + xy * sy),
+                       physics.settle(p[:, 1] + 1.0 * v[:, 1], cx + xx * sx)], axis=1)
     return moved, (jnp.abs(v[:, 0]) < 1.0) & (jnp.abs(v[:, 1]) < 1.0) & ~meets
 
 

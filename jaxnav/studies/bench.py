@@ -121,8 +121,9 @@ def timed_together(programs: list[tuple], rounds: int) -> list[float]:
 
 
 def against_static(m, cases: list[tuple], n: int, steps: int, rounds: int) -> tuple[float, list[float]]:
-    """Env steps/s at n envs of the static point agent and of each `(discs, robot)` case, timed together."""
-    params = [nav.make_params(m)] + [nav.make_params(m, discs=k, robot=robot) for k, robot in cases]
+    """Env steps/s at n envs of the static point agent and of each `(robot, discs)` case (as `ROBOTS`),
+    timed together."""
+    params = [nav.make_params(m)] + [nav.make_params(m, discs=k, robot=robot) for robot, k in cases]
     best = timed_together([rollout(p, n, steps)[:2] for p in params], rounds)
     rates = [n * steps / b for b in best]
     return rates[0], rates[1:]
@@ -177,7 +178,7 @@ def obstacle_cost(m, sizes: list[int], k: int, steps: int, rounds: int) -> list[
     """The full env step with k moving obstacles against the static one, timed together, at each size."""
     out = []
     for n in sizes:
-        static, (moving,) = against_static(m, [(k, Robot())], n, steps, rounds)
+        static, (moving,) = against_static(m, [(Robot(), k)], n, steps, rounds)
         out.append({"num_envs": n, "obstacles": k, "static_steps_per_s": static, "steps_per_s": moving,
                     "fraction_of_static": moving / static})
     return out
@@ -195,7 +196,7 @@ def robot_cost(m, n: int, steps: int, rounds: int, cases: list[str] | None = Non
     """Env steps/s at n envs of each `ROBOTS` case (or of `cases`) and of the static point agent, timed
     together, every observation consumed."""
     names = [name for name in ROBOTS if cases is None or name in cases]
-    static, rates = against_static(m, [ROBOTS[name][::-1] for name in names], n, steps, rounds)
+    static, rates = against_static(m, [ROBOTS[name] for name in names], n, steps, rounds)
     rows = [{"robot": name, "steps_per_s": rate, "fraction_of_static": rate / static} for name, rate in zip(names, rates)]
     return {"num_envs": n, "static_steps_per_s": static, "rows": rows}
 
