@@ -20,7 +20,7 @@ from collections.abc import Callable, Mapping
 import jax
 import jax.numpy as jnp
 
-from jaxnav.config import ConfigError
+from jaxnav.errors import ConfigError
 
 CACHE_ENV = "JAXNAV_CACHE_DIR"  # where train.py and eval.py keep compiled programs; empty: nowhere
 CACHE_MAX_BYTES = 2**30  # the folder is cut back to this size, oldest entries first, when a CLI starts

@@ -1,19 +1,36 @@
-"""The training configuration: one frozen dataclass; train.py's flags are generated from it one-to-one."""
+"""The training configuration: one frozen dataclass; train.py's flags are generated from it one-to-one.
+
+It sits above the environment and the learner and builds their specs: the `disc_*` fields are the
+`Discs` spec's fields (`cfg.discs`), the `robot_*` fields the `Robot` spec's (`cfg.robot`), the learner's
+fields `ddpg.LearnerSpec`'s (`cfg.learner`).
+"""
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import math
+import sys
 from typing import Any
 
-from jaxnav import robot as robots
-from jaxnav.discs import FIELDS, DiscError, Discs
+from jaxnav.env import discs as disc_spec
+from jaxnav.env import robot as robots
+from jaxnav.env.discs import DiscError, Discs
+from jaxnav.env.fleet import neighbour_count
+from jaxnav.errors import ConfigError
+from jaxnav.learn.ddpg import LearnerSpec
 
 # The paper's configuration (`train.py --paper`): its one map and straight-line guidance, no action penalty.
 # The defaults differ from it only here; a checkpoint from before they did, missing one of these, had it.
 PAPER = {"procedural": 0, "guidance": "euclidean", "action_reg": 0.0}
 DEFAULT_PROCEDURAL = 32  # generated maps in the default bank (the guidance study's)
-NEIGHBOURS = 8  # a fleet's robot sees, and is collision-tested against, its nearest others, at most this many
+# flags (and stored configs' keys) renamed to the specs' names; the old ones still work, with a note, until the
+# next release
+RENAMED = {"obstacles": "disc_count", "obstacles_min": "disc_min_count", "obstacle_radius": "disc_radius",
+           "obstacle_speed": "disc_speed", "obstacle_clearance": "disc_clearance", "obstacle_turn": "disc_turn",
+           "obstacle_tumble": "disc_tumble", "obstacle_stop": "disc_stop", "drive": "robot_drive",
+           "max_speed": "robot_max_speed", "max_turn": "robot_max_turn", "reverse": "robot_reverse",
+           "max_accel": "robot_max_accel", "max_turn_accel": "robot_max_turn_accel", "sensor": "robot_sensor",
+           "beams": "robot_beams", "lidar_range": "robot_lidar_range", "patch_spacing": "robot_patch_spacing"}
 
 
 def _f(default: Any, help: str) -> Any:
@@ -45,18 +62,18 @@ class TrainConfig:
     max_steps: int = _f(400, "episode time limit (truncation)")
     min_clearance: float = _f(3.0, "minimum wall clearance of start and goal cells")
     min_goal_dist: float = _f(10.0, "minimum start-goal distance, in cells")
-    obstacles: int = _f(0, "moving obstacles per environment: discs bouncing off the walls (0: the static map)")
-    obstacles_min: int = _f(-1, "fewest moving obstacles of an episode: each episode draws how many of the --obstacles "
-                                "discs take part, uniformly from this to --obstacles, so one run trains on a mix of "
-                                "densities (default: -1, always --obstacles)")
-    obstacle_radius: float = _f(1.0, "radius of the moving obstacles, in cells")
-    obstacle_speed: float = _f(0.5, "maximum obstacle speed in cells per step (each draws its own per episode)")
-    obstacle_clearance: float = _f(4.0, "at reset the moving obstacles' centres are this far from the start and the goal")
-    obstacle_turn: float = _f(0.0, "radians a moving obstacle may turn its heading by before each step, drawn uniformly "
+    disc_count: int = _f(0, "moving obstacles per environment: discs bouncing off the walls (0: the static map)")
+    disc_min_count: int = _f(-1, "fewest moving obstacles of an episode: each episode draws how many of the --disc-count "
+                                "discs take part, uniformly from this to --disc-count, so one run trains on a mix of "
+                                "densities (default: -1, always --disc-count)")
+    disc_radius: float = _f(1.0, "radius of the moving obstacles, in cells")
+    disc_speed: float = _f(0.5, "maximum obstacle speed in cells per step (each draws its own per episode)")
+    disc_clearance: float = _f(4.0, "at reset the moving obstacles' centres are this far from the start and the goal")
+    disc_turn: float = _f(0.0, "radians a moving obstacle may turn its heading by before each step, drawn uniformly "
                                   "in [-this, this] (0: straight courses, bouncing off walls)")
-    obstacle_tumble: float = _f(0.0, "chance per step that a moving obstacle sets off on a new heading, drawn uniformly "
+    disc_tumble: float = _f(0.0, "chance per step that a moving obstacle sets off on a new heading, drawn uniformly "
                                      "from the whole circle, at its speed (0: never)")
-    obstacle_stop: float = _f(0.0, "chance per step that a moving obstacle halts, and that a halted one sets off again on "
+    disc_stop: float = _f(0.0, "chance per step that a moving obstacle halts, and that a halted one sets off again on "
                                    "a fresh course drawn as at reset (0: never)")
     collision_penalty: float = _f(25.0, "a collision ends the episode as a failure and pays -this; the learner "
                                         "bootstraps through it, so a collision never ends the goal distance's cost")
@@ -65,18 +82,18 @@ class TrainConfig:
                                   "wall when the disc touches a blocked cell, with a moving obstacle at the sum of radii")
     robot_radius_m: float = _f(0.0, "the body's radius in metres, for ROS maps: sets --robot-radius from the maps' "
                                     "resolution (every --map a ROS .yaml, all of one resolution; 0: use --robot-radius)")
-    drive: str = _f("holonomic", "holonomic (the action is the velocity on each axis) or diff (differential drive: the "
-                                 "action is the linear and angular velocity, the robot has a heading)")
-    max_speed: float = _f(1.0, "top speed, cells per step (holonomic: on each axis)")
-    max_turn: float = _f(robots.Robot.max_turn, "diff drive: top turn rate, radians per step")
-    reverse: bool = _f(False, "diff drive: the robot may drive backwards")
-    max_accel: float = _f(0.0, "diff drive: largest change of linear velocity per step (0: no limit)")
-    max_turn_accel: float = _f(0.0, "diff drive: largest change of angular velocity per step (0: no limit)")
-    sensor: str = _f("patch", "what the robot sees: patch (the occupancy around it, turned with it under diff drive) "
-                              "or lidar (--beams ranges over 360 degrees)")
-    beams: int = _f(64, "lidar beams")
-    lidar_range: float = _f(8.0, "lidar range, in cells")
-    patch_spacing: float = _f(1.0, "cells between the patch's samples (a fine ROS map is seen over a useful distance)")
+    robot_drive: str = _f("holonomic", "holonomic (the action is the velocity on each axis) or diff (differential drive: "
+                                       "the action is the linear and angular velocity, the robot has a heading)")
+    robot_max_speed: float = _f(1.0, "top speed, cells per step (holonomic: on each axis)")
+    robot_max_turn: float = _f(robots.Robot.max_turn, "diff drive: top turn rate, radians per step")
+    robot_reverse: bool = _f(False, "diff drive: the robot may drive backwards")
+    robot_max_accel: float = _f(0.0, "diff drive: largest change of linear velocity per step (0: no limit)")
+    robot_max_turn_accel: float = _f(0.0, "diff drive: largest change of angular velocity per step (0: no limit)")
+    robot_sensor: str = _f("patch", "what the robot sees: patch (the occupancy around it, turned with it under diff drive) "
+                              "or lidar (--robot-beams ranges over 360 degrees)")
+    robot_beams: int = _f(64, "lidar beams")
+    robot_lidar_range: float = _f(8.0, "lidar range, in cells")
+    robot_patch_spacing: float = _f(1.0, "cells between the patch's samples (a fine ROS map is seen over a useful distance)")
     # the fleet (the default: one robot)
     agents: int = _f(1, "robots per environment, on one map, each the others' moving obstacle, all driven by the one "
                         "policy, every robot's transitions in the one buffer (> 1 needs --robot-radius > 0)")
@@ -133,19 +150,37 @@ class TrainConfig:
 
     @property
     def discs(self) -> Discs:
-        """The moving obstacles of the training episodes (the --obstacle* flags)."""
-        return Discs(**{name: getattr(self, field) for name, field in FIELDS.items()})
+        """The moving obstacles of the training episodes (the disc_* fields, --disc-* flags)."""
+        return Discs(**{f.name: getattr(self, disc_spec.PREFIX + f.name) for f in dataclasses.fields(Discs)})
 
     @property
     def robot(self) -> robots.Robot:
-        """The robot (the --robot-radius, --drive, --sensor ... flags)."""
-        return robots.Robot(**{name: getattr(self, field) for name, field in robots.FIELDS.items()})
+        """The robot (the robot_* fields, --robot-* flags)."""
+        return robots.Robot(**{f.name: getattr(self, robots.PREFIX + f.name) for f in dataclasses.fields(robots.Robot)})
+
+    def with_discs(self, discs: Discs) -> TrainConfig:
+        """This config with another disc spec."""
+        return dataclasses.replace(self, **{disc_spec.PREFIX + f.name: getattr(discs, f.name)
+                                            for f in dataclasses.fields(Discs)})
+
+    def with_robot(self, robot: robots.Robot) -> TrainConfig:
+        """This config with another robot."""
+        return dataclasses.replace(self, **{robots.PREFIX + f.name: getattr(robot, f.name)
+                                            for f in dataclasses.fields(robots.Robot)})
 
     @property
     def discs_seen(self) -> int:
         """Discs in a robot's view (the patch's obstacle channels): the moving obstacles, or in a fleet its
         nearest others."""
-        return min(self.agents - 1, NEIGHBOURS) if self.agents > 1 else self.obstacles
+        return neighbour_count(self.agents) if self.agents > 1 else self.disc_count
+
+    @property
+    def learner(self) -> LearnerSpec:
+        """The learner's spec: its networks, observations and scalars (the schedules span the run's updates)."""
+        return LearnerSpec(conv=self.conv_layers, hidden=self.hidden_layers, goal_features=self.goal_features,
+                           robot=self.robot, discs_seen=self.discs_seen, td3=self.td3, policy_delay=self.policy_delay,
+                           updates=self.iterations * self.updates_per_iter,
+                           **{f: getattr(self, f) for f in LearnerSpec.SCALARS})
 
     @property
     def steps_per_iter(self) -> int:
@@ -184,10 +219,6 @@ def number(x: float) -> str:
     return f"{x:,}" if isinstance(x, int) else f"{x:,g}"
 
 
-class ConfigError(ValueError):
-    """A configuration value that cannot work; the message names the flag."""
-
-
 def validate(cfg: TrainConfig) -> TrainConfig:
     """Check every field; raise ConfigError naming the flag."""
     if cfg.devices < 0:
@@ -213,8 +244,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--fleet must be episodic or lifelong, got {cfg.fleet!r}")
     if cfg.agents > 1 and not (cfg.robot_radius or cfg.robot_radius_m):
         raise ConfigError(f"--agents {cfg.agents} needs a body (--robot-radius > 0): point robots never meet")
-    if cfg.agents > 1 and cfg.obstacles:
-        raise ConfigError("--agents > 1 with --obstacles is not supported: the fleet's robots are its moving obstacles")
+    if cfg.agents > 1 and cfg.disc_count:
+        raise ConfigError("--agents > 1 with --disc-count is not supported: the fleet's robots are its moving obstacles")
     if cfg.policy not in ("target", "online"):
         raise ConfigError(f"--policy must be target or online, got {cfg.policy!r}")
     for name in ["actor_lr", "critic_lr", "max_grad_norm"]:
@@ -244,19 +275,49 @@ def _int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
+class Renamed(argparse.Action):
+    """A flag's old name: it sets the new one's field, with a one-line note naming the new flag."""
+
+    def __init__(self, option_strings, dest, new: str = "", **kwargs):
+        self.new = new
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"note: {option_string} is now {self.new}; the old name goes in the next release", file=sys.stderr)
+        setattr(namespace, self.dest, True if self.nargs == 0 else values)
+
+
+def flag_of(field: str) -> str:
+    return "--" + field.replace("_", "-")
+
+
+def old_flags(field: str) -> list[str]:
+    """The old names of a field's flag (`RENAMED`), still accepted."""
+    return [flag_of(old) for old, new in RENAMED.items() if new == field]
+
+
+def add_renamed(parser: argparse.ArgumentParser, field: str, **kwargs) -> None:
+    """Accept a field's old flag names, hidden from --help (`kwargs`: its type, or nargs=0 for a switch)."""
+    for old in old_flags(field):
+        parser.add_argument(old, dest=field, action=Renamed, new=flag_of(field), default=argparse.SUPPRESS,
+                            help=argparse.SUPPRESS, **kwargs)
+
+
 def add_arguments(parser: argparse.ArgumentParser, cls=TrainConfig) -> None:
-    """One flag per field of `cls`, with its help and default."""
+    """One flag per field of `cls`, with its help and default (and a renamed field's old names, hidden)."""
     for f in dataclasses.fields(cls):
         flag = "--" + f.name.replace("_", "-")
         if f.name == "map":
             parser.add_argument(flag, action="append", default=argparse.SUPPRESS, metavar="MAP", help=f.metadata["help"])
         elif f.type in (bool, "bool"):
             parser.add_argument(flag, action="store_true", help=f.metadata["help"])
+            add_renamed(parser, f.name, nargs=0)
         else:
             typ = {"int": _int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
             text = f.metadata["help"]  # its own words for the default, or the value
             parser.add_argument(flag, type=typ, default=f.default, metavar=f.name.upper(),
                                 help=text if "(default:" in text else text + " (default: %(default)s)")
+            add_renamed(parser, f.name, type=typ, metavar=f.name.upper())
 
 
 def from_args(ns: argparse.Namespace, cls=TrainConfig) -> Any:

@@ -18,7 +18,7 @@ from helpers import TINY  # noqa: E402
 from jaxnav import compiler
 from jaxnav.cli import train as train_cli  # noqa: E402
 from jaxnav.learn import ddpg
-from jaxnav.studies import bench
+from jaxnav.studies import devices as device_bench
 from jaxnav.train import checkpoint, parallel
 
 FLAGS = [*TINY, "--total-steps", "640"]
@@ -38,8 +38,8 @@ def update_on_shards(n: int, ld: checkpoint.Loaded) -> dict:
     64: on one device, and as n shards of 64 / n whose gradients are averaged (the data-parallel update).
     Largest parameter and loss differences."""
     cfg = dataclasses.replace(ld.config, batch_size=64)
-    nets = ddpg.make_networks(cfg)
-    template = jax.eval_shape(lambda: ddpg.init_learner(jax.random.PRNGKey(0), cfg, 11))  # shapes: nothing compiled
+    nets = ddpg.make_networks(cfg.learner)
+    template = jax.eval_shape(lambda: ddpg.init_learner(jax.random.PRNGKey(0), cfg.learner, 11))  # shapes: nothing compiled
     replica = jax.tree_util.tree_map(lambda x: x[0], ld.state["learner"])
     ls = jax.tree_util.tree_map(jnp.asarray, checkpoint.restore_into(template, replica, "data_2"))
     rng = np.random.default_rng(1)  # drawn on the host: no program to compile for the batch
@@ -50,7 +50,7 @@ def update_on_shards(n: int, ld: checkpoint.Loaded) -> dict:
     batch = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), batch)
     key = jax.random.PRNGKey(1)
     one, m_one = jax.jit(lambda ls, batch: ddpg.update(ls, batch, key, nets))(ls, batch)
-    sharded_nets = ddpg.make_networks(cfg, axis_name=parallel.AXIS)
+    sharded_nets = ddpg.make_networks(cfg.learner, axis_name=parallel.AXIS)
     layout = parallel.Layout("data", tuple(jax.devices()[:n]), n)
     spec = jax.sharding.PartitionSpec(parallel.AXIS)
     run = jax.shard_map(lambda ls, batch: ddpg.update(ls, batch, key, sharded_nets), mesh=layout.mesh,
@@ -84,7 +84,7 @@ def main(out: str) -> None:
     res["update"] = update_on_shards(2, data)
     # the device benchmark on the configs trained above: their programs are in the compilation cache
     configs = {"data": data.config, "seeds": checkpoint.load(os.path.join(out, "seeds_2")).config}
-    res["bench"] = bench.devices_here(2, quick=True, configs=configs)
+    res["bench"] = device_bench.devices_here(2, quick=True, configs=configs)
     print(json.dumps(res))
 
 

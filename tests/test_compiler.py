@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from jaxnav import compiler
-from jaxnav.config import ConfigError
+from jaxnav.errors import ConfigError
 
 
 def _mlp(w, x):

@@ -11,8 +11,9 @@ import pytest
 from helpers import ROOT
 
 PACKAGE = os.path.join(ROOT, "jaxnav")
+MAX_LINES = 450
 # lowest first; a module may import its own layer and those before it
-LAYERS = [{"discs", "robot", "config", "compiler", "plot"}, {"maps"}, {"env"}, {"learn"}, {"control"}, {"train"},
+LAYERS = [{"errors", "compiler", "plot"}, {"maps"}, {"env"}, {"learn"}, {"config"}, {"control"}, {"train"},
           {"evaluation"}, {"adapters"}, {"cli"}, {"studies"}]
 
 
@@ -62,6 +63,32 @@ def test_no_module_imports_itself_back():
         return any(n == goal or (n not in seen and not seen.add(n) and reaches(n, goal, seen)) for n in graph[start])
 
     assert sorted(m for m in graph if reaches(m, m, set())) == []
+
+
+def test_the_environment_and_the_learner_take_their_own_specs():
+    """env/ and learn/ never import the training config: it builds their specs, above both."""
+    mods = modules()
+    low = {m: imports(path, set(mods)) for m, path in mods.items() if layer(m) <= layer("jaxnav.learn.ddpg")}
+    assert sorted(m for m, found in low.items() if "jaxnav.config" in found) == []
+    assert layer("jaxnav.config") > layer("jaxnav.learn.ddpg") > layer("jaxnav.env.nav")
+
+
+def test_every_module_fits_in_a_readers_head():
+    """No module of the package is over 450 lines."""
+    long = {m: n for m, path in modules().items() if (n := len(open(path).read().splitlines())) > MAX_LINES}
+    assert long == {}
+
+
+def test_the_environment_parameters_are_nested_by_concern():
+    """EnvParams holds the map tables, the reward, the discs and the robot as parts, and few fields besides."""
+    import dataclasses
+
+    from jaxnav.env.discs import Discs
+    from jaxnav.env.params import EnvParams, MapTables, Reward
+    from jaxnav.env.robot import Robot
+    fields = {f.name: f.type for f in dataclasses.fields(EnvParams)}
+    assert len(fields) <= 12
+    assert [fields[k] for k in ("map", "reward", "discs", "robot")] == [c.__name__ for c in (MapTables, Reward, Discs, Robot)]
 
 
 def test_the_checker_sees_an_upward_import(tmp_path):

@@ -28,8 +28,8 @@ def params_for(map: str = "train.png", **options) -> nav.EnvParams:
 
 def one_map(params: nav.EnvParams) -> np.ndarray:
     """The blocked cells of the first map of `params` (the adapters' one map), bool[H, W]."""
-    h, w = params.map_hw
-    return np.asarray(params.occupancy)[physics.PAD:physics.PAD + h, physics.PAD:physics.PAD + w] > 0.5
+    h, w = params.map.hw
+    return np.asarray(params.map.occupancy)[physics.PAD:physics.PAD + h, physics.PAD:physics.PAD + w] > 0.5
 
 
 def frame(blocked: np.ndarray, state: nav.EnvState, path: list, radius: float, title: str = "") -> np.ndarray:

@@ -9,7 +9,7 @@
 `info["final_obs"]`, Gymnasium's SAME_STEP mode). Both call `jaxnav.env`'s pure functions and add
 nothing else. Observations are `{"patch", "goal"}` dicts, or one vector with `flatten=True`. The map's
 options (`unknown_free`, `min_clearance`, `min_goal_dist`) and the environment's (`guidance`,
-`n_obstacles`, `max_steps`, ...) pass through `gymnasium.make`. `render_mode="rgb_array"` gives eval.py's
+`discs`, `robot`, `max_steps`, ...) pass through `gymnasium.make`. `render_mode="rgb_array"` gives eval.py's
 picture of the episode so far (and through Gymnasium's wrappers `"rgb_array_list"`, or `"human"` with
 pygame). Needs the optional extra: `pip install -e '.[gymnasium]'`.
 """
@@ -31,8 +31,8 @@ ENV_ID = "jaxnav/Nav-v0"
 
 def observation_space(params: nav.EnvParams, flatten: bool) -> spaces.Space:
     """One environment's observation space."""
-    robot = nav.robot_of(params)
-    shape, g = nav.patch_shape(params.patch_size, params.n_obstacles, robot), nav.goal_size(robot)
+    robot = params.robot
+    shape, g = nav.patch_shape(params.patch_size, params.discs.count, robot), nav.goal_size(robot)
     if flatten:
         n = int(np.prod(shape))
         low = np.concatenate([np.zeros(n), -np.ones(g)]).astype(np.float32)
@@ -95,7 +95,7 @@ class GymnasiumNavEnv(gymnasium.Env):
         """The episode so far as an RGB array (render_mode "rgb_array"); None without a render mode."""
         if self.render_mode is None or self._state is None:
             return None
-        return common.frame(self._blocked, self._state, self._path, float(self.params.obstacle_radius))
+        return common.frame(self._blocked, self._state, self._path, float(self.params.discs.radius))
 
 
 class GymnasiumNavVectorEnv(VectorEnv):

@@ -35,7 +35,7 @@ class GymnaxNavEnv(environment.Environment):
     @classmethod
     def from_map(cls, name: str, flatten: bool = False, **options) -> GymnaxNavEnv:
         """The environment on a map file (a name in maps/ or a path) and its options (`common.params_for`:
-        unknown_free, min_clearance, min_goal_dist; guidance, n_obstacles, max_steps, use_margin, ...)."""
+        unknown_free, min_clearance, min_goal_dist; guidance, discs, robot, max_steps, use_margin, ...)."""
         return cls(common.params_for(name, **options), flatten)
 
     @property
@@ -51,7 +51,7 @@ class GymnaxNavEnv(environment.Environment):
         return 2
 
     def patch_shape(self, params: nav.EnvParams) -> tuple[int, ...]:
-        return nav.patch_shape(params.patch_size, params.n_obstacles, nav.robot_of(params))
+        return nav.patch_shape(params.patch_size, params.discs.count, params.robot)
 
     def _obs(self, obs: nav.Observation):
         return nav.flatten(obs) if self.flatten else {"patch": obs.patch, "goal": obs.goal}
@@ -60,7 +60,7 @@ class GymnaxNavEnv(environment.Environment):
         """A picture of one (unbatched) state on the host: the map, the agent, its goal and the discs,
         as eval.py draws them. RGB uint8 [H, W, 3]."""
         p = params or self._params
-        return common.frame(common.one_map(p), jax.device_get(state), [], float(p.obstacle_radius))
+        return common.frame(common.one_map(p), jax.device_get(state), [], float(p.discs.radius))
 
     def reset_env(self, key: jax.Array, params: nav.EnvParams):
         obs, state = nav.reset(key, params)
@@ -78,7 +78,7 @@ class GymnaxNavEnv(environment.Environment):
 
     def observation_space(self, params: nav.EnvParams | None = None) -> spaces.Space:
         p = params or self._params
-        shape, g = self.patch_shape(p), nav.goal_size(nav.robot_of(p))
+        shape, g = self.patch_shape(p), nav.goal_size(p.robot)
         if self.flatten:
             n = int(jnp.prod(jnp.array(shape)))
             low = jnp.concatenate([jnp.zeros(n), -jnp.ones(g)])

@@ -15,6 +15,7 @@ import numpy as np
 
 from jaxnav.adapters.policy import Policy
 from jaxnav.env import nav
+from jaxnav.maps.grid import PATCH_SIZE
 
 MISSING = "ONNX export needs the export extra: pip install -e '.[export]' (jax2onnx and onnxruntime)"
 
@@ -26,7 +27,7 @@ def export(pi: Policy, path: str) -> None:
     except ImportError:
         raise ImportError(MISSING) from None
     logging.getLogger("onnx_ir").setLevel(logging.ERROR)  # its notes on shape constants, not for a user
-    sensor = ("B",) + nav.patch_shape(nav.PATCH_SIZE, pi.config.discs_seen, pi.config.robot)
+    sensor = ("B",) + nav.patch_shape(PATCH_SIZE, pi.config.discs_seen, pi.config.robot)
     goal = ("B", nav.goal_size(pi.config.robot))
     fn = lambda s, g: pi.apply(s, g)
     to_onnx(fn, [sensor, goal], input_names=["sensor", "goal"], output_names=["action"], return_mode="file",

@@ -25,13 +25,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import compiler
-from jaxnav.discs import Discs
 from jaxnav.env import drive, nav
+from jaxnav.env.discs import Discs
+from jaxnav.env.robot import fits
 from jaxnav.evaluation import evaluate
 from jaxnav.learn import ddpg
 from jaxnav.maps import geodesic
-from jaxnav.maps.grid import MapData, build_map
-from jaxnav.robot import fits
+from jaxnav.maps.grid import PATCH_SIZE, MapData, build_map
 from jaxnav.train import checkpoint
 
 
@@ -40,8 +40,8 @@ class Policy:
 
     def __init__(self, loaded: checkpoint.Loaded, seed: int = 0):
         self.config = loaded.config
-        nets = ddpg.make_networks(self.config)
-        actor = evaluate.checked_actor(loaded, nets, nav.PATCH_SIZE)
+        nets = ddpg.make_networks(self.config.learner)
+        actor = evaluate.checked_actor(loaded, nets, PATCH_SIZE)
         n = jax.tree_util.tree_leaves(actor)[0].shape[0]
         if not 0 <= seed < n:
             raise ValueError(f"seed {seed}: the checkpoint holds seeds 0 to {n - 1}")
@@ -55,11 +55,11 @@ class Policy:
         """Actions for observations: one ([P, P(, 2)], [2]) or a batch ([n, P, P(, 2)], [n, 2])."""
         patch, goal = jnp.asarray(patch, jnp.float32), jnp.asarray(goal, jnp.float32)
         single = goal.ndim == 1
-        want = nav.patch_shape(nav.PATCH_SIZE, self.config.discs_seen, self.config.robot)
+        want = nav.patch_shape(PATCH_SIZE, self.config.discs_seen, self.config.robot)
         g = nav.goal_size(self.config.robot)
         lead = () if single else goal.shape[:1]
         if goal.shape != lead + (g,) or patch.shape != lead + want:
-            what = "scan" if self.config.sensor == "lidar" else "patch"
+            what = "scan" if self.config.robot_sensor == "lidar" else "patch"
             raise ValueError(f"policy: expected a {what} {list(want)} and a goal [{g}], or n of each ([n, ...]); got "
                              f"a {what} {list(patch.shape)} and a goal {list(goal.shape)}")
         action = self._apply(self.params, patch[None] if single else patch, goal[None] if single else goal)
@@ -74,7 +74,7 @@ class Policy:
         if key not in self._maps:
             m = build_map(blocked, name="map", min_clearance=0.0, min_goal_dist=0.0, max_pairs=1)
             fleet = self.config.agents > 1  # a fleet's robot sees the others: discs of its own radius
-            radius = self.config.robot_radius if fleet else self.config.obstacle_radius
+            radius = self.config.robot_radius if fleet else self.config.disc_radius
             self._maps[key] = (m, nav.make_params(m, discs=Discs(radius=radius), robot=self.config.robot))
         return (key,) + self._maps[key]
 
@@ -105,7 +105,7 @@ class Policy:
             raise ValueError(f"act: this policy was trained with {what}; pass their centres now and "
                              "one step earlier (centres=, previous=)")
         n = pos.shape[0]
-        if self.config.drive == "diff":
+        if self.config.robot_drive == "diff":
             if heading is None:
                 raise ValueError("act: this policy drives a diff-drive robot; pass its heading= (and velocity=)")
             vel = np.zeros((n, 2), np.float32) if velocity is None else np.asarray(velocity, np.float32).reshape(n, 2)
@@ -115,7 +115,7 @@ class Policy:
             d = None
         now = np.zeros((n, 0, 2), np.float32) if centres is None else np.asarray(centres, np.float32).reshape(n, -1, 2)
         prev = now if previous is None else np.asarray(previous, np.float32).reshape(now.shape)
-        params = params.replace(n_obstacles=seen and now.shape[1])
+        params = params.replace(discs=params.discs.replace(count=seen and now.shape[1]))
         stack = bool(seen and not now.shape[1])  # no obstacle in sight: the second channel too
         fields, slots = None, np.zeros(n, np.int32)
         if self.config.guidance == "geodesic":  # one field per distinct goal cell, agents index into them

@@ -13,9 +13,10 @@ import tempfile
 import numpy as np
 
 from jaxnav import compiler, config, plot
-from jaxnav import robot as robots
 from jaxnav.config import TrainConfig
-from jaxnav.discs import FIELDS, MOTION, Discs
+from jaxnav.env import discs as disc_spec
+from jaxnav.env import robot as robots
+from jaxnav.env.discs import MOTION, Discs
 from jaxnav.evaluation import evaluate, fleet_eval
 from jaxnav.maps import rosmap, scenarios
 from jaxnav.maps.errors import MapError
@@ -28,12 +29,30 @@ EVAL_RANGES = {"episodes": (1, 100_000), "max_steps": (1, 100_000), "paths": (0,
                "seed": (0, 2**31 - 1)}
 FLEET_RANGES = {"agents": (1, 65_536), "horizon": (1, 1_000_000)}  # each None: the checkpoint's
 MAX_WINDOW = 128  # the replanner's window radius: (2 x 128 + 1)^2 cells per agent, past which memory runs out
-# the disc flags (each None: the checkpoint's) and the `Discs` fields they set
-DISC_FLAGS = {field: name for name, field in FIELDS.items() if name != "min_count"}  # every disc in every episode
-# the robot flags (each None: the checkpoint's) and the `Robot` fields they set; a policy reads its sensor and
-# drives its drive as trained, so those must stay the checkpoint's
-ROBOT_FLAGS = {field: name for name, field in robots.FIELDS.items()}
+# the `Discs` and `Robot` fields eval.py sets (--disc-*, --robot-*; each None: the checkpoint's); every disc
+# takes part in every episode; a policy reads its sensor and drives its drive as trained, so those must stay
+# the checkpoint's
+DISC_FIELDS = tuple(f.name for f in dataclasses.fields(Discs) if f.name != "min_count")
+ROBOT_FIELDS = tuple(f.name for f in dataclasses.fields(robots.Robot))
 TRAINED_AS = ("drive", "sensor", "beams", "reverse")
+
+
+def add_spec_flags(p: argparse.ArgumentParser, prefix: str, names: tuple[str, ...], spec) -> None:
+    """A flag for each field of a spec, named and explained as train.py's (its old names hidden)."""
+    helps = {f.name: f.metadata["help"] for f in dataclasses.fields(TrainConfig)}
+    for name in names:
+        field, default = prefix + name, getattr(spec, name)
+        flag = "--" + field.replace("_", "-")
+        text = helps[field].split(" (default:")[0]
+        if isinstance(default, bool):
+            p.add_argument(flag, action="store_true", default=None, help=f"{text} (default: the checkpoint's)")
+            config.add_renamed(p, field, nargs=0)
+            continue
+        typ = type(default)
+        p.add_argument(flag, type=typ, default=None, metavar=field.upper(),
+                       help=f"{text} (default: the checkpoint's, {default:g} without one)" if typ is float
+                       else f"{text} (default: the checkpoint's, {default} without one)")
+        config.add_renamed(p, field, type=typ, metavar=field.upper())
 
 
 def parser() -> argparse.ArgumentParser:
@@ -54,29 +73,8 @@ def parser() -> argparse.ArgumentParser:
                    "checkpoint's, 2000 without one)")
     p.add_argument("--guidance", default=None, choices=("euclidean", "geodesic"),
                    help="goal guidance (default: the checkpoint's, geodesic without one)")
-    p.add_argument("--obstacles", type=int, default=None, help="moving obstacles per episode (default: the "
-                                                               "checkpoint's, 0 without one)")
-    p.add_argument("--obstacle-radius", type=float, default=None, help="(default: the checkpoint's, 1 without one)")
-    p.add_argument("--obstacle-speed", type=float, default=None, help="maximum obstacle speed, cells per step "
-                                                                      "(default: the checkpoint's, 0.5 without one)")
-    p.add_argument("--obstacle-clearance", type=float, default=None, help="at reset the discs' centres are this far "
-                   "from the start and the goal (default: the checkpoint's, 4 without one)")
-    p.add_argument("--obstacle-turn", type=float, default=None, help="radians an obstacle may turn by before each "
-                   "step, uniformly in [-this, this] (default: the checkpoint's, 0 without one: straight courses)")
-    p.add_argument("--obstacle-tumble", type=float, default=None, help="chance per step that an obstacle takes a new "
-                   "heading, uniform on the circle (default: the checkpoint's, 0 without one: never)")
-    p.add_argument("--obstacle-stop", type=float, default=None, help="chance per step that a moving obstacle halts, "
-                   "and that a halted one sets off on a fresh course (default: the checkpoint's, 0 without one: never)")
-    for flag, name in ROBOT_FLAGS.items():
-        default = getattr(robots.Robot, name)
-        if name == "reverse":
-            p.add_argument("--" + flag.replace("_", "-"), action="store_true", default=None,
-                           help="diff drive: the robot may drive backwards (default: the checkpoint's)")
-        else:
-            typ = {"drive": str, "sensor": str, "beams": int}.get(name, float)
-            p.add_argument("--" + flag.replace("_", "-"), type=typ, default=None,
-                           help=f"the robot's {robots.FLAGS[name][2:]} (default: the checkpoint's, {default:g} without one)"
-                           if typ is float else f"(default: the checkpoint's, {default} without one)")
+    add_spec_flags(p, disc_spec.PREFIX, DISC_FIELDS, Discs)
+    add_spec_flags(p, robots.PREFIX, ROBOT_FIELDS, robots.Robot)
     p.add_argument("--replan-window", type=int, default=0, help="replan on the (2R+1)^2 cells around the agent, "
                    "leaving them at the static distance; 0 = the whole map (default: %(default)s)")
     p.add_argument("--replan-horizon", type=int, default=0, help="the replanner plans in time: it avoids the "
@@ -196,8 +194,8 @@ def fleet_config(ns: argparse.Namespace, cfg: TrainConfig, agents: int, robot: r
         raise ValueError(f"--controller {ns.controller}: a fleet's controller; pass --agents > 1")
     if ns.scenarios:
         raise ValueError("--scenarios: fleets draw their own starts and goals")
-    if ns.obstacles:
-        raise ValueError("--obstacles: a fleet's robots are its moving obstacles")
+    if ns.disc_count:
+        raise ValueError("--disc-count: a fleet's robots are its moving obstacles")
     if loaded is not None and ns.controller == "policy" and loaded.config.agents < 2:
         raise ValueError(f"--agents {agents}: the checkpoint's policy was trained alone and cannot see other robots; "
                          f"train it with --agents")
@@ -225,7 +223,7 @@ def fleet_main(ns: argparse.Namespace, loaded, path, cfg: TrainConfig, map_name:
     ev = fleet_eval.on_map(loaded, cfg, map_name, blocked, fleets, ns.seed, ns.controller)
     result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "agents": cfg.agents,
               "fleet": cfg.fleet, "horizon": cfg.horizon, "fleets": fleets, "max_steps": cfg.max_steps,
-              "seed": ns.seed, **{flag: getattr(cfg.robot, name) for flag, name in ROBOT_FLAGS.items()},
+              "seed": ns.seed, **{robots.PREFIX + name: getattr(cfg.robot, name) for name in ROBOT_FIELDS},
               "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
     buf = io.BytesIO()
     plot.side_by_side(ev.pictures).save(buf, format="PNG")
@@ -254,14 +252,14 @@ def main(argv: list[str] | None = None) -> int:
         pairs = scenarios.load(ns.scenarios, blocked) if ns.scenarios else None
         n = len(pairs) if pairs is not None else ns.episodes
         cfg = loaded.config if loaded is not None else TrainConfig()
-        changes = {name: getattr(ns, flag) for flag, name in DISC_FLAGS.items()}
-        robot = dataclasses.replace(cfg.robot, **{name: getattr(ns, flag) for flag, name in ROBOT_FLAGS.items()
-                                                  if getattr(ns, flag) is not None})
+        changes = {name: getattr(ns, disc_spec.PREFIX + name) for name in DISC_FIELDS}
+        asked = {name: getattr(ns, robots.PREFIX + name) for name in ROBOT_FIELDS}
+        robot = dataclasses.replace(cfg.robot, **{name: v for name, v in asked.items() if v is not None})
         if loaded is not None and ns.controller == "policy":
             for name in TRAINED_AS:
                 if getattr(robot, name) != getattr(cfg.robot, name):
-                    raise ValueError(f"{robots.FLAGS[name]}: the checkpoint's policy was trained with "
-                                     f"{robots.FLAGS[name][2:]} {getattr(cfg.robot, name)}; it cannot drive another")
+                    raise ValueError(f"{robots.flag(name)}: the checkpoint's policy was trained with "
+                                     f"{robots.flag(name)[2:]} {getattr(cfg.robot, name)}; it cannot drive another")
         robot.strict(ns.min_clearance if ns.min_clearance is not None else cfg.min_clearance)
         scene = evaluate.Scene.of(cfg, guidance=ns.guidance, **changes)  # DiscError names a setting out of range
         scene = dataclasses.replace(scene, robot=robot)
@@ -282,8 +280,8 @@ def main(argv: list[str] | None = None) -> int:
                              horizon=ns.replan_horizon,
                              start_rules={"min_clearance": ns.min_clearance, "min_goal_dist": ns.min_goal_dist})
         result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "guidance": scene.guidance,
-                  **{flag: getattr(scene.discs, name) for flag, name in DISC_FLAGS.items()},
-                  **{flag: getattr(scene.robot, name) for flag, name in ROBOT_FLAGS.items()},
+                  **{disc_spec.PREFIX + name: getattr(scene.discs, name) for name in DISC_FIELDS},
+                  **{robots.PREFIX + name: getattr(scene.robot, name) for name in ROBOT_FIELDS},
                   "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,
                   "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
                   "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}

@@ -60,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
 def pi_shape(pi: policy.Policy) -> tuple:
     """The sensor input's shape, batch first."""
     from jaxnav.env import nav
-    return ("B",) + nav.patch_shape(nav.PATCH_SIZE, pi.config.discs_seen, pi.config.robot)
+    from jaxnav.maps.grid import PATCH_SIZE
+    return ("B",) + nav.patch_shape(PATCH_SIZE, pi.config.discs_seen, pi.config.robot)
 
 
 if __name__ == "__main__":

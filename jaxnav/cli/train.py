@@ -131,9 +131,9 @@ def prepare_out(path: str, overwrite: bool) -> None:
 
 
 def given(argv: list[str], field: str) -> bool:
-    """Whether the command line names the flag of a config field."""
-    name = "--" + field.replace("_", "-")
-    return any(a == name or a.startswith(name + "=") for a in argv)
+    """Whether the command line names the flag of a config field (or one of its old names)."""
+    names = [config.flag_of(field), *config.old_flags(field)]
+    return any(a == name or a.startswith(name + "=") for a in argv for name in names)
 
 
 RESUMABLE = ("total_steps", "devices")  # what a resumed run may change

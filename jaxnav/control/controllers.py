@@ -35,9 +35,9 @@ from flax import struct
 
 from jaxnav import compiler
 from jaxnav.env import drive, nav, obstacles, sparse
+from jaxnav.env.robot import fits
 from jaxnav.maps import geodesic
 from jaxnav.maps.grid import wall_distance
-from jaxnav.robot import fits
 
 NAMES = ("policy", "follow", "replan")
 INFLATE = 0.5  # the replanner treats a disc as this much larger (an obstacle moves up to 0.5 cells a step)
@@ -69,10 +69,10 @@ class Kinematics:
 
 def kinematics(env_params: nav.EnvParams) -> Kinematics | None:
     """A diff-drive robot's `Kinematics` (None for a holonomic one: the action is the velocity)."""
-    if env_params.drive != "diff":
+    if env_params.robot.drive != "diff":
         return None
-    return Kinematics(max_speed=env_params.max_speed, max_turn=env_params.max_turn, goal_scale=env_params.goal_scale,
-                      reverse=env_params.reverse)
+    rb = env_params.robot
+    return Kinematics(max_speed=rb.max_speed, max_turn=rb.max_turn, goal_scale=env_params.goal_scale, reverse=rb.reverse)
 
 
 def pursue(target: jax.Array, k: Kinematics) -> jax.Array:
@@ -115,7 +115,7 @@ class ReplanParams:
     radius: jax.Array  # obstacle radius + INFLATE: the disc a footprint covers
     goal_cells: jax.Array  # int32[G, 2], the episodes' goal cells ...
     static_fields: jax.Array  # float32[G, H, W], ... and their exact distance fields on the static map
-    n_obstacles: int = struct.field(pytree_node=False, default=0)
+    disc_count: int = struct.field(pytree_node=False, default=0)
     window: int = struct.field(pytree_node=False, default=0)  # 0: plan on the whole map; R: see `replan`
     horizon: int = struct.field(pytree_node=False, default=0)  # steps of the discs' course it foresees
     kinematics: Kinematics | None = None  # a diff-drive robot's (None: holonomic)
@@ -137,15 +137,15 @@ def replan(env_params: nav.EnvParams, blocked: np.ndarray, goals: np.ndarray, wi
         raise ValueError(f"the replan window must be >= 0, got {window}")
     if horizon < 0:
         raise ValueError(f"the replan horizon must be >= 0, got {horizon}")
-    if env_params.robot_radius:  # plan on the cells the body's centre fits in
-        blocked = np.asarray(blocked) | ~fits(wall_distance(np.asarray(blocked, bool)), env_params.robot_radius)
+    if env_params.robot.radius:  # plan on the cells the body's centre fits in
+        blocked = np.asarray(blocked) | ~fits(wall_distance(np.asarray(blocked, bool)), env_params.robot.radius)
     b = jnp.asarray(blocked, bool)
     cells, fields = np.zeros((1, 2), np.int32), jnp.zeros((1, 1, 1), jnp.float32)
-    if window or not env_params.n_obstacles:  # the whole-map replanner with obstacles needs no static field
+    if window or not env_params.discs.count:  # the whole-map replanner with obstacles needs no static field
         cells = np.unique(np.floor(np.asarray(goals)).astype(np.int32), axis=0)
         fields = compiler.jit(jax.vmap(geodesic.distance_field, (None, 0)))(b, jnp.asarray(cells))
-    params = ReplanParams(blocked=b, radius=env_params.obstacle_radius + INFLATE + env_params.robot_radius,
-                          goal_cells=jnp.asarray(cells), static_fields=fields, n_obstacles=env_params.n_obstacles,
+    params = ReplanParams(blocked=b, radius=env_params.discs.radius + INFLATE + env_params.robot.radius,
+                          goal_cells=jnp.asarray(cells), static_fields=fields, disc_count=env_params.discs.count,
                           window=window, horizon=horizon, kinematics=kinematics(env_params))
     return Controller("replan", replan_act, params)
 
@@ -188,11 +188,11 @@ def plan(p: ReplanParams, state: nav.EnvState) -> tuple[jax.Array, jax.Array, ja
     goal = jnp.floor(state.goal).astype(jnp.int32)
     h, w = p.blocked.shape
     cell = jnp.clip(jnp.floor(state.pos).astype(jnp.int32), 0, jnp.array([h - 1, w - 1]))
-    if p.n_obstacles and not p.window:
+    if p.disc_count and not p.window:
         now = p.blocked | obstacle_cells(p, state.obstacles, p.blocked, cell, 0.0, 0.0)
         return now, geodesic.distance_field(now, goal, until=cell), cell
     static = p.static_fields[jnp.argmax(jnp.all(p.goal_cells == goal, axis=1))]
-    if not p.n_obstacles:
+    if not p.disc_count:
         return p.blocked, static, cell
     r = p.window
     size = 2 * r + 1
@@ -292,7 +292,7 @@ def prioritized_act(params, obs: nav.Observation, state: nav.EnvState, agents: i
 
 
 def learned(act: Callable, actor_params) -> Controller:
-    """The learned policy (`trainer.greedy_act(nets)`) with its parameters."""
+    """The learned policy (`ddpg.greedy_act(nets)`) with its parameters."""
     return Controller("policy", act, actor_params)
 
 

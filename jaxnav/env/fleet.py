@@ -5,8 +5,8 @@
     obs, fs, r, terminated, truncated, info = step(key, fs, actions, fp)   # actions [N, 2]
 
 Each robot is the single-agent environment of `nav` with its M nearest others (M = min(N - 1,
-NEIGHBOURS)) in the place of its moving discs: `fp.env` is an EnvParams with `n_obstacles` M and
-`obstacle_radius` the robot's radius, so the others appear in its patch's obstacle channels (now, and one
+NEIGHBOURS)) in the place of its moving discs: `fp.env` is an EnvParams with `discs.count` M and
+`discs.radius` the robot's radius, so the others appear in its patch's obstacle channels (now, and one
 step earlier) and in its lidar, its wall margin counts their edges, and its step collides with them
 exactly over the step (`obstacles.collides` on both robots' piecewise-linear motions, at the sum of their
 radii): the observation, reward and replay buffer of one robot are those of `nav` unchanged. A robot
@@ -32,12 +32,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav import config
 from jaxnav.env import drive, nav, obstacles, physics, sparse
 from jaxnav.maps.grid import MapData
 
 MODES = ("episodic", "lifelong")
-NEIGHBOURS = config.NEIGHBOURS  # the others a robot sees, and is collision-tested against: its nearest
+NEIGHBOURS = 8  # the others a robot sees, and is collision-tested against: its nearest, at most this many
 CANDIDATES = 32  # start/goal rows drawn for a robot being placed; the first clear of the others is used
 GAP = 1.0  # cells between two robots' bodies at their starts (and between two goals' discs)
 
@@ -51,7 +50,7 @@ class FleetParams:
     """A fleet's constants: each robot's environment and how robots are placed."""
 
     env: nav.EnvParams  # one robot's environment: its M nearest others are its discs
-    rows: jax.Array  # int32[maps, 2], each map's first row in env.pairs and its row count
+    rows: jax.Array  # int32[maps, 2], each map's first row in env.map.pairs and its row count
     labels: jax.Array  # int32[maps, H, W], the component of each cell the body fits in (-1: none)
     separation: jax.Array  # float32[], least distance between two starts, and between two goals
     agents: int = struct.field(pytree_node=False, default=2)
@@ -76,8 +75,8 @@ def neighbour_count(agents: int) -> int:
 
 
 def _map_rows(env: nav.EnvParams) -> np.ndarray:
-    pitch = env.map_hw[0] + 2 * physics.PAD
-    owner = np.asarray(env.pairs)[:, 0] // pitch
+    pitch = env.map.hw[0] + 2 * physics.PAD
+    owner = np.asarray(env.map.pairs)[:, 0] // pitch
     maps = nav.num_maps(env)
     first = np.searchsorted(owner, np.arange(maps), side="left")
     return np.stack([first, np.bincount(owner, minlength=maps)], axis=1).astype(np.int32)
@@ -111,22 +110,22 @@ def make_fleet_params(env: nav.EnvParams, maps: list[MapData], agents: int, mode
         raise FleetError(f"--agents must be >= 2 for a fleet, got {agents}")
     if mode not in MODES:
         raise FleetError(f"--fleet must be one of {', '.join(MODES)}, got {mode!r}")
-    if not env.robot_radius:
+    if not env.robot.radius:
         raise FleetError("--agents needs a body (--robot-radius > 0): point robots never meet")
-    if env.n_obstacles:
-        raise FleetError("--agents with --obstacles is not supported: the fleet's robots are its moving obstacles")
+    if env.discs.count:
+        raise FleetError("--agents with --disc-count is not supported: the fleet's robots are its moving obstacles")
     if horizon < 1:
         raise FleetError(f"--horizon must be >= 1, got {horizon}")
-    sep = 2 * env.robot_radius + GAP
+    sep = 2 * env.robot.radius + GAP
     for m in maps:
         room = capacity(m, sep)
         if room < 2 * agents:
             raise FleetError(f"map {m.name}: its start cells hold about {room} robots {sep:g} apart, too few for "
                              f"--agents {agents} (it needs twice that; lower --agents or --min-clearance)")
-    h, w = env.map_hw
+    h, w = env.map.hw
     labels = np.stack([np.pad(m.labels, ((0, h - m.labels.shape[0]), (0, w - m.labels.shape[1])), constant_values=-1)
                        for m in maps]).astype(np.int32)
-    base = env.replace(n_obstacles=neighbour_count(agents), obstacle_radius=jnp.float32(env.robot_radius))
+    base = env.replace(discs=env.discs.replace(count=neighbour_count(agents), radius=jnp.float32(env.robot.radius)))
     return FleetParams(env=base, rows=jnp.asarray(_map_rows(env)), labels=jnp.asarray(labels),
                        separation=jnp.float32(sep), agents=agents, mode=mode, horizon=horizon)
 
@@ -140,9 +139,9 @@ def _far(points: jax.Array, others: jax.Array, skip: jax.Array, sep: jax.Array) 
 
 
 def _label(fp: FleetParams, m: jax.Array, point: jax.Array) -> jax.Array:
-    pitch = fp.env.map_hw[0] + 2 * physics.PAD
+    pitch = fp.env.map.hw[0] + 2 * physics.PAD
     cell = jnp.floor(point).astype(jnp.int32) - jnp.array([m * pitch, 0])
-    h, w = fp.env.map_hw
+    h, w = fp.env.map.hw
     return fp.labels[m, jnp.clip(cell[0], 0, h - 1), jnp.clip(cell[1], 0, w - 1)]
 
 
@@ -153,7 +152,7 @@ def _place_one(key: jax.Array, fp: FleetParams, m: jax.Array, robots: nav.EnvSta
     k_row, k_jit, k_head = jax.random.split(key, 3)
     first, count = fp.rows[m, 0], fp.rows[m, 1]
     idx = first + jax.random.randint(k_row, (CANDIDATES,), 0, jnp.maximum(count, 1))
-    pts = fp.env.pairs[idx].astype(jnp.float32) + jax.random.uniform(k_jit, (CANDIDATES, 4), jnp.float32, 0.05, 0.95)
+    pts = fp.env.map.pairs[idx].astype(jnp.float32) + jax.random.uniform(k_jit, (CANDIDATES, 4), jnp.float32, 0.05, 0.95)
     sep = fp.separation
     goal_ok, goal_near = _far(pts[:, 2:], robots.goal, i, sep)
     start_ok, start_near = _far(pts[:, :2], robots.pos, i, sep)
@@ -170,7 +169,7 @@ def _place_one(key: jax.Array, fp: FleetParams, m: jax.Array, robots: nav.EnvSta
         fresh = drive.still(jax.random.uniform(k_head, (), jnp.float32, -jnp.pi, jnp.pi))
         d = jax.tree_util.tree_map(lambda a, b: a.at[i].set(jnp.where(new_start, b, a[i])), d, fresh)
     return robots.replace(pos=robots.pos.at[i].set(pos), goal=robots.goal.at[i].set(pts[pick, 2:]),
-                          slot=robots.slot.at[i].set(fp.env.pair_slot[idx[pick]]), time=robots.time.at[i].set(0),
+                          slot=robots.slot.at[i].set(fp.env.map.pair_slot[idx[pick]]), time=robots.time.at[i].set(0),
                           drive=d)
 
 
@@ -210,7 +209,7 @@ def with_view(robots: nav.EnvState, prev: jax.Array, active: jax.Array, clock: j
               fp: FleetParams) -> FleetState:
     """The fleet state with each robot's view of its nearest others rebuilt (finished robots parked)."""
     pos, before = _parked(robots.pos, active), _parked(prev, active)
-    nb = nearest(pos, fp.env.n_obstacles)
+    nb = nearest(pos, fp.env.discs.count)
     return FleetState(robots=robots.replace(pos=pos, obstacles=view(pos, before, nb)), prev=before, neighbours=nb,
                       active=active, clock=clock)
 
@@ -219,7 +218,8 @@ def reset_state(key: jax.Array, fp: FleetParams) -> FleetState:
     """A fresh fleet: a map of the bank (as a single reset draws it), then every robot placed on it."""
     n = fp.agents
     k_map, k_place, k_drive = jax.random.split(key, 3)
-    m = nav.map_index(fp.env, fp.env.pairs[jax.random.randint(k_map, (), 0, fp.env.pairs.shape[0])].astype(jnp.float32))
+    pairs = fp.env.map.pairs
+    m = nav.map_index(fp.env, pairs[jax.random.randint(k_map, (), 0, pairs.shape[0])].astype(jnp.float32))
     far = jnp.full((n, 2), obstacles.PARKED, jnp.float32) + jnp.arange(n, dtype=jnp.float32)[:, None] * 100.0
     d = jax.vmap(nav.start_drive, (0, None))(jax.random.split(k_drive, n), fp.env)
     blank = nav.EnvState(pos=far, goal=far, time=jnp.zeros(n, jnp.int32), slot=jnp.zeros(n, jnp.int32),

@@ -28,15 +28,15 @@ import numpy as np
 from jaxnav import compiler, plot
 from jaxnav.config import TrainConfig
 from jaxnav.control import controllers, rollout
-from jaxnav.discs import Discs
 from jaxnav.env import nav
+from jaxnav.env.discs import Discs
+from jaxnav.env.robot import Robot
 from jaxnav.learn import ddpg
 from jaxnav.maps import shortest
 from jaxnav.maps.errors import MapError
 from jaxnav.maps.files import read_blocked, resolve_map_path
 from jaxnav.maps.grid import MapData, build_map
-from jaxnav.robot import Robot
-from jaxnav.train import checkpoint, trainer
+from jaxnav.train import checkpoint
 
 CLEARANCE_CAP = 8
 
@@ -163,10 +163,9 @@ def guided(m: MapData, starts: nav.EnvState, params: nav.EnvParams, guidance: st
     if guidance == "euclidean":
         return params, starts
     cells = np.floor(np.concatenate([np.asarray(starts.pos), np.asarray(starts.goal)], axis=1)).astype(np.int32)
-    consts = {k: getattr(params, k) for k in nav.SCALARS}
-    geo = nav.make_bank_params([m], [cells], params.patch_size, guidance, nav.discs_of(params), nav.robot_of(params),
-                               **consts)
-    return geo, starts.replace(slot=geo.pair_slot)
+    geo = nav.make_bank_params([m], [cells], params.patch_size, guidance, params.discs.on_host(),
+                               params.robot.on_host(), **nav.constants(params))
+    return geo, starts.replace(slot=geo.map.pair_slot)
 
 
 def episodes_for(cfg: TrainConfig, scene: Scene, map_path: str, blocked: np.ndarray, episodes: int, max_steps: int,
@@ -198,15 +197,15 @@ def make_controllers(name: str, loaded: checkpoint.Loaded | None, cfg: TrainConf
     if loaded is None:
         raise checkpoint.CheckpointError("the policy controller needs a checkpoint: train first or pass --checkpoint")
     seen = loaded.config.discs_seen  # moving obstacles, or a fleet's others
-    if seen and not params.n_obstacles or params.n_obstacles and not seen:
+    if seen and not params.discs.count or params.discs.count and not seen:
         trained = "with" if seen else "without"
-        flag, what = ("agents", "other robots") if loaded.config.agents > 1 else ("obstacles", "moving obstacles")
+        flag, what = ("agents", "other robots") if loaded.config.agents > 1 else ("disc-count", "moving obstacles")
         raise ValueError(f"--{flag}: the checkpoint's policy was trained {trained} {what}"
                          f" and sees {'two patch channels' if seen else 'one'}; "
                          f"evaluate it {'with' if seen else 'without'} them")
-    nets = ddpg.make_networks(cfg)
+    nets = ddpg.make_networks(cfg.learner)
     actor = checked_actor(loaded, nets, params.patch_size)
-    act = trainer.greedy_act(nets)
+    act = ddpg.greedy_act(nets)
     n_seeds = jax.tree_util.tree_leaves(actor)[0].shape[0]
     return [controllers.learned(act, jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[s]), actor))
             for s in range(n_seeds)]
@@ -234,7 +233,7 @@ def on_map(loaded: checkpoint.Loaded | None, map_path: str, episodes: int, max_s
     per_seed, pictures, recorded = [], [], []
     for s, (ep, paths, _, centres) in enumerate(runs):
         met = episode_metrics(blocked, paths, ep.length, ep.success, ep.contacts, ref, np.asarray(starts.goal),
-                              ep.collided, params.robot_radius)
+                              ep.collided, params.robot.radius)
         per_seed.append(summarise(met))
         label = f"seed {s}" if controller == "policy" else controller
         pictures.append(path_picture(blocked, paths, ep, starts, n_pictures, f"{map_path} - {label}"))
@@ -260,8 +259,9 @@ def checked_actor(loaded: checkpoint.Loaded, nets: ddpg.Networks, patch_size: in
         actor = loaded.state["learner"][ddpg.POLICY_FIELDS[loaded.config.policy]]
     except (KeyError, TypeError):
         raise checkpoint.CheckpointError("checkpoint: no actor parameters inside") from None
-    z = ddpg.patch_template(loaded.config, patch_size)
-    template = jax.eval_shape(lambda: nets.actor.init(jax.random.PRNGKey(0), z, ddpg.goal_template(loaded.config)))
+    z = ddpg.patch_template(loaded.config.learner, patch_size)
+    goal = ddpg.goal_template(loaded.config.learner)
+    template = jax.eval_shape(lambda: nets.actor.init(jax.random.PRNGKey(0), z, goal))
     ok = jax.tree_util.tree_structure(template) == jax.tree_util.tree_structure(actor) and all(
         np.shape(a)[1:] == b.shape for a, b in zip(jax.tree_util.tree_leaves(actor), jax.tree_util.tree_leaves(template)))
     if not ok:

@@ -11,9 +11,9 @@ from jaxnav import compiler, plot
 from jaxnav.config import TrainConfig
 from jaxnav.control import controllers, fleet_rollout
 from jaxnav.env import fleet
+from jaxnav.env.robot import Robot
 from jaxnav.evaluation import evaluate
 from jaxnav.maps.grid import MapData, build_map
-from jaxnav.robot import FIELDS, Robot
 from jaxnav.train import bank, checkpoint
 
 NAMES = ("policy", "follow", "replan", "prioritized")
@@ -39,8 +39,7 @@ class FleetEvaluation:
 
 def fleet_config(cfg: TrainConfig, agents: int, mode: str, horizon: int, max_steps: int, robot: Robot) -> TrainConfig:
     """The run's config with the fleet, time limit and robot of the evaluation."""
-    return dataclasses.replace(cfg, agents=agents, fleet=mode, horizon=horizon, max_steps=max_steps,
-                               **{field: getattr(robot, name) for name, field in FIELDS.items()})
+    return dataclasses.replace(cfg.with_robot(robot), agents=agents, fleet=mode, horizon=horizon, max_steps=max_steps)
 
 
 def fleets_for(cfg: TrainConfig, map_path: str, blocked: np.ndarray, seed: int,
@@ -59,7 +58,7 @@ def make_controllers(name: str, loaded: checkpoint.Loaded | None, cfg: TrainConf
     """The controllers evaluated: one per seed of the checkpoint's policy, or one baseline. The replanners
     plan each robot around the others it sees, foreseeing their courses; `prioritized` also in a fixed
     order, each robot after those before it have chosen."""
-    goals = np.unique(np.asarray(fp.env.pairs)[:, 2:], axis=0) + 0.5
+    goals = np.unique(np.asarray(fp.env.map.pairs)[:, 2:], axis=0) + 0.5
     if name in ("replan", "prioritized"):
         rp = controllers.replan(fp.env, m.blocked, goals, WINDOW, HORIZON)
         return [rp if name == "replan" else controllers.prioritized(rp, fp.env, fp.agents)]

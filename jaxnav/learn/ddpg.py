@@ -4,18 +4,47 @@ One gradient step is `update(state, batch, key, nets)`: a pure function of a nam
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxnav.config import TrainConfig
 from jaxnav.env import nav
+from jaxnav.env.robot import Robot
 from jaxnav.learn import losses
 from jaxnav.learn.networks import Actor, Critic
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerSpec:
+    """What the learner depends on: its networks' shapes, what it observes, its scalars (hashable: the
+    networks are static in the compiled program, the scalars become `Hyper`'s traced leaves)."""
+
+    conv: tuple[tuple[int, int, int], ...] = ((8, 4, 1), (16, 2, 2))  # features x kernel x stride
+    hidden: tuple[int, ...] = (128, 128)
+    goal_features: int = 32  # width of the goal (and action) branch
+    robot: Robot = Robot()  # its sensor and drive set the observation's shapes
+    discs_seen: int = 0  # discs in its view: the patch's second channel when > 0
+    td3: bool = False  # twin critics, target-policy smoothing, delayed actor updates
+    policy_delay: int = 2  # TD3: critic steps per actor step
+    updates: int = 1  # gradient steps of the whole run: the learning rates' schedules span them
+    gamma: float = 0.99
+    tau: float = 0.005
+    expl_noise: float = 0.2
+    target_noise: float = 0.2  # TD3 only
+    noise_clip: float = 0.5  # TD3 only
+    reward_scale: float = 0.1
+    action_reg: float = 0.01
+    actor_lr: float = 3e-4
+    critic_lr: float = 1e-3
+    lr_decay: float = 0.1
+    max_grad_norm: float = 10.0
+    SCALARS: ClassVar[tuple[str, ...]] = ("gamma", "tau", "expl_noise", "target_noise", "noise_clip", "reward_scale",
+                                          "action_reg", "actor_lr", "critic_lr", "lr_decay", "max_grad_norm")
 
 
 @struct.dataclass
@@ -85,19 +114,19 @@ class Networks(NamedTuple):
     axis_name: str | None = None  # data parallel: gradients are averaged over this mapped axis
 
 
-def make_networks(cfg: TrainConfig, axis_name: str | None = None) -> Networks:
-    """Networks for a config (`axis_name`: the devices' axis of a data-parallel run)."""
-    scan = cfg.sensor == "lidar"
-    actor = Actor(cfg.conv_layers, cfg.hidden_layers, cfg.goal_features, scan)
-    critic = Critic(cfg.conv_layers, cfg.hidden_layers, cfg.goal_features, scan)
+def make_networks(spec: LearnerSpec, axis_name: str | None = None) -> Networks:
+    """Networks for a learner (`axis_name`: the devices' axis of a data-parallel run)."""
+    scan = spec.robot.sensor == "lidar"
+    actor = Actor(spec.conv, spec.hidden, spec.goal_features, scan)
+    critic = Critic(spec.conv, spec.hidden, spec.goal_features, scan)
 
     def critic_fn(params, patch, goal, action):
         return jax.vmap(critic.apply, in_axes=(0, None, None, None))(params, patch, goal, action)
 
     return Networks(actor=actor, critic=critic, actor_fn=actor.apply,
                     actor_pre_fn=lambda p, patch, goal: actor.apply(p, patch, goal, pre_tanh=True), critic_fn=critic_fn,
-                    n_critics=2 if cfg.td3 else 1,
-                    policy_delay=cfg.policy_delay if cfg.td3 else 1, axis_name=axis_name)
+                    n_critics=2 if spec.td3 else 1,
+                    policy_delay=spec.policy_delay if spec.td3 else 1, axis_name=axis_name)
 
 
 def averaged(tree, nets: Networks):
@@ -125,35 +154,35 @@ def optimizer(lr: Schedule, max_grad_norm: jax.Array) -> optax.GradientTransform
                        optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate(lr)))
 
 
-def make_hyper(cfg: TrainConfig) -> Hyper:
-    """The traced scalars of a config."""
+def make_hyper(spec: LearnerSpec) -> Hyper:
+    """The traced scalars of a learner."""
     f = lambda x: jnp.asarray(x, jnp.float32)
-    updates = cfg.iterations * cfg.updates_per_iter
-    return Hyper(gamma=f(cfg.gamma), tau=f(cfg.tau), expl_noise=f(cfg.expl_noise),
-                 target_noise=f(cfg.target_noise if cfg.td3 else 0.0), noise_clip=f(cfg.noise_clip),
-                 reward_scale=f(cfg.reward_scale), action_reg=f(cfg.action_reg),
-                 actor_lr=make_schedule(cfg.actor_lr, cfg.lr_decay, updates),
-                 critic_lr=make_schedule(cfg.critic_lr, cfg.lr_decay, updates), max_grad_norm=f(cfg.max_grad_norm))
+    return Hyper(gamma=f(spec.gamma), tau=f(spec.tau), expl_noise=f(spec.expl_noise),
+                 target_noise=f(spec.target_noise if spec.td3 else 0.0), noise_clip=f(spec.noise_clip),
+                 reward_scale=f(spec.reward_scale), action_reg=f(spec.action_reg),
+                 actor_lr=make_schedule(spec.actor_lr, spec.lr_decay, spec.updates),
+                 critic_lr=make_schedule(spec.critic_lr, spec.lr_decay, spec.updates),
+                 max_grad_norm=f(spec.max_grad_norm))
 
 
-def patch_template(cfg: TrainConfig, patch_size: int) -> jax.Array:
-    """A zero sensor batch of one with the config's channels (two with moving obstacles)."""
-    return jnp.zeros((1,) + nav.patch_shape(patch_size, cfg.discs_seen, cfg.robot))
+def patch_template(spec: LearnerSpec, patch_size: int) -> jax.Array:
+    """A zero sensor batch of one with the learner's channels (two with moving obstacles)."""
+    return jnp.zeros((1,) + nav.patch_shape(patch_size, spec.discs_seen, spec.robot))
 
 
-def goal_template(cfg: TrainConfig) -> jax.Array:
+def goal_template(spec: LearnerSpec) -> jax.Array:
     """A zero goal batch of one: [1, 2], or [1, 4] under diff drive."""
-    return jnp.zeros((1, nav.goal_size(cfg.robot)))
+    return jnp.zeros((1, nav.goal_size(spec.robot)))
 
 
-def init_learner(key: jax.Array, cfg: TrainConfig, patch_size: int) -> LearnerState:
+def init_learner(key: jax.Array, spec: LearnerSpec, patch_size: int) -> LearnerState:
     """Fresh parameters (targets equal to them) and optimiser states."""
-    nets = make_networks(cfg)
-    patch, goal, two = patch_template(cfg, patch_size), goal_template(cfg), jnp.zeros((1, 2))
+    nets = make_networks(spec)
+    patch, goal, two = patch_template(spec, patch_size), goal_template(spec), jnp.zeros((1, 2))
     k_a, k_c = jax.random.split(key)
     a_params = nets.actor.init(k_a, patch, goal)
     c_params = jax.vmap(lambda k: nets.critic.init(k, patch, goal, two))(jax.random.split(k_c, nets.n_critics))
-    h = make_hyper(cfg)
+    h = make_hyper(spec)
     return LearnerState(actor=a_params, critic=c_params, actor_target=a_params, critic_target=c_params,
                         actor_opt=optimizer(h.actor_lr, h.max_grad_norm).init(a_params),
                         critic_opt=optimizer(h.critic_lr, h.max_grad_norm).init(c_params), updates=jnp.int32(0), hyper=h)
@@ -162,8 +191,13 @@ def init_learner(key: jax.Array, cfg: TrainConfig, patch_size: int) -> LearnerSt
 POLICY_FIELDS = {"target": "actor_target", "online": "actor"}  # --policy -> LearnerState field
 
 
+def greedy_act(nets: Networks) -> Callable:
+    """The greedy policy as a controller, `(actor_params, Observation, state) -> action` (the state unused)."""
+    return lambda params, obs, state=None: nets.actor_fn(params, obs.patch, obs.goal)
+
+
 def policy_params(ls: LearnerState, policy: str) -> dict:
-    """The actor parameters a run evaluates and reports (`TrainConfig.policy`)."""
+    """The actor parameters a run evaluates and reports (`--policy`: target or online)."""
     return getattr(ls, POLICY_FIELDS[policy])
 
 

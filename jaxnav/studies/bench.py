@@ -27,11 +27,12 @@ from jaxnav.config import PAPER, TrainConfig
 from jaxnav.control import controllers
 from jaxnav.env import nav, physics
 from jaxnav.env.numpy_env import NumpyNavEnv
+from jaxnav.env.robot import Robot
 from jaxnav.learn import buffer, ddpg
 from jaxnav.maps import geodesic
 from jaxnav.maps.files import resolve_map_path
 from jaxnav.maps.grid import load_map, unique_cells
-from jaxnav.robot import Robot
+from jaxnav.studies.devices import QUICK_NETWORK, device_scaling, devices_here, devices_table
 from jaxnav.train import trainer
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the checkout: train.py
@@ -147,10 +148,10 @@ def patch_throughput(params: nav.EnvParams, n: int) -> dict:
     pos = jax.random.uniform(jax.random.PRNGKey(0), (n, 2)) * jnp.array([h, w], jnp.float32)
     res = {}
     for name, f in (("map_coordinates", physics.patch_map_coordinates), ("slice", physics.patch_slice)):
-        fn = compiler.jit(jax.vmap(lambda p, f=f: f(params.occupancy, p, params.patch_size)))
+        fn = compiler.jit(jax.vmap(lambda p, f=f: f(params.map.occupancy, p, params.patch_size)))
         res[name] = n / timed(fn, pos, repeats=10)
-    a = jax.vmap(lambda p: physics.patch_map_coordinates(params.occupancy, p, params.patch_size))(pos)
-    b = jax.vmap(lambda p: physics.patch_slice(params.occupancy, p, params.patch_size))(pos)
+    a = jax.vmap(lambda p: physics.patch_map_coordinates(params.map.occupancy, p, params.patch_size))(pos)
+    b = jax.vmap(lambda p: physics.patch_slice(params.map.occupancy, p, params.patch_size))(pos)
     res["max_abs_difference"] = float(jnp.max(jnp.abs(a - b)))
     return res
 
@@ -213,10 +214,10 @@ def controller_cost(name: str, n: int, k: int, window: int, network: dict | None
     m = load_map(resolve_map_path(name))
     params = nav.make_params(m, discs=k)
     states = reset(jax.random.PRNGKey(0), params, n)[1]
-    cfg = TrainConfig(obstacles=k, **PAPER, **(network or {}))
-    nets = ddpg.make_networks(cfg)
-    actor = init_learner(jax.random.PRNGKey(0), cfg, params.patch_size).actor
-    ctrls = {"policy": controllers.learned(trainer.greedy_act(nets), actor), "follow": controllers.follow(),
+    cfg = TrainConfig(disc_count=k, **PAPER, **(network or {}))
+    nets = ddpg.make_networks(cfg.learner)
+    actor = init_learner(jax.random.PRNGKey(0), cfg.learner, params.patch_size).actor
+    ctrls = {"policy": controllers.learned(ddpg.greedy_act(nets), actor), "follow": controllers.follow(),
              "replan": controllers.replan(params, m.blocked, states.goal),
              f"replan_window_{window}": controllers.replan(params, m.blocked, states.goal, window)}
     ms = {name: 1e3 * controllers.timing(c, params, states, repeats=3) for name, c in ctrls.items()}
@@ -233,8 +234,8 @@ def matmul_peak(n: int, jit=compiler.jit) -> float:
 def update_flops(cfg: TrainConfig, params: nav.EnvParams, repeats: bool = True, jit=compiler.jit) -> tuple[float, float]:
     """XLA's FLOP count of one gradient step, and its achieved GFLOP/s: inside a scan of 20 updates as in
     training (or, with `repeats=False`, one jitted update: a rougher figure that compiles faster)."""
-    nets = ddpg.make_networks(cfg)
-    ls = init_learner(jax.random.PRNGKey(0), cfg, params.patch_size)
+    nets = ddpg.make_networks(cfg.learner)
+    ls = init_learner(jax.random.PRNGKey(0), cfg.learner, params.patch_size)
     b = cfg.batch_size
     batch = ddpg.Batch(patch=jnp.zeros((b, 11, 11)), goal=jnp.zeros((b, 2)), action=jnp.zeros((b, 2)),
                        reward=jnp.zeros(b), terminated=jnp.zeros(b), next_patch=jnp.zeros((b, 11, 11)),
@@ -270,7 +271,6 @@ def trainer_throughput(cfg: TrainConfig, params: nav.EnvParams, iters: int) -> d
             "updates_per_s": iters * cfg.updates_per_iter / dt, "compile_s": compile_s}
 
 
-QUICK_NETWORK = {"conv": "4x3x2", "hidden": "32", "goal_features": 8}  # --quick's small network (compiles fast)
 
 
 def as_flags(fields: dict) -> list[str]:
@@ -337,54 +337,6 @@ def controller_line(c: dict) -> str:
             + ", ".join(f"{k} {v:.3g} ms" for k, v in c["decision_ms"].items()))
 
 
-def devices_here(n: int, quick: bool, configs: dict[str, TrainConfig] | None = None) -> dict:
-    """The trainer on n devices of this process: one agent data-parallel (env steps/s, updates/s of the
-    global batch) and a sweep of 4 seeds spread over them (wall time of one chunk of every seed); or the
-    runs `configs` names ({"data": ..., "seeds": ...}, each with its own maps and devices)."""
-    from jaxnav.train import bank, setup
-    base = TrainConfig(**PAPER, devices=n, buffer_size=51_200, warmup_steps=0, chunk_iters=5 if quick else 50,
-                       eval_episodes=10, **(QUICK_NETWORK if quick else {}))
-    configs = configs or {"data": dataclasses.replace(base, num_envs=64 if quick else 512),
-                          "seeds": dataclasses.replace(base, num_envs=16 if quick else 128, num_seeds=4)}
-    out = {"devices": n}
-    for mode, cfg in configs.items():
-        built = setup.make_setup(cfg, bank.bank_for(cfg))
-        ts = built.init(setup.seed_keys(cfg))
-        chunk = built.run_chunk.lower(ts, built.params).compile()
-        ts, _ = chunk(ts, built.params)  # warm-up
-        jax.block_until_ready(ts)
-        t = time.perf_counter()
-        ts, m = chunk(ts, built.params)
-        jax.block_until_ready(m)
-        dt = time.perf_counter() - t
-        steps = cfg.chunk_iters * cfg.num_envs * cfg.num_seeds
-        out[mode] = {"num_envs": cfg.num_envs, "num_seeds": cfg.num_seeds, "chunk_s": dt, "env_steps_per_s": steps / dt,
-                     "updates_per_s": cfg.chunk_iters * cfg.updates_per_iter * cfg.num_seeds / dt}
-    return out
-
-
-def device_scaling(counts: list[int], quick: bool) -> list[dict]:
-    """`devices_here` for each device count, each in a child process (on CPU with that many forced host
-    devices: the flag must be set before JAX starts; on a GPU node the real devices)."""
-    rows = []
-    for n in counts:
-        env_vars = dict(os.environ)
-        if jax.default_backend() == "cpu":
-            env_vars["XLA_FLAGS"] = (env_vars.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}").strip()
-        with tempfile.NamedTemporaryFile(suffix=".json") as f:
-            cmd = [sys.executable, "-m", "jaxnav.studies.bench", "--devices-child", str(n), "--json", f.name]
-            subprocess.run(cmd + (["--quick"] if quick else []), check=True, capture_output=True, env=env_vars, cwd=ROOT)
-            rows.append(json.load(open(f.name)))
-    return rows
-
-
-def devices_table(rows: list[dict]) -> str:
-    lines = [f"{'devices':>8} {'data: env steps/s':>18} {'updates/s':>10} {'seeds: 4-seed chunk s':>22}"]
-    lines += [f"{r['devices']:>8} {r['data']['env_steps_per_s']:>18,.0f} {r['data']['updates_per_s']:>10,.1f} "
-              f"{r['seeds']['chunk_s']:>22.2f}" for r in rows]
-    return "\n".join(lines)
-
-
 def geodesic_line(g: dict) -> str:
     return (f"geodesic fields on {g['map']} ({g['shape'][0]}x{g['shape'][1]}): {g['goals']} goals in {g['table_s']:.2f} s "
             f"= {g['ms_per_field']:.2f} ms per field; env steps/s at {g['num_envs']} envs: euclidean "
@@ -423,6 +375,15 @@ def table(res: dict) -> str:
     return "\n".join(lines)
 
 
+def reported(res: dict, path: str, text: str) -> int:
+    """Write one part's results as JSON and print them under the machine's line."""
+    with open(path, "w") as f:
+        json.dump(res, f, indent=1)
+    mc = res["machine"]
+    print(f"machine: {mc['cpu']}, {mc['cores']} cores, {mc['backend']}\n{text}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxnav.studies.bench", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="small sizes and a small network, about a minute")
@@ -440,25 +401,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if ns.devices is not None:
         res = {"machine": machine(), "devices": device_scaling([int(n) for n in ns.devices.split(",")], ns.quick)}
-        with open(ns.json, "w") as f:
-            json.dump(res, f, indent=1)
-        print(f"machine: {res['machine']['cpu']}, {res['machine']['cores']} cores, {res['machine']['backend']}\n"
-              + devices_table(res["devices"]))
-        return 0
+        return reported(res, ns.json, devices_table(res["devices"]))
     if ns.only_robot:
         m = load_map(resolve_map_path("train.png"))
         res = {"machine": machine(), "robot": robot_cost(m, 512 if ns.quick else 4096, 20 if ns.quick else 100,
                                                                 2 if ns.quick else 5)}
-        with open(ns.json, "w") as f:
-            json.dump(res, f, indent=1)
-        print(f"machine: {res['machine']['cpu']}, {res['machine']['cores']} cores\n" + "\n".join(robot_lines(res["robot"])))
-        return 0
+        return reported(res, ns.json, "\n".join(robot_lines(res["robot"])))
     if ns.only_geodesic:
         res = {"machine": machine(), "geodesic": geodesic_cost("maze2.png", 256, 512, 200)}
-        with open(ns.json, "w") as f:
-            json.dump(res, f, indent=1)
-        print(f"machine: {res['machine']['cpu']}, {res['machine']['cores']} cores\n" + geodesic_line(res["geodesic"]))
-        return 0
+        return reported(res, ns.json, geodesic_line(res["geodesic"]))
     res = measure(ns.quick)
     with open(ns.json, "w") as f:
         json.dump(res, f, indent=1)

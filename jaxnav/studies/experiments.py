@@ -18,12 +18,12 @@ method (train.png, euclidean guidance) against an agent trained on a bank of pro
 geodesic guidance; the obstacles study trains that agent with 8 moving obstacles, with 24, with a mix
 of 4 to 24 per episode and with 48, and evaluates each on the held-out maps with 8, 24 and 48 of them;
 the wandering study evaluates the 24-disc agent and one trained on wandering discs (each turning by up
-to WANDER_TURN radians a step, `--obstacle-turn`) on the held-out maps with 8 and 24 wandering discs;
+to WANDER_TURN radians a step, `--disc-turn`) on the held-out maps with 8 and 24 wandering discs;
 the tumbling study evaluates those two agents and one trained on tumbling discs (each taking a new
-heading anywhere on the circle with probability TUMBLE_RATE a step, `--obstacle-tumble`) with 8 and 24
+heading anywhere on the circle with probability TUMBLE_RATE a step, `--disc-tumble`) with 8 and 24
 tumbling discs; the stopping study evaluates those three agents and one trained on discs that stop and
 go (each halting, or setting off again on a fresh course, with probability STOP_RATE a step,
-`--obstacle-stop`) with 8 and 24 such discs.
+`--disc-stop`) with 8 and 24 such discs.
 Every table also has the baselines of `jaxnav.control.controllers` (`follow` under each guidance the study
 uses, and `replan`), on the same episodes. `--baselines-only` skips training and adds the baseline
 rows to the study's existing JSON under --docs; `--variants` trains (or with --reuse evaluates) only
@@ -46,8 +46,8 @@ from PIL import Image
 
 from jaxnav import plot
 from jaxnav.config import PAPER, TrainConfig
-from jaxnav.discs import MOTION
 from jaxnav.env import nav
+from jaxnav.env.discs import MOTION
 from jaxnav.evaluation import evaluate
 from jaxnav.train import bank, checkpoint, loop
 
@@ -62,22 +62,22 @@ DENSER = "bank + 48 moving obstacles (geodesic, action-reg 0.01)"
 WANDER = "bank + 24 wandering obstacles (geodesic, action-reg 0.01)"
 TUMBLE = "bank + 24 tumbling obstacles (geodesic, action-reg 0.01)"
 STOP = "bank + 24 stop-and-go obstacles (geodesic, action-reg 0.01)"
-WANDER_TURN = 0.5  # radians a wandering disc may turn per step (--obstacle-turn)
-TUMBLE_RATE = 0.1  # chance per step that a tumbling disc takes a new heading (--obstacle-tumble)
-STOP_RATE = 0.1  # chance per step that a moving disc halts, and that a halted one sets off (--obstacle-stop)
+WANDER_TURN = 0.5  # radians a wandering disc may turn per step (--disc-turn)
+TUMBLE_RATE = 0.1  # chance per step that a tumbling disc takes a new heading (--disc-tumble)
+STOP_RATE = 0.1  # chance per step that a moving disc halts, and that a halted one sets off (--disc-stop)
 BANK_CFG = {"procedural": 32, "guidance": "geodesic", "action_reg": 0.01}
 STUDIES = {
     "paper": {"with r_margin": PAPER, "without r_margin": {**PAPER, "no_margin": True}},
     "guidance": {"paper (train.png, euclidean)": PAPER, BANK: BANK_CFG},
-    "obstacles": {MOVING: {**BANK_CFG, "obstacles": 8}, DENSE: {**BANK_CFG, "obstacles": 24},
-                  MIXED: {**BANK_CFG, "obstacles": 24, "obstacles_min": 4}, DENSER: {**BANK_CFG, "obstacles": 48}},
-    "wandering": {DENSE: {**BANK_CFG, "obstacles": 24},
-                  WANDER: {**BANK_CFG, "obstacles": 24, "obstacle_turn": WANDER_TURN}},
-    "tumbling": {DENSE: {**BANK_CFG, "obstacles": 24},
-                 WANDER: {**BANK_CFG, "obstacles": 24, "obstacle_turn": WANDER_TURN},
-                 TUMBLE: {**BANK_CFG, "obstacles": 24, "obstacle_tumble": TUMBLE_RATE}},
+    "obstacles": {MOVING: {**BANK_CFG, "disc_count": 8}, DENSE: {**BANK_CFG, "disc_count": 24},
+                  MIXED: {**BANK_CFG, "disc_count": 24, "disc_min_count": 4}, DENSER: {**BANK_CFG, "disc_count": 48}},
+    "wandering": {DENSE: {**BANK_CFG, "disc_count": 24},
+                  WANDER: {**BANK_CFG, "disc_count": 24, "disc_turn": WANDER_TURN}},
+    "tumbling": {DENSE: {**BANK_CFG, "disc_count": 24},
+                 WANDER: {**BANK_CFG, "disc_count": 24, "disc_turn": WANDER_TURN},
+                 TUMBLE: {**BANK_CFG, "disc_count": 24, "disc_tumble": TUMBLE_RATE}},
 }
-STUDIES["stopping"] = {**STUDIES["tumbling"], STOP: {**BANK_CFG, "obstacles": 24, "obstacle_stop": STOP_RATE}}
+STUDIES["stopping"] = {**STUDIES["tumbling"], STOP: {**BANK_CFG, "disc_count": 24, "disc_stop": STOP_RATE}}
 MOVING_STUDIES = ("obstacles", "wandering", "tumbling", "stopping")
 MAPS_OF = {"paper": MAPS, "guidance": MAPS + HELDOUT, **{study: HELDOUT for study in MOVING_STUDIES}}
 # discs per episode at evaluation (the static studies: none)

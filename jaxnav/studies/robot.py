@@ -1,7 +1,7 @@
 """The robot study: a trained robot against the baselines under its kinematics, on the held-out map
 families (`jaxnav.maps.families`), with 8 and 24 moving discs, every controller on the same episodes.
 
-    python train.py --drive diff --robot-radius 0.5 --sensor lidar --obstacles 8 --out runs/robot
+    python train.py --robot-drive diff --robot-radius 0.5 --robot-sensor lidar --disc-count 8 --out runs/robot
     python -m jaxnav.studies.robot runs/robot --episodes 500 --json docs/robot.json
 
 Starts and goals need the clearance a jittered start of the body needs (`--min-clearance`, default
@@ -15,10 +15,10 @@ import math
 import os
 import sys
 
+from jaxnav.env.robot import START_JITTER
 from jaxnav.evaluation import evaluate
 from jaxnav.maps.errors import MapError
 from jaxnav.maps.families import FAMILIES
-from jaxnav.robot import START_JITTER
 from jaxnav.train import checkpoint
 
 WINDOW = 12  # the replanners plan on the 25 x 25 cells around the robot (the whole map: about 30x the compute)

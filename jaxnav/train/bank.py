@@ -32,9 +32,9 @@ def bank_for(cfg: TrainConfig, stored: list[tuple[str, np.ndarray]] | None = Non
     for i in range(cfg.procedural_maps):
         kind, blocked = mapgen.procedural_map(cfg.procedural_size, cfg.procedural_seed + i)
         maps.append(build_map(blocked, name=f"procedural-{cfg.procedural_seed + i}-{kind}", **kw))
-    for m in maps if cfg.obstacles else []:
+    for m in maps if cfg.disc_count else []:
         try:
-            obstacles.check_room(m.wall_dist, cfg.obstacle_radius, m.name)
+            obstacles.check_room(m.wall_dist, cfg.disc_radius, m.name)
         except ValueError as e:
             raise MapError(str(e)) from None
     return maps

@@ -17,7 +17,7 @@ import jax
 import numpy as np
 from flax import serialization
 
-from jaxnav.config import PAPER, TrainConfig
+from jaxnav.config import PAPER, RENAMED, TrainConfig
 
 MAGIC = b"JAXNAV01"
 FILENAME = "checkpoint.ckpt"
@@ -87,7 +87,7 @@ def load(path: str) -> Loaded:
     try:
         tree = serialization.msgpack_restore(payload)
         fields = {f.name for f in dataclasses.fields(TrainConfig)}
-        cfg_dict = json.loads(tree["config"])
+        cfg_dict = {RENAMED.get(k, k): v for k, v in json.loads(tree["config"]).items()}  # written before the renames
         cfg_dict.setdefault("policy", "online")  # checkpoints from before --policy evaluated the online actor
         for key, value in PAPER.items():  # checkpoints from before the defaults left the paper's
             cfg_dict.setdefault(key, value)

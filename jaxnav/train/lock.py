@@ -11,7 +11,7 @@ import os
 import socket
 import time
 
-from jaxnav.config import ConfigError
+from jaxnav.errors import ConfigError
 
 FILENAME = "run.lock"
 TEMP_GLOB = ".tmp-*"  # what `checkpoint.atomic_write` leaves behind when it is killed mid-write

@@ -71,8 +71,8 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
         rows, timing, first = resumed.extra["rows"], resumed.extra["timing"], resumed.extra["chunks"]
     offset = timing[-1]["elapsed_s"] if timing else 0.0  # wall time of the earlier processes of this run
     env = fleet.env_of(setup.params)
-    fields = env.fields.shape[0] if cfg.guidance == "geodesic" else 0
-    print(f"map bank: {len(maps)} map(s) of {env.map_hw[0]}x{env.map_hw[1]}, {fields:,} distance "
+    fields = env.map.fields.shape[0] if cfg.guidance == "geodesic" else 0
+    print(f"map bank: {len(maps)} map(s) of {env.map.hw[0]}x{env.map.hw[1]}, {fields:,} distance "
           f"fields, {nav.nbytes(env) / 2**20:.1f} MiB (training tables; evaluation has its own)",
           file=log, flush=True)
     mb = buffer.nbytes(jax.tree_util.tree_map(lambda x: x[0], ts.buffer)) / 2**20

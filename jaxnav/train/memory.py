@@ -15,7 +15,7 @@ def estimate_bytes(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1
     """Memory a run needs, from shapes alone: replay buffer, map bank and per-environment state."""
     per_transition = sum(int(np.prod(x.shape)) * x.dtype.itemsize
                          for x in jax.tree_util.tree_leaves(buffer.transition_spec(cfg.discs_seen, nav.goal_size(cfg.robot),
-                                                                               cfg.drive == "diff")))
+                                                                               cfg.robot_drive == "diff")))
     buf = cfg.buffer_size * per_transition * cfg.num_seeds
     h, w = map_shape
     pad = 2 * physics.PAD

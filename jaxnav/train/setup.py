@@ -37,7 +37,7 @@ def make_setup(cfg: TrainConfig, maps: list[MapData]) -> Setup:
     layout = parallel.layout_for(cfg)
     params = env_params_for(maps, cfg)
     eval_params = eval_params_for(maps, cfg)
-    act = trainer.greedy_act(ddpg.make_networks(cfg))
+    act = ddpg.greedy_act(ddpg.make_networks(cfg.learner))
     if cfg.agents > 1:  # whole fleets, as many robots as --eval-episodes asks for
         e = max(1, cfg.eval_episodes // cfg.agents)
         fleets = lambda ap, k: fleet_rollout.run(act, ap, eval_params, fleet_rollout.starts(k, eval_params, e), k)[0]
@@ -46,12 +46,12 @@ def make_setup(cfg: TrainConfig, maps: list[MapData]) -> Setup:
         greedy = jax.vmap(lambda ap, k: rollout.run_greedy(act, ap, eval_params, k, cfg.eval_episodes), in_axes=(0, None))
     if layout.mode == "data":
         local = parallel.local_config(cfg, layout)
-        nets = ddpg.make_networks(local, axis_name=parallel.AXIS)
+        nets = ddpg.make_networks(local.learner, axis_name=parallel.AXIS)
         replicas = jnp.arange(layout.replicas)
         init = lambda keys: jax.vmap(lambda r: trainer.init_state(keys[0], params, local, replica=r))(replicas)
         chunk = parallel.replica_map(lambda ts, p: trainer.run_iterations(ts, p, nets, local, cfg.chunk_iters), layout)
     else:
-        nets = ddpg.make_networks(cfg)
+        nets = ddpg.make_networks(cfg.learner)
         init = jax.vmap(lambda k: trainer.init_state(k, params, cfg))
         chunk = jax.vmap(lambda ts, p: trainer.run_iterations(ts, p, nets, cfg, cfg.chunk_iters), in_axes=(0, None))
     if layout.mode == "single":
@@ -69,7 +69,7 @@ def config_hyper(cfg: TrainConfig, n: int) -> dict:
     run takes them from its config: it may go on with another --total-steps, hence another learning-rate
     schedule, and checkpoints from before the optimisers' settings were traced do not hold them."""
     rows = lambda x: np.repeat(np.asarray(x)[None], n, axis=0)
-    return serialization.to_state_dict(jax.tree_util.tree_map(rows, ddpg.make_hyper(cfg)))
+    return serialization.to_state_dict(jax.tree_util.tree_map(rows, ddpg.make_hyper(cfg.learner)))
 
 
 def seed_keys(cfg: TrainConfig) -> jax.Array:

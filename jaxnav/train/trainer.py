@@ -69,8 +69,9 @@ def init_state(key: jax.Array, env_params: nav.EnvParams, cfg: TrainConfig, repl
         k_env, k_run = jax.random.fold_in(k_env, replica), jax.random.fold_in(k_run, replica)
     resetting = fleet.vector_reset if cfg.agents > 1 else nav.vector_reset
     obs, state = resetting(k_env, env_params, cfg.num_envs)
-    return TrainState(learner=ddpg.init_learner(k_learn, cfg, fleet.env_of(env_params).patch_size),
-                      buffer=buffer.init(cfg.buffer_size, cfg.discs_seen, nav.goal_size(cfg.robot), cfg.drive == "diff"),
+    return TrainState(learner=ddpg.init_learner(k_learn, cfg.learner, fleet.env_of(env_params).patch_size),
+                      buffer=buffer.init(cfg.buffer_size, cfg.discs_seen, nav.goal_size(cfg.robot),
+                                         cfg.robot_drive == "diff"),
                       env_state=state, obs=obs,
                       ep_return=jnp.zeros(cfg.steps_per_iter, jnp.float32), env_steps=jnp.int32(0), key=k_run)
 
@@ -170,7 +171,7 @@ def run_iterations(ts: TrainState, env_params: nav.EnvParams, nets: ddpg.Network
 
 def make_trainer(cfg: TrainConfig) -> Trainer:
     """Jitted init and chunk functions for one config (compiled once, reused for every chunk)."""
-    nets = ddpg.make_networks(cfg)
+    nets = ddpg.make_networks(cfg.learner)
     init = compiler.jit(functools.partial(init_state, cfg=cfg))
     chunk = compiler.jit(functools.partial(run_iterations, nets=nets, cfg=cfg, length=cfg.chunk_iters), donate_argnums=0)
     return Trainer(init=init, run_chunk=chunk, nets=nets)
@@ -182,7 +183,7 @@ def make_train(cfg: TrainConfig, env_params: nav.EnvParams) -> Callable:
     It scans over chunks of `cfg.chunk_iters` iterations, the same inner program that `make_trainer`'s
     `run_chunk` compiles, so a run cut into host-side chunks gives the same numbers.
     """
-    nets = ddpg.make_networks(cfg)
+    nets = ddpg.make_networks(cfg.learner)
     n_chunks = -(-cfg.iterations // cfg.chunk_iters)
 
     def train(key: jax.Array):
@@ -192,8 +193,3 @@ def make_train(cfg: TrainConfig, env_params: nav.EnvParams) -> Callable:
         return ts, jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), m)
 
     return train
-
-
-def greedy_act(nets: ddpg.Networks) -> Callable:
-    """The greedy policy as a controller, `(actor_params, Observation, state) -> action` (the state unused)."""
-    return lambda params, obs, state=None: nets.actor_fn(params, obs.patch, obs.goal)

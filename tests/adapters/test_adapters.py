@@ -8,7 +8,7 @@ gymnax_env = pytest.importorskip("jaxnav.adapters.gymnax_env", reason="the gymna
 gymnasium_env = pytest.importorskip("jaxnav.adapters.gymnasium_env", reason="the gymnasium extra is not installed")
 import gymnasium  # noqa: E402  (after the skips above)
 
-from jaxnav.discs import Discs  # noqa: E402
+from jaxnav.env.discs import Discs  # noqa: E402
 
 
 @pytest.mark.slow
@@ -132,8 +132,8 @@ def test_map_options_pass_through_make_and_from_map(capfd):
     assert "geodesic distance fields of room16.png" in capfd.readouterr().err
     obs, _ = env.reset(seed=1)
     assert env.observation_space.contains(obs)
-    near = gymnax_env.GymnaxNavEnv.from_map("room16.png", min_goal_dist=2.0).default_params.pairs
-    far = gymnax_env.GymnaxNavEnv.from_map("room16.png", min_goal_dist=8.0).default_params.pairs
+    near = gymnax_env.GymnaxNavEnv.from_map("room16.png", min_goal_dist=2.0).default_params.map.pairs
+    far = gymnax_env.GymnaxNavEnv.from_map("room16.png", min_goal_dist=8.0).default_params.map.pairs
     dist = lambda p: np.linalg.norm(np.asarray(p[:, :2] - p[:, 2:], float), axis=1)
     assert dist(near).min() < 8.0 <= dist(far).min()
 
@@ -143,7 +143,7 @@ def test_a_robot_passes_the_gymnasium_env_checker():
     """A diff-drive robot with a body and lidar: the spaces hold the scan and the four-entry goal part."""
     from gymnasium.utils.env_checker import check_env
 
-    from jaxnav.robot import Robot
+    from jaxnav.env.robot import Robot
     robot = Robot(radius=0.5, drive="diff", sensor="lidar", beams=32)
     env = gymnasium.make("jaxnav/Nav-v0", map="room16.png", max_steps=30, robot=robot, discs=2,
                          disable_env_checker=True)

@@ -13,7 +13,7 @@ from jaxnav.cli import export as export_cli
 from jaxnav.env import nav
 from jaxnav.train import checkpoint
 
-ROBOT = dict(drive="diff", sensor="lidar", robot_radius=0.5, obstacles=2)
+ROBOT = dict(robot_drive="diff", robot_sensor="lidar", robot_radius=0.5, disc_count=2)
 
 
 def export(*args):

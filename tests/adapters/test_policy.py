@@ -26,7 +26,7 @@ def saved(tmp_path, **changes) -> str:
     params = bank.env_params_for(maps, cfg)
     keys = jnp.stack([jax.random.PRNGKey(1)])
     shapes = jax.eval_shape(jax.vmap(lambda k: trainer.init_state(k, params, cfg)), keys)
-    learner = jax.jit(jax.vmap(lambda k: ddpg.init_learner(k, cfg, params.patch_size)))(keys)
+    learner = jax.jit(jax.vmap(lambda k: ddpg.init_learner(k, cfg.learner, params.patch_size)))(keys)
     ts = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), shapes).replace(learner=learner)
     path = str(tmp_path / "checkpoint.ckpt")
     checkpoint.save(path, cfg, [(m.name, m.blocked) for m in maps], jax.device_get(ts), {"chunks": 0, "rows": [],
@@ -42,7 +42,7 @@ def run_dir(tmp_path_factory):
 def test_policy_equals_the_actor_and_takes_numpy(run_dir):
     pi = policy.load(run_dir)
     loaded = checkpoint.load(run_dir)
-    nets = ddpg.make_networks(loaded.config)
+    nets = ddpg.make_networks(loaded.config.learner)
     target = jax.tree_util.tree_map(lambda x: jnp.asarray(x[0]), loaded.state["learner"]["actor_target"])
     rng = np.random.default_rng(0)
     patches = rng.uniform(0, 1, (5, 11, 11)).astype(np.float32)
@@ -66,22 +66,22 @@ def test_act_builds_the_environments_observation(run_dir):
     np.testing.assert_allclose(pi.act(m.blocked.tolist(), pos.tolist(), goal.tolist()), want, rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("changes", [{"guidance": "geodesic"}, {"obstacles": 2}])
+@pytest.mark.parametrize("changes", [{"guidance": "geodesic"}, {"disc_count": 2}])
 def test_act_under_geodesic_guidance_and_with_obstacles(tmp_path, changes):
     pi = policy.load(saved(tmp_path, **changes))
     m = load_map(resolve_map_path("room16.png"), min_goal_dist=4.0)
     pos, goal = np.array([3.3, 4.6], np.float32), np.array([12.5, 11.2], np.float32)
     cells = np.floor(np.concatenate([pos, goal]))[None].astype(np.int32)
-    params = nav.make_bank_params([m], [cells], guidance=pi.config.guidance, discs=pi.config.obstacles)
+    params = nav.make_bank_params([m], [cells], guidance=pi.config.guidance, discs=pi.config.disc_count)
     centres = jnp.array([[7.5, 7.5], [10.0, 3.0]])
-    o = nav.obstacles.Obstacles(pos=centres[: pi.config.obstacles], vel=jnp.zeros((pi.config.obstacles, 2)),
-                                prev=centres[: pi.config.obstacles] - 0.3)
+    o = nav.obstacles.Obstacles(pos=centres[: pi.config.disc_count], vel=jnp.zeros((pi.config.disc_count, 2)),
+                                prev=centres[: pi.config.disc_count] - 0.3)
     state = nav.EnvState(pos=jnp.asarray(pos), goal=jnp.asarray(goal), time=jnp.int32(0), slot=jnp.int32(0), obstacles=o)
     obs = nav.observe(state, params)
     want = pi(np.asarray(obs.patch), np.asarray(obs.goal))
-    got = pi.act(m.blocked, pos, goal, *((o.pos, o.prev) if pi.config.obstacles else ()))
+    got = pi.act(m.blocked, pos, goal, *((o.pos, o.prev) if pi.config.disc_count else ()))
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
-    if pi.config.obstacles:
+    if pi.config.disc_count:
         with pytest.raises(ValueError, match="moving obstacles"):
             pi.act(m.blocked, pos, goal)
 

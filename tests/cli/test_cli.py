@@ -93,25 +93,25 @@ def test_eval_scenario_files(tiny_run, tmp_path):
 @pytest.mark.slow
 def test_baseline_needs_no_checkpoint_and_bad_eval_flags(tmp_path):
     """Without any run, eval.py evaluates a baseline on a named map (and the policy asks for a checkpoint)."""
-    proc = inproc("eval.py", "--controller", "follow", "--map", "room16.png", "--obstacles", "2", "--episodes", "6",
+    proc = inproc("eval.py", "--controller", "follow", "--map", "room16.png", "--disc-count", "2", "--episodes", "6",
                "--max-steps", "30", "--out", str(tmp_path / "ev"), cwd=str(tmp_path))
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "room16-follow.json"))
-    assert res["checkpoint"] is None and res["obstacles"] == 2 and res["guidance"] == "geodesic"  # the default config's
+    assert res["checkpoint"] is None and res["disc_count"] == 2 and res["guidance"] == "geodesic"  # the default config's
     assert_clean_error(inproc("eval.py", "--map", "room16.png", cwd=str(tmp_path)), "no checkpoint under runs/")
     assert_clean_error(inproc("eval.py", "--controller", "follow", cwd=str(tmp_path)), "--map")
     taken = tmp_path / "taken"  # a file where --out names a folder
     taken.write_text("kept")
-    for flags, needle in ((["--obstacles", "-1"], "--obstacles"), (["--gif", "x.png"], "--gif"),
+    for flags, needle in ((["--disc-count", "-1"], "--disc-count"), (["--gif", "x.png"], "--gif"),
                           (["--gif", str(tmp_path / "no" / "x.gif")], "folder"), (["--replan-window", "-2"], "window"),
                           (["--replan-horizon", "99"], "--replan-horizon must be in [0, 64]"),
-                          (["--obstacle-radius", "40", "--obstacles", "1"], "--obstacle-radius"),
-                          (["--obstacle-turn", "4", "--obstacles", "1"], "--obstacle-turn must be in [0, pi]"),
-                          (["--obstacle-turn", "0.5"], "--obstacle-turn changes the moving obstacles' courses"),
-                          (["--obstacle-tumble", "1.5", "--obstacles", "1"], "--obstacle-tumble must be a probability"),
-                          (["--obstacle-tumble", "0.1"], "--obstacle-tumble changes the moving obstacles' courses"),
-                          (["--obstacle-stop", "-0.5", "--obstacles", "1"], "--obstacle-stop must be a probability"),
-                          (["--obstacle-stop", "0.1"], "--obstacle-stop changes the moving obstacles' courses"),
+                          (["--disc-radius", "40", "--disc-count", "1"], "--disc-radius"),
+                          (["--disc-turn", "4", "--disc-count", "1"], "--disc-turn must be in [0, pi]"),
+                          (["--disc-turn", "0.5"], "--disc-turn changes the moving obstacles' courses"),
+                          (["--disc-tumble", "1.5", "--disc-count", "1"], "--disc-tumble must be a probability"),
+                          (["--disc-tumble", "0.1"], "--disc-tumble changes the moving obstacles' courses"),
+                          (["--disc-stop", "-0.5", "--disc-count", "1"], "--disc-stop must be a probability"),
+                          (["--disc-stop", "0.1"], "--disc-stop changes the moving obstacles' courses"),
                           (["--out", str(taken)], "exists and is not a folder")):
         assert_clean_error(inproc("eval.py", "--controller", "replan", "--map", "room16.png", *flags, cwd=str(tmp_path)),
                            needle)
@@ -172,14 +172,14 @@ def test_bad_maps(tmp_path, case):
     (["--batch-size", "2.5"], "--batch-size"), (["--gamma", "1.5"], "--gamma"), (["--conv", "3x3"], "--conv"),
     (["--policy", "best"], "--policy"),
     (["--guidance", "straight"], "--guidance"), (["--map", "no-such-*.png"], "matches no file"),
-    (["--procedural", "-2"], "--procedural"), (["--obstacles", "-1"], "--obstacles"),
-    (["--obstacle-speed", "9"], "--obstacle-speed"), (["--obstacles", "8", "--obstacles-min", "9"], "--obstacles-min"),
-    (["--obstacles-min", "-2"], "--obstacles-min"), (["--obstacles", "2", "--obstacle-turn", "-0.1"], "--obstacle-turn"),
-    (["--obstacle-turn", "0.5"], "add --obstacles"),
-    (["--obstacles", "2", "--obstacle-tumble", "-0.1"], "--obstacle-tumble"),
-    (["--obstacle-tumble", "0.1"], "add --obstacles"), (["--obstacles", "2", "--obstacle-stop", "1.5"], "--obstacle-stop"),
-    (["--obstacle-stop", "0.1"], "add --obstacles"),
-    (["--map", "room16.png", "--obstacles", "1", "--obstacle-radius", "6"], "no room for a moving obstacle"),
+    (["--procedural", "-2"], "--procedural"), (["--disc-count", "-1"], "--disc-count"),
+    (["--disc-speed", "9"], "--disc-speed"), (["--disc-count", "8", "--disc-min-count", "9"], "--disc-min-count"),
+    (["--disc-min-count", "-2"], "--disc-min-count"), (["--disc-count", "2", "--disc-turn", "-0.1"], "--disc-turn"),
+    (["--disc-turn", "0.5"], "add --disc-count"),
+    (["--disc-count", "2", "--disc-tumble", "-0.1"], "--disc-tumble"),
+    (["--disc-tumble", "0.1"], "add --disc-count"), (["--disc-count", "2", "--disc-stop", "1.5"], "--disc-stop"),
+    (["--disc-stop", "0.1"], "add --disc-count"),
+    (["--map", "room16.png", "--disc-count", "1", "--disc-radius", "6"], "no room for a moving obstacle"),
 ])
 def test_bad_flags(tmp_path, flags, needle):
     proc = inproc("train.py", *flags, "--out", str(tmp_path / "o"))
@@ -244,7 +244,7 @@ def test_policy_choice_and_checkpoints_from_before_it(tiny_run, tmp_path, monkey
     from jaxnav.train import checkpoint
     out, _ = tiny_run
     ld = checkpoint.load(out)
-    nets = ddpg.make_networks(ld.config)
+    nets = ddpg.make_networks(ld.config.learner)
     learner = ld.state["learner"]
     leaves = lambda t: jax.tree_util.tree_leaves(t)
     assert ld.config.policy == "target"

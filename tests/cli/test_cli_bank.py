@@ -25,8 +25,8 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     flags = [f for f in TINY[2:]] + ["--map", str(folder / "*.png"), "--map", str(folder / "m.bmp"), "--map",
                                      str(folder / "m.map"), "--procedural", "1", "--procedural-size", "24",
                                      "--guidance", "geodesic", "--goals-per-map", "4", "--total-steps", "800",
-                                     "--obstacles", "2", "--obstacles-min", "1", "--obstacle-turn", "0.3",
-                                     "--obstacle-tumble", "0.2", "--obstacle-stop", "0.1"]
+                                     "--disc-count", "2", "--disc-min-count", "1", "--disc-turn", "0.3",
+                                     "--disc-tumble", "0.2", "--disc-stop", "0.1"]
     proc = inproc("train.py", *flags, "--out", out)  # train.py's main() here (test_cli.py runs it as a process)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "map bank: 7 map(s) of 24x24, 28 distance fields" in proc.stderr
@@ -38,18 +38,18 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
             in proc.stderr)
     assert len(open(os.path.join(out, "metrics.csv")).read().splitlines()) == 1 + 10
     cfg = checkpoint.load(out).config
-    assert cfg.obstacles_min == 1  # resumed with its own settings
-    assert (cfg.obstacle_turn, cfg.obstacle_tumble, cfg.obstacle_stop) == (0.3, 0.2, 0.1)
+    assert cfg.disc_min_count == 1  # resumed with its own settings
+    assert (cfg.disc_turn, cfg.disc_tumble, cfg.disc_stop) == (0.3, 0.2, 0.1)
     assert_clean_error(inproc("eval.py", "--checkpoint", out), "bank of 7 maps", "--map")
-    assert_clean_error(inproc("eval.py", "--checkpoint", out, "--map", "room16.png", "--obstacles", "0"),
-                       "--obstacles", "trained with")
+    assert_clean_error(inproc("eval.py", "--checkpoint", out, "--map", "room16.png", "--disc-count", "0"),
+                       "--disc-count", "trained with")
     common = ["--checkpoint", out, "--map", str(folder / "m.map"), "--episodes", "8", "--max-steps", "20",
               "--paths", "2", "--out", str(tmp_path / "ev")]
     proc = inproc("eval.py", *common, "--gif", str(tmp_path / "a.gif"), "--gif-episodes", "2")
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "m.json"))
     assert res["guidance"] == "geodesic" and res["episodes"] == 8
-    assert res["obstacles"] == 2 and (res["obstacle_turn"], res["obstacle_tumble"], res["obstacle_stop"]) == (0.3, 0.2, 0.1)
+    assert res["disc_count"] == 2 and (res["disc_turn"], res["disc_tumble"], res["disc_stop"]) == (0.3, 0.2, 0.1)
     s = res["per_seed"][0]
     assert s["success"]["mean"] + s["collision"]["mean"] + s["timeout"]["mean"] == pytest.approx(1.0)
     gif = Image.open(tmp_path / "a.gif")
@@ -58,5 +58,5 @@ def test_bank_of_unusual_maps_with_geodesic_guidance_and_obstacles(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "m-replan.json"))
     assert res["controller"] == "replan" and res["decision_ms"] > 0
-    assert res["obstacles"] == 2 and (res["obstacle_turn"], res["obstacle_tumble"], res["obstacle_stop"]) == (0.3, 0.2, 0.1)
+    assert res["disc_count"] == 2 and (res["disc_turn"], res["disc_tumble"], res["disc_stop"]) == (0.3, 0.2, 0.1)
     assert "controller replan" in proc.stdout

@@ -42,7 +42,7 @@ def test_a_resume_removes_partial_writes_and_refuses_flags_that_change_the_run(t
     out = tmp_path / "run"
     assert inproc("train.py", *TINY, "--total-steps", "480", "--out", str(out)).returncode == 0
     before = (out / "metrics.csv").read_bytes()
-    for flags, needle in ((["--obstacles", "3"], "--obstacles 3 (the run: 0)"),
+    for flags, needle in ((["--disc-count", "3"], "--disc-count 3 (the run: 0)"),
                           (["--map", "maze2.png"], "--map maze2.png (the run: room16.png)"),
                           (["--num-envs", "64"], "--num-envs 64 (the run: 16)"),
                           (["--guidance", "geodesic"], "--guidance geodesic (the run: euclidean)")):
@@ -61,7 +61,7 @@ def test_a_resume_removes_partial_writes_and_refuses_flags_that_change_the_run(t
     (["--collision-penalty", "1e9"], "--collision-penalty must be in [0, 10,000]"),
     (["--actor-lr", "nan"], "--actor-lr must be a finite number"),
     (["--gamma", "inf"], "--gamma must be a finite number"),
-    (["--obstacles", "2", "--obstacle-speed", "nan"], "--obstacle-speed must be in [0, 4]"),
+    (["--disc-count", "2", "--disc-speed", "nan"], "--disc-speed must be in [0, 4]"),
     (["--num-processes", "0"], "--num-processes must be >= 1"),
     (["--coordinator", "notanaddress"], "--coordinator notanaddress: expected HOST:PORT"),
     (["--coordinator", "127.0.0.1:99999"], "expected HOST:PORT with a port in [1, 65535]"),

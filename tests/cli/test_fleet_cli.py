@@ -79,7 +79,7 @@ def test_fleet_baselines_need_no_checkpoint_and_bad_fleet_flags_are_one_line(tmp
                           (["--controller", "prioritized"], "pass --agents > 1")):
         assert_clean_error(inproc("eval.py", *base, *flags, cwd=str(tmp_path)), needle)
     for flags, needle in ((["--agents", "3"], "--robot-radius"), (["--agents", "3", "--robot-radius", "0.4",
-                                                                   "--obstacles", "2"], "--obstacles"),
+                                                                   "--disc-count", "2"], "--disc-count"),
                           (["--agents", "3", "--robot-radius", "0.4", "--fleet", "crowd"], "--fleet must be")):
         assert_clean_error(inproc("train.py", "--map", hall, *FAST, *flags, "--out", str(tmp_path / "r"),
                                   cwd=str(tmp_path)), needle)

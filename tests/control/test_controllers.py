@@ -27,7 +27,7 @@ def episodes(blocked, start, goal, centres, guidance="euclidean", max_steps=60):
     c = jnp.asarray(np.reshape(centres, (k, 2)), jnp.float32)
     o = obstacles.Obstacles(pos=c[None], vel=jnp.zeros((1, k, 2)), prev=c[None])
     state = nav.EnvState(pos=jnp.asarray([start], jnp.float32), goal=jnp.asarray([goal], jnp.float32),
-                         time=jnp.zeros(1, jnp.int32), slot=params.pair_slot[:1], obstacles=o)
+                         time=jnp.zeros(1, jnp.int32), slot=params.map.pair_slot[:1], obstacles=o)
     return m, params, state
 
 

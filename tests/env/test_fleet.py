@@ -8,8 +8,8 @@ import pytest
 
 from jaxnav.control import controllers, fleet_rollout
 from jaxnav.env import fleet, nav
+from jaxnav.env.robot import Robot
 from jaxnav.maps.grid import build_map
-from jaxnav.robot import Robot
 
 RADIUS = 0.5
 slow = pytest.mark.slow  # compiles a fleet's step or rollout (the quick tier keeps one cheap test)
@@ -75,7 +75,7 @@ def test_no_two_robots_start_or_aim_within_the_separation():
     fp, m = fleet_params(agents=8, size=32)
     reset = jitted()[2]
     sep = float(fp.separation)
-    valid_goals = {tuple(c) for c in np.asarray(fp.env.pairs)[:, 2:]}
+    valid_goals = {tuple(c) for c in np.asarray(fp.env.map.pairs)[:, 2:]}
     for seed in range(20):
         fs = reset(jax.random.PRNGKey(seed), fp)
         for pts in (np.asarray(fs.robots.pos), np.asarray(fs.robots.goal)):
@@ -121,8 +121,8 @@ def test_a_robots_lidar_sees_the_others():
     fs = jitted()[3](jax.random.PRNGKey(0), fp, f32(p), f32(p + np.array([[6.0, 0.0], [6.0, 0.0]])))
     scan = np.asarray(fleet.observe(fs, fp).patch)  # [N, beams, 2]: now, one step earlier
     assert scan.shape == (2, 16, 2)
-    np.testing.assert_allclose(scan[0, 0], (3.0 - RADIUS) / float(fp.env.lidar_range), atol=1e-5)
-    np.testing.assert_allclose(scan[1, 8], (3.0 - RADIUS) / float(fp.env.lidar_range), atol=1e-5)  # beam 8: -col
+    np.testing.assert_allclose(scan[0, 0], (3.0 - RADIUS) / float(fp.env.robot.lidar_range), atol=1e-5)
+    np.testing.assert_allclose(scan[1, 8], (3.0 - RADIUS) / float(fp.env.robot.lidar_range), atol=1e-5)  # beam 8: -col
     alone = jax.jit(fleet.with_view)(fs.robots, fs.prev, jnp.array([True, False]), fs.clock, fp)
     assert float(fleet.observe(alone, fp).patch[0, 0, 0]) == 1.0  # robot 1 removed: nothing within range
 
@@ -158,7 +158,7 @@ def test_lifelong_renewal_keeps_goals_valid_apart_and_in_reach():
     fp, m = fleet_params(agents=6, mode="lifelong", size=32, horizon=80)
     step_fn, reset = jitted()[1], jitted()[2]
     fs = reset(jax.random.PRNGKey(0), fp)
-    valid_goals = {tuple(c) for c in np.asarray(fp.env.pairs)[:, 2:]}
+    valid_goals = {tuple(c) for c in np.asarray(fp.env.map.pairs)[:, 2:]}
     sep = float(fp.separation)
     renewed = 0
     for k in range(79):
@@ -256,7 +256,7 @@ def test_prioritized_replanning_equals_robot_by_robot_and_avoids_the_others():
     for k in range(3):
         act = controllers.full_speed(moved.robots.goal - moved.robots.pos)
         _, moved, *_ = step(jax.random.split(jax.random.PRNGKey(k), 6), moved, act, fp)
-    goals = np.unique(np.asarray(fp.env.pairs)[:, 2:], axis=0) + 0.5
+    goals = np.unique(np.asarray(fp.env.map.pairs)[:, 2:], axis=0) + 0.5
     rp = controllers.replan(fp.env, m.blocked, goals, window=8, horizon=6)
     rounds = jax.jit(jax.vmap(lambda r: controllers._fleet_order(rp.params, fp.env, r)))(moved.robots)
     one_by_one = jax.jit(jax.vmap(lambda r: sequential_order(rp.params, fp.env, r)))(moved.robots)

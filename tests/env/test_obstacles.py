@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 
 from jaxnav.config import PAPER, TrainConfig
 from jaxnav.control import controllers, rollout
-from jaxnav.discs import Discs
 from jaxnav.env import nav, obstacles, physics
+from jaxnav.env.discs import Discs
 from jaxnav.evaluation import evaluate
 from jaxnav.learn import ddpg
 from jaxnav.maps import mapgen
@@ -169,10 +169,10 @@ def test_every_controller_meets_the_same_wandering_and_tumbling_discs(room_map, 
             nav.vector_step_env(starts, jnp.zeros((16, 2)), nav.make_params(room_map, discs=Discs(count=4, **alone),
                                                                             max_steps=30) if alone else wandering)
     for bad in ({"turn": 3.5}, {"tumble": 1.5}, {"tumble": -0.1}, {"stop": 1.5}):
-        with pytest.raises(ValueError, match=f"--obstacle-{next(iter(bad))} must be"):
+        with pytest.raises(ValueError, match=f"--disc-{next(iter(bad))} must be"):
             nav.make_params(room_map, discs=Discs(count=4, **bad))
     none = nav.make_params(room_map, discs=Discs(turn=0.5, tumble=0.2, stop=0.2))
-    assert none.obstacle_tumble == none.obstacle_stop == 0.0  # no discs
+    assert none.discs.tumble == none.discs.stop == 0.0  # no discs
 
 
 def test_bounce_reflects_off_a_wall():
@@ -328,7 +328,7 @@ def test_patch_shows_the_disc_now_and_one_step_earlier():
     assert patch[:, :4].max() == 0.0  # nothing left of the agent in either channel
     # walls show in both channels, as in the static patch
     near = np.asarray(nav.patch(params, jnp.array([10.5, 2.5]), o.pos, o.prev))
-    static = np.asarray(physics.patch_slice(params.occupancy, jnp.array([10.5, 2.5]), 11))
+    static = np.asarray(physics.patch_slice(params.map.occupancy, jnp.array([10.5, 2.5]), 11))
     np.testing.assert_array_equal(near[..., 0], static)
     np.testing.assert_array_equal(near[..., 1], static)
 
@@ -339,7 +339,7 @@ def test_reset_keeps_obstacles_off_walls_and_clear_of_start_and_goal(train_map):
     pos = np.asarray(state.obstacles.pos)  # [64, 8, 2]: 512 discs
     assert pos.shape == (64, 8, 2)
     for end in (state.pos, state.goal):
-        assert np.linalg.norm(pos - np.asarray(end)[:, None], axis=-1).min() >= float(params.obstacle_clear)
+        assert np.linalg.norm(pos - np.asarray(end)[:, None], axis=-1).min() >= float(params.discs.clearance)
     assert evaluate.clearance(train_map.blocked, pos.reshape(-1, 2)).min() >= 1.0
     speed = np.linalg.norm(np.asarray(state.obstacles.vel), axis=-1)
     assert speed.max() <= 0.5 + 1e-6 and speed.min() < 0.1 < 0.4 < speed.max()  # uniform up to the maximum
@@ -424,7 +424,7 @@ def test_collision_ends_the_episode_with_its_penalty(room_map):
 OBSTACLE_LEARN = TrainConfig(**PAPER, num_envs=64, total_steps=64 * 500, batch_size=128, updates_per_iter=4,
                              buffer_size=20_000, warmup_steps=6400, lr_decay=1.0, conv="8x3x2", hidden="64,64",
                              goal_features=16,
-                             max_steps=100, min_goal_dist=8.0, min_clearance=2.0, obstacles=4)
+                             max_steps=100, min_goal_dist=8.0, min_clearance=2.0, disc_count=4)
 
 
 def obstacle_collisions(seeds) -> tuple[np.ndarray, float]:
@@ -437,7 +437,7 @@ def obstacle_collisions(seeds) -> tuple[np.ndarray, float]:
     ts, _ = learning_jit(jax.vmap(trainer.make_train(OBSTACLE_LEARN, params)))(keys)
     ev = nav.make_params(m, discs=4, max_steps=100)
     starts = reset(jax.random.PRNGKey(7), ev, 256)[1]
-    act = trainer.greedy_act(ddpg.make_networks(OBSTACLE_LEARN))
+    act = ddpg.greedy_act(ddpg.make_networks(OBSTACLE_LEARN.learner))
     one = lambda p: rollout.run_greedy(act, p, ev, jax.random.PRNGKey(0), 256, starts=starts).collided
     learned = np.asarray(learning_jit(jax.vmap(one))(ts.learner.actor_target)).mean(axis=1)
     follow = controllers.follow()
@@ -478,16 +478,16 @@ def active_discs(o: obstacles.Obstacles) -> np.ndarray:
 
 @pytest.mark.slow
 def test_a_mix_of_densities_draws_every_count_and_parked_discs_change_nothing(room_map):
-    """With `min_obstacles` each episode draws how many of its K discs take part, uniformly in [min, K]:
+    """With `min_count` each episode draws how many of its K discs take part, uniformly in [min, K]:
     over 256 resets every count of 0-4 occurs about 51 times (integer draws, the same on any machine),
     the first `count` discs are the ones in the episode and the others wait parked and still, through the
     batched step's motion and resets. A parked disc changes nothing: the episodes with at most 2 discs
     step as the same episodes do in a program with K = 2 (their first two discs), until they end: the same
     positions, rewards, terminations and collisions, and the same patches (another program: to 1e-4, as in
     the test above)."""
-    with pytest.raises(ValueError, match="--obstacles-min"):
+    with pytest.raises(ValueError, match="--disc-min-count"):
         nav.make_params(room_map, discs=Discs(count=4, min_count=5))
-    assert nav.make_params(room_map, discs=Discs(count=4, min_count=4)).min_obstacles == -1  # all of them: the fixed program
+    assert nav.make_params(room_map, discs=Discs(count=4, min_count=4)).discs.min_count == -1  # all: the fixed program
     mixed = nav.make_params(room_map, discs=Discs(count=4, min_count=0), max_steps=30)
     counts = np.bincount(active_discs(reset(jax.random.PRNGKey(5), mixed, 256)[1].obstacles).sum(1), minlength=5)
     assert len(counts) == 5 and np.all((counts >= 30) & (counts <= 75)), counts  # binomial sd 6.4: 3 sd and more

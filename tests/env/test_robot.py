@@ -210,7 +210,7 @@ def test_body_guidance_never_crosses_a_gap_narrower_than_the_robot():
     b[:, 15] = True
     b[9:11, 15] = False  # the door: rows 9 and 10
     from jaxnav.env import nav
-    from jaxnav.robot import Robot
+    from jaxnav.env.robot import Robot
     for radius, joined in [(0.4, True), (0.6, False)]:
         m = build_map(b, min_clearance=2.0, min_goal_dist=4.0, body=radius)
         left, right = m.labels[5, 5], m.labels[5, 25]
@@ -218,9 +218,9 @@ def test_body_guidance_never_crosses_a_gap_narrower_than_the_robot():
         cross = (m.pairs[:, 1] < 15) != (m.pairs[:, 3] < 15)
         assert cross.any() == joined
         p = nav.make_params(m, guidance="geodesic", robot=Robot(radius=radius))
-        goal_left = np.asarray(p.pairs)[:, 3] < 15
-        finite = np.asarray(p.fields) < 1e5  # geodesic.BIG off the reachable cells
-        k = int(np.asarray(p.pair_slot)[np.argmax(goal_left)])
+        goal_left = np.asarray(p.map.pairs)[:, 3] < 15
+        finite = np.asarray(p.map.fields) < 1e5  # geodesic.BIG off the reachable cells
+        k = int(np.asarray(p.map.pair_slot)[np.argmax(goal_left)])
         assert finite[k, 2 + 5, 2 + 25] == joined  # the field (2-cell border) reaches the other room or not
 
 
@@ -251,8 +251,8 @@ def test_the_robot_runs_on_ros_and_moving_ai_maps(tmp_path):
     from PIL import Image
 
     from jaxnav.env import nav
+    from jaxnav.env.robot import Robot
     from jaxnav.maps.grid import load_map
-    from jaxnav.robot import Robot
     b = np.zeros((40, 40), bool)
     b[:, :2] = b[:, -2:] = b[:2] = b[-2:] = True
     b[15:22, 8:30] = True
@@ -300,10 +300,10 @@ def test_the_turned_and_spaced_patch():
 def test_a_body_hits_a_disc_at_the_sum_of_the_radii():
     """A robot of radius 0.5 passing a still disc of radius 1: its centre's closest approach decides, against
     1.5, not 1; the body's clearance is what r_margin reads."""
-    from jaxnav.discs import Discs
     from jaxnav.env import nav, obstacles
+    from jaxnav.env.discs import Discs
+    from jaxnav.env.robot import Robot
     from jaxnav.maps.grid import build_map
-    from jaxnav.robot import Robot
     m = build_map(np.zeros((30, 30), bool), min_clearance=2.0, min_goal_dist=5.0, body=0.5)
     params = nav.make_params(m, discs=Discs(count=1, speed=0.0), robot=Robot(radius=0.5))
     step = jax.jit(nav.step_env)

@@ -185,24 +185,24 @@ def test_the_moving_disc_studies_evaluate_every_row_under_their_discs_with_pictu
     wandering, tumbling = [(8, 0.5, 0.0, 0.0), (24, 0.5, 0.0, 0.0)] * 5, [(8, 0.0, 0.1, 0.0), (24, 0.0, 0.1, 0.0)] * 5
     stopping = [(8, 0.0, 0.0, 0.1), (24, 0.0, 0.0, 0.1)] * 5  # map by map
     assert courses == wandering + tumbling + stopping + [(8, 0.0, 0.0, 0.0), (24, 0.0, 0.0, 0.0), (48, 0.0, 0.0, 0.0)] * 5
-    run = TrainConfig(**PAPER, obstacles=2, obstacle_turn=0.3, obstacle_tumble=0.2, obstacle_stop=0.4)
+    run = TrainConfig(**PAPER, disc_count=2, disc_turn=0.3, disc_tumble=0.2, disc_stop=0.4)
     assert (evaluate.Scene.of(run).discs.turn, evaluate.Scene.of(run).discs.tumble) == (0.3, 0.2)
     assert evaluate.Scene.of(run).discs.stop == 0.4 and evaluate.Scene.of(run, stop=0.0).discs.stop == 0.0
     empty = evaluate.Scene.of(run, count=0)
     assert (empty.discs.turn, empty.discs.tumble, empty.discs.stop) == (0.0, 0.0, 0.0)
-    mixed = TrainConfig(**PAPER, obstacles=24, obstacles_min=4)
+    mixed = TrainConfig(**PAPER, disc_count=24, disc_min_count=4)
     assert evaluate.Scene.of(mixed).discs.min_count == -1  # evaluation: every disc in every episode
     assert list(ex.chosen_variants("wandering", "")) == [ex.DENSE, ex.WANDER]
     assert list(ex.chosen_variants("tumbling", "")) == [ex.DENSE, ex.WANDER, ex.TUMBLE]
     assert list(ex.chosen_variants("stopping", "")) == [ex.DENSE, ex.WANDER, ex.TUMBLE, ex.STOP]
-    assert ex.STUDIES["tumbling"][ex.TUMBLE]["obstacle_tumble"] == ex.TUMBLE_RATE
-    assert ex.STUDIES["stopping"][ex.STOP]["obstacle_stop"] == ex.STOP_RATE
+    assert ex.STUDIES["tumbling"][ex.TUMBLE]["disc_tumble"] == ex.TUMBLE_RATE
+    assert ex.STUDIES["stopping"][ex.STOP]["disc_stop"] == ex.STOP_RATE
     for study in ("wandering", "tumbling", "stopping"):
         assert ex.STUDIES[study][ex.DENSE] == ex.STUDIES["obstacles"][ex.DENSE]  # the same runs, --reuse
         assert ex.scenes(study) == [8, 24] and ex.picture_tag(study, "dense") == f"dense-{study}"
         foresee = ex.chosen_baselines(study, "local-foresee")[0]
         assert foresee.horizon == ex.REPLAN_HORIZON[study] and str(foresee.horizon) in foresee.label
-    assert wander_run["obstacle_turn"] == ex.STUDY_MOTION["wandering"]["turn"] > 0
+    assert wander_run["disc_turn"] == ex.STUDY_MOTION["wandering"]["turn"] > 0
     assert ex.STUDY_MOTION["tumbling"]["tumble"] == ex.TUMBLE_RATE > 0
     assert ex.STUDY_MOTION["stopping"]["stop"] == ex.STOP_RATE > 0
     assert "obstacles" not in ex.STUDY_MOTION and ex.picture_tag("obstacles", "dense") == "dense"

@@ -148,5 +148,5 @@ def test_learning_rate_schedule_is_optax_linear_schedule_and_traced():
         ts = jax.eval_shape(lambda k: trainer.init_state(k, params, cfg), jax.random.PRNGKey(0))
         hlo.append(trainer.make_trainer(cfg).run_chunk.lower(ts, params).as_text())
     assert hlo[0] == hlo[1]
-    h0, h1 = ddpg.make_hyper(small), ddpg.make_hyper(other)
+    h0, h1 = ddpg.make_hyper(small.learner), ddpg.make_hyper(other.learner)
     assert int(h1.actor_lr.steps) == 3 * int(h0.actor_lr.steps) and float(h1.max_grad_norm) == 3.0

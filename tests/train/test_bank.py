@@ -37,7 +37,7 @@ def test_bank_of_one_map_is_make_params(room_map):
 def test_bank_resets_and_steps_stay_in_their_map(map_bank):
     maps, params = map_bank
     n = 512
-    pitch = params.map_hw[0] + 2 * physics.PAD
+    pitch = params.map.hw[0] + 2 * physics.PAD
     obs, state = jax.jit(lambda k: nav.vector_reset(k, params, n))(jax.random.PRNGKey(0))
     idx = np.floor(np.asarray(state.pos[:, 0]) / pitch).astype(int)
     assert nav.num_maps(params) == 3 and set(idx) == {0, 1, 2}  # every map drawn, none out of range
@@ -61,18 +61,18 @@ def test_bank_resets_and_steps_stay_in_their_map(map_bank):
     e = int(np.nonzero(k == 1)[0][0])
     single = nav.make_params(maps[1])
     local = state.pos[e] - jnp.array([pitch, 0.0])
-    np.testing.assert_allclose(obs.patch[e], physics.patch_slice(single.occupancy, local, 11), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(obs.patch[e], physics.patch_slice(single.map.occupancy, local, 11), rtol=0, atol=1e-6)
 
 
 def test_geodesic_sample_at_cell_centres_equals_the_field(map_bank):
     maps, params = map_bank
     m = maps[1]
-    slot = int(np.nonzero(np.asarray(params.slot_row0) > 0)[0][0])  # a field of map 1
+    slot = int(np.nonzero(np.asarray(params.map.slot_row0) > 0)[0][0])  # a field of map 1
     pad = geodesic.FIELD_PAD
-    field = np.asarray(params.fields[slot])[pad:-pad, pad:-pad]
+    field = np.asarray(params.map.fields[slot])[pad:-pad, pad:-pad]
     cells = np.argwhere(field < geodesic.BIG / 2)
     assert len(cells) > 50 and not m.blocked[cells[:, 0], cells[:, 1]].any()  # reachable cells are free in map 1
-    got = jax.jit(jax.vmap(lambda c: geodesic.sample(params.fields, slot, c + 0.5)[0]))(jnp.asarray(cells, jnp.float32))
+    got = jax.jit(jax.vmap(lambda c: geodesic.sample(params.map.fields, slot, c + 0.5)[0]))(jnp.asarray(cells, jnp.float32))
     np.testing.assert_allclose(np.asarray(got), field[cells[:, 0], cells[:, 1]], rtol=1e-6)
 
 
@@ -145,8 +145,8 @@ def trap_success(guidance: str, seeds) -> np.ndarray:
     trap = trap_episodes(24, 64)
     ev = nav.make_bank_params([m], [trap], guidance=guidance, max_steps=150)
     centres = jnp.asarray(trap + 0.5, jnp.float32)
-    starts = nav.states_at(jax.random.PRNGKey(0), centres[:, :2], centres[:, 2:], ev, slot=ev.pair_slot)
-    act = trainer.greedy_act(ddpg.make_networks(cfg))
+    starts = nav.states_at(jax.random.PRNGKey(0), centres[:, :2], centres[:, 2:], ev, slot=ev.map.pair_slot)
+    act = ddpg.greedy_act(ddpg.make_networks(cfg.learner))
     run_one = lambda p: rollout.run_greedy(act, p, ev, jax.random.PRNGKey(0), 64, starts=starts).success
     return np.asarray(learning_jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
 

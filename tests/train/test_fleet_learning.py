@@ -9,9 +9,9 @@ from test_trainer import LEARN, keys
 
 from jaxnav.control import fleet_rollout
 from jaxnav.env import fleet, nav
+from jaxnav.env.robot import Robot
 from jaxnav.learn import ddpg
 from jaxnav.maps.grid import build_map
-from jaxnav.robot import Robot
 from jaxnav.train import trainer
 
 FLEET = dataclasses.replace(LEARN, agents=3, robot_radius=0.5, num_envs=32, total_steps=96 * 800)
@@ -30,7 +30,7 @@ def fleet_rates(seeds) -> tuple[np.ndarray, np.ndarray]:
     env = nav.make_params(m, robot=Robot(radius=FLEET.robot_radius), max_steps=FLEET.max_steps)
     fp = fleet.make_fleet_params(env, [m], FLEET.agents)
     ts, _ = learning_jit(jax.vmap(trainer.make_train(FLEET, fp)))(keys(*seeds))
-    act = trainer.greedy_act(ddpg.make_networks(FLEET))
+    act = ddpg.greedy_act(ddpg.make_networks(FLEET.learner))
     starts = fleet_rollout.starts(jax.random.PRNGKey(99), fp, 100)
     run_one = lambda p: fleet_rollout.run(act, p, fp, starts, jax.random.PRNGKey(98))[0]
     ep = learning_jit(jax.vmap(run_one))(ts.learner.actor_target)

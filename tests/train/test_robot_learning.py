@@ -15,7 +15,7 @@ from jaxnav.learn import ddpg
 from jaxnav.maps.grid import load_map
 from jaxnav.train import trainer
 
-ROBOT = dataclasses.replace(LEARN, drive="diff", robot_radius=0.3, total_steps=64 * 800)
+ROBOT = dataclasses.replace(LEARN, robot_drive="diff", robot_radius=0.3, total_steps=64 * 800)
 
 
 def robot_success(room_path: str, seeds) -> np.ndarray:
@@ -24,7 +24,7 @@ def robot_success(room_path: str, seeds) -> np.ndarray:
     m = load_map(room_path, min_goal_dist=4.0, body=ROBOT.robot_radius)
     params = nav.make_params(m, robot=ROBOT.robot, max_steps=100)
     ts, _ = learning_jit(jax.vmap(trainer.make_train(ROBOT, params)))(keys(*seeds))
-    act = trainer.greedy_act(ddpg.make_networks(ROBOT))
+    act = ddpg.greedy_act(ddpg.make_networks(ROBOT.learner))
     run_one = lambda p: rollout.run_greedy(act, p, params, jax.random.PRNGKey(99), 500).success
     return np.asarray(learning_jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
 

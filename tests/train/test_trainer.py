@@ -88,7 +88,7 @@ def room_success(room_map, seeds) -> np.ndarray:
     on 500 fresh pairs of the room."""
     params = nav.make_params(room_map, max_steps=100)
     ts, _ = learning_jit(jax.vmap(trainer.make_train(LEARN, params)))(keys(*seeds))
-    act = trainer.greedy_act(ddpg.make_networks(LEARN))
+    act = ddpg.greedy_act(ddpg.make_networks(LEARN.learner))
     run_one = lambda p: rollout.run_greedy(act, p, params, jax.random.PRNGKey(99), 500).success
     return np.asarray(learning_jit(jax.vmap(run_one))(ts.learner.actor_target)).mean(axis=1)
 
