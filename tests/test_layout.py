@@ -88,7 +88,8 @@ def test_the_environment_parameters_are_nested_by_concern():
     from jaxnav.env.robot import Robot
     fields = {f.name: f.type for f in dataclasses.fields(EnvParams)}
     assert len(fields) <= 12
-    assert [fields[k] for k in ("map", "reward", "discs", "robot")] == [c.__name__ for c in (MapTables, Reward, Discs, Robot)]
+    parts = [fields[k] for k in ("map", "reward", "discs", "robot")]
+    assert parts == [c.__name__ for c in (MapTables, Reward, Discs, Robot)]
 
 
 def test_the_checker_sees_an_upward_import(tmp_path):

@@ -49,7 +49,7 @@ class Policy:
         self._nets = nets
         self._apply = compiler.jit(nets.actor_fn)
         self._maps: dict[bytes, tuple[MapData, nav.EnvParams]] = {}  # by the map's contents
-        self._fields: dict[tuple, jax.Array] = {}
+        self._fields: dict[bytes, tuple[jax.Array, dict]] = {}  # per map: (its field table, goal cell -> row)
 
     def __call__(self, patch, goal) -> np.ndarray:
         """Actions for observations: one ([P, P(, 2)], [2]) or a batch ([n, P, P(, 2)], [n, 2])."""
@@ -78,13 +78,22 @@ class Policy:
             self._maps[key] = (m, nav.make_params(m, discs=Discs(radius=radius), robot=self.config.robot))
         return (key,) + self._maps[key]
 
-    def _field(self, key: bytes, m: MapData, goal: np.ndarray) -> jax.Array:
-        """The geodesic field to the goal's cell, [1, H + 4, W + 4], built once per cell."""
-        cell = tuple(int(v) for v in np.floor(goal))
-        if (key, cell) not in self._fields:
+    def _field_rows(self, key: bytes, m: MapData, cells: np.ndarray) -> tuple[jax.Array, np.ndarray]:
+        """The map's geodesic field table and each goal cell's row in it ([n, 2] cells). The fields of the
+        cells not seen before are built in one batched call; the table grows TABLE_BATCH rows at a time,
+        so the compiled observation is reused while the number of distinct goals changes."""
+        table, index = self._fields.get(key, (None, {}))
+        new = [c for c in dict.fromkeys(map(tuple, cells.tolist())) if c not in index]
+        if new:
             room = m.blocked if not self.config.robot_radius else ~fits(m.wall_dist, self.config.robot_radius)
-            self._fields[key, cell] = geodesic.field_table(room, np.array([cell]))
-        return self._fields[key, cell]
+            used = len(index)
+            full = geodesic.field_table(room, np.array(new)) if table is None else jnp.concatenate(
+                [table[:used], geodesic.field_table(room, np.array(new))])
+            rows = -(-full.shape[0] // geodesic.TABLE_BATCH) * geodesic.TABLE_BATCH
+            table = jnp.concatenate([full, jnp.repeat(full[:1], rows - full.shape[0], axis=0)])
+            index = {**index, **{c: used + i for i, c in enumerate(new)}}
+            self._fields[key] = (table, index)
+        return table, np.array([index[c] for c in map(tuple, cells.tolist())], np.int32)
 
     def act(self, blocked, position, goal, centres=None, previous=None, heading=None, velocity=None) -> np.ndarray:
         """The action at `position` [2] with `goal` [2] on the map `blocked` (bool[H, W]), or n actions for
@@ -119,10 +128,8 @@ class Policy:
         stack = bool(seen and not now.shape[1])  # no obstacle in sight: the second channel too
         fields, slots = None, np.zeros(n, np.int32)
         if self.config.guidance == "geodesic":  # one field per distinct goal cell, agents index into them
-            cells, slots = np.unique(np.floor(g).astype(np.int32), axis=0, return_inverse=True)
-            fields = jnp.concatenate([self._field(key, m, cell) for cell in cells])
-        patch, goal_vector = observations(params, fields, jnp.asarray(slots.reshape(-1), jnp.int32), pos, g, now,
-                                          prev, d, stack)
+            fields, slots = self._field_rows(key, m, np.floor(g).astype(np.int32))
+        patch, goal_vector = observations(params, fields, jnp.asarray(slots, jnp.int32), pos, g, now, prev, d, stack)
         actions = self(patch, goal_vector)
         return actions[0] if single else actions
 

@@ -86,6 +86,25 @@ def test_act_under_geodesic_guidance_and_with_obstacles(tmp_path, changes):
             pi.act(m.blocked, pos, goal)
 
 
+def test_new_goals_are_built_at_once_and_compile_nothing_new(tmp_path):
+    """Under geodesic guidance the fields of a call's new goal cells are built in one batched call and kept;
+    a call with another number of distinct goals reuses the compiled observation, and gives each agent the
+    action it gets alone."""
+    path = saved(tmp_path, guidance="geodesic")
+    pi, fresh = policy.load(path), policy.load(path)  # `fresh` sees each goal alone
+    m = load_map(resolve_map_path("room16.png"), min_goal_dist=4.0)
+    free = np.argwhere(~m.blocked)[::7] + 0.5
+    pos = np.repeat(free[:1], 5, axis=0).astype(np.float32)
+    pi.act(m.blocked, pos, free[1:6])  # 5 distinct goals: one compilation
+    compiled = policy.observations._cache_size()
+    got = pi.act(m.blocked, pos, free[[3, 8, 9, 9, 10]])  # 4 distinct, 3 of them new
+    assert policy.observations._cache_size() == compiled
+    table, index = next(iter(pi._fields.values()))
+    assert len(index) == 8 and table.shape[0] == 64  # one batch of rows holds them all
+    for k, g in enumerate(free[[3, 8, 9, 9, 10]]):
+        np.testing.assert_allclose(got[k], fresh.act(m.blocked, pos[k], g), rtol=1e-5, atol=1e-6)
+
+
 def test_load_refuses_what_it_cannot_use(run_dir, tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match="not found"):
         policy.load(str(tmp_path / "nothing"))
