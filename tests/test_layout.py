@@ -92,6 +92,16 @@ def test_the_environment_parameters_are_nested_by_concern():
     assert parts == [c.__name__ for c in (MapTables, Reward, Discs, Robot)]
 
 
+def test_the_package_says_its_version_and_names_a_missing_extra():
+    import jaxnav
+    assert jaxnav.__version__.count(".") == 2
+    for module, extra in (("gymnax_env", "gymnax"), ("gymnasium_env", "gymnasium")):
+        probe = f"import sys; sys.modules['{extra}'] = None; import jaxnav.adapters.{module}"
+        out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT)
+        last = out.stderr.strip().splitlines()[-1]
+        assert out.returncode == 1 and f"pip install 'jaxnav[{extra}]'" in last and last.startswith("ModuleNotFound")
+
+
 def test_the_checker_sees_an_upward_import(tmp_path):
     """The layer test above would catch a map module importing the trainer."""
     bad = tmp_path / "bad.py"
@@ -116,7 +126,9 @@ def test_a_built_wheel_holds_every_subpackage_and_the_maps(tmp_path):
     names = set(zipfile.ZipFile(wheel).namelist())
     packages = {os.path.relpath(os.path.dirname(p), ROOT).replace(os.sep, "/") for p in modules().values()}
     assert {f"{p}/__init__.py" for p in packages} <= names
-    assert {"jaxnav/maps/data/maze2.png", "jaxnav/maps/data/heldout/maze.png"} <= names
+    assert {"jaxnav/maps/data/maze2.png", "jaxnav/maps/data/heldout/maze.png", "jaxnav/py.typed"} <= names
+    meta = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith("METADATA"))).decode()
+    assert "License-Expression: Apache-2.0" in meta and any(n.endswith("licenses/LICENSE") for n in names)
     entry = next(n for n in names if n.endswith("entry_points.txt"))
     scripts = zipfile.ZipFile(wheel).read(entry).decode()
     assert "jaxnav-train = jaxnav.cli.train:main" in scripts and "jaxnav-eval = jaxnav.cli.eval:main" in scripts

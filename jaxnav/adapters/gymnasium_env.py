@@ -11,16 +11,22 @@ nothing else. Observations are `{"patch", "goal"}` dicts, or one vector with `fl
 options (`unknown_free`, `min_clearance`, `min_goal_dist`) and the environment's (`guidance`,
 `discs`, `robot`, `max_steps`, ...) pass through `gymnasium.make`. `render_mode="rgb_array"` gives eval.py's
 picture of the episode so far (and through Gymnasium's wrappers `"rgb_array_list"`, or `"human"` with
-pygame). Needs the optional extra: `pip install -e '.[gymnasium]'`.
+pygame). Needs the optional extra: `pip install 'jaxnav[gymnasium]'`.
 """
 from __future__ import annotations
 
-import gymnasium
 import jax
 import jax.numpy as jnp
 import numpy as np
-from gymnasium import spaces
-from gymnasium.vector import AutoresetMode, VectorEnv
+
+from jaxnav.adapters import extras
+
+try:
+    import gymnasium
+    from gymnasium import spaces
+    from gymnasium.vector import AutoresetMode, VectorEnv
+except ModuleNotFoundError as e:
+    raise extras.missing("gymnasium", "jaxnav.adapters.gymnasium_env", e) from None
 
 from jaxnav import compiler
 from jaxnav.adapters import common

@@ -11,14 +11,20 @@ info), for the JAX RL libraries that take one: PureJaxRL, rejax, Stoix and other
 A thin adapter: gymnax's base class owns auto-reset and the time limit, `jaxnav.env` does the rest. The
 observation is `{"patch": [P, P] (or [P, P, 2] with moving obstacles), "goal": [2]}`, or with
 `flatten=True` one float32 vector (the patch's values, then the goal), for MLP-based learners. Needs
-the optional extra: `pip install -e '.[gymnax]'`.
+the optional extra: `pip install 'jaxnav[gymnax]'`.
 """
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from gymnax.environments import environment, spaces
+
+from jaxnav.adapters import extras
+
+try:
+    from gymnax.environments import environment, spaces
+except ModuleNotFoundError as e:
+    raise extras.missing("gymnax", "jaxnav.adapters.gymnax_env", e) from None
 
 from jaxnav.adapters import common
 from jaxnav.env import nav

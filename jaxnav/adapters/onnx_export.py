@@ -13,11 +13,12 @@ import logging
 import jax
 import numpy as np
 
+from jaxnav.adapters import extras
 from jaxnav.adapters.policy import Policy
 from jaxnav.env import nav
 from jaxnav.maps.grid import PATCH_SIZE
 
-MISSING = "ONNX export needs the export extra: pip install -e '.[export]' (jax2onnx and onnxruntime)"
+MISSING = extras.hint("export", "ONNX export") + " (jax2onnx and onnxruntime)"
 
 
 def export(pi: Policy, path: str) -> None:

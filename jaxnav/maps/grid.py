@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 
 from jaxnav.maps.errors import MapError
-from jaxnav.maps.files import read_blocked
+from jaxnav.maps.files import read_blocked, resolve_map_path
 
 PATCH_SIZE = 11
 MAX_PAIRS = 1 << 17  # size of the start/goal table
@@ -156,8 +156,9 @@ def build_map(
 
 
 def load_map(path: str, unknown_free: bool = False, **kwargs) -> MapData:
-    """Read a map file and precompute everything for it (see `build_map` for the options)."""
-    return build_map(read_blocked(path, unknown_free), name=path, **kwargs)
+    """Read a map file, a path or a name among the bundled maps (`maze2.png`, `heldout/maze.png`), and
+    precompute everything for it (see `build_map` for the options)."""
+    return build_map(read_blocked(resolve_map_path(path), unknown_free), name=path, **kwargs)
 
 
 def unique_cells(cells: np.ndarray) -> np.ndarray:

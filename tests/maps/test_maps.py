@@ -156,3 +156,8 @@ def test_the_generator_command_writes_only_where_told(tmp_path, capsys, monkeypa
     (tmp_path / "taken").write_text("kept")
     assert mapgen.cli(["taken"]) == 2 and "taken: exists and is not a folder" in capsys.readouterr().err
     assert (tmp_path / "taken").read_text() == "kept"
+
+
+def test_load_map_finds_the_bundled_maps_by_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # not the checkout: the name is looked up among the package's maps
+    assert load_map("maze2.png").blocked.shape == (74, 74) and load_map("heldout/maze.png").name == "heldout/maze.png"
