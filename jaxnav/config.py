@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import difflib
 import math
+import re
 import sys
 from typing import Any
 
@@ -242,6 +244,10 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--guidance must be euclidean or geodesic, got {cfg.guidance!r}")
     if cfg.fleet not in ("episodic", "lifelong"):
         raise ConfigError(f"--fleet must be episodic or lifelong, got {cfg.fleet!r}")
+    if cfg.agents == 1 and cfg.fleet != TrainConfig.fleet:
+        raise ConfigError(f"--fleet {cfg.fleet} sets how a fleet's episodes run: add --agents N (N > 1)")
+    if cfg.fleet != "lifelong" and cfg.horizon != TrainConfig.horizon:
+        raise ConfigError("--horizon sets a lifelong fleet's episode length: add --fleet lifelong")
     if cfg.agents > 1 and not (cfg.robot_radius or cfg.robot_radius_m):
         raise ConfigError(f"--agents {cfg.agents} needs a body (--robot-radius > 0): point robots never meet")
     if cfg.agents > 1 and cfg.disc_count:
@@ -273,6 +279,20 @@ def _int(text: str) -> int:
         return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+class Parser(argparse.ArgumentParser):
+    """The CLIs' parser: an error is one `error:` line and exit code 2 (argparse prints its whole usage), and
+    an unknown flag is named with the closest flag there is."""
+
+    def error(self, message: str):
+        unknown = re.match(r"unrecognized arguments: (\S+)", message)
+        if unknown:
+            flag = unknown.group(1).split("=")[0]
+            flags = [o for a in self._actions for o in a.option_strings if a.help != argparse.SUPPRESS]
+            near = difflib.get_close_matches(flag, flags, n=1, cutoff=0.5)
+            message = f"{flag}: no such flag" + (f"; did you mean {near[0]}?" if near else " (--help lists them)")
+        self.exit(2, f"error: {message}\n")
 
 
 class Renamed(argparse.Action):

@@ -16,7 +16,7 @@ from jaxnav import compiler, config, plot
 from jaxnav.config import TrainConfig
 from jaxnav.env import discs as disc_spec
 from jaxnav.env import robot as robots
-from jaxnav.env.discs import MOTION, Discs
+from jaxnav.env.discs import Discs
 from jaxnav.evaluation import evaluate, fleet_eval
 from jaxnav.maps import rosmap, scenarios
 from jaxnav.maps.errors import MapError
@@ -56,7 +56,7 @@ def add_spec_flags(p: argparse.ArgumentParser, prefix: str, names: tuple[str, ..
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="eval.py", description="Evaluate a trained jaxnav agent, or a baseline "
+    p = config.Parser(prog="eval.py", description="Evaluate a trained jaxnav agent, or a baseline "
                                 "controller, on a map.")
     p.add_argument("--map", default=None, help="map: a name in maps/ or a path (default: the training map, "
                                                 "when there was one)")
@@ -263,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
         robot.strict(ns.min_clearance if ns.min_clearance is not None else cfg.min_clearance)
         scene = evaluate.Scene.of(cfg, guidance=ns.guidance, **changes)  # DiscError names a setting out of range
         scene = dataclasses.replace(scene, robot=robot)
-        Discs(count=scene.discs.count, **{k: changes[k] or 0.0 for k in MOTION}).strict()  # a motion asked of no disc
+        asked = {k: v for k, v in changes.items() if v is not None and k != "count"}
+        Discs(count=scene.discs.count, **asked).strict()  # a setting asked of no disc
         stem = os.path.splitext(os.path.basename(map_name))[0] + ("" if ns.controller == "policy" else f"-{ns.controller}")
         run_dir = None if path is None else path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
         out = ns.out or os.path.join(run_dir or "runs", "eval")

@@ -17,7 +17,7 @@ from jaxnav.train.lock import RunLock, remove_partial_writes
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="train.py", description="Train a jaxnav DDPG agent on a map.")
+    p = config.Parser(prog="train.py", description="Train a jaxnav DDPG agent on a map.")
     config.add_arguments(p)
     p.add_argument("--paper", action="store_true",
                    help="the paper's configuration: train.png with straight-line guidance and no action penalty "

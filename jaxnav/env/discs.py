@@ -57,10 +57,11 @@ class Discs:
         return self
 
     def strict(self) -> Discs:
-        """`checked`, and refusing a motion set for no disc (a flag that would change nothing)."""
-        for name in MOTION:
-            if getattr(self, name) and not self.count:
-                raise DiscError(f"{flag(name)} changes the moving obstacles' courses: there are none "
+        """`checked`, and refusing a setting given for no disc (a flag that would change nothing)."""
+        for f in dataclasses.fields(self):
+            if f.name != "count" and getattr(self, f.name) != f.default and not self.count:
+                what = "courses" if f.name in MOTION else "settings"
+                raise DiscError(f"{flag(f.name)} changes the moving obstacles' {what}: there are none "
                                 f"(add {flag('count')})")
         return self.checked()
 

@@ -55,6 +55,11 @@ TRAIN = [  # (flags, what the error line must name)
     (["--robot-sensor", "lidar", "--robot-lidar-range", "100"], "--robot-lidar-range"),
     (["--robot-patch-spacing", "0"], "--robot-patch-spacing"),
     (["--robot-sensor", "lidar", "--robot-patch-spacing", "2"], "--robot-patch-spacing"),
+    (["--robot-drve", "diff"], "--robot-drve: no such flag; did you mean --robot-drive?"),
+    (["--zzz"], "--zzz: no such flag (--help lists them)"), (["--num-envs", "x"], "--num-envs"),
+    (["--fleet", "lifelong"], "add --agents"), (["--horizon", "100"], "add --fleet lifelong"),
+    (["--disc-radius", "2"], "--disc-radius changes the moving obstacles' settings"),
+    (["--disc-speed", "0.2"], "add --disc-count"), (["--disc-min-count", "2"], "add --disc-count"),
 ]
 
 EVAL = [
@@ -78,6 +83,8 @@ EVAL = [
     (["--robot-radius", "5"], "--robot-radius"), (["--robot-drive", "walk"], "--robot-drive"),
     (["--robot-reverse"], "add --robot-drive diff"),
     (["--robot-radius", "1.5", "--min-clearance", "1"], "needs --min-clearance"),
+    (["--disc-radius", "2"], "--disc-radius changes the moving obstacles' settings"),
+    (["--disc-speed", "0.1"], "add --disc-count"), (["--disc-cont", "2"], "did you mean --disc-count?"),
     (["--checkpoint", "no-such-run"], "no-such-run"), (["--controller", "policy", "--checkpoint", "."], "checkpoint"),
 ]
 
