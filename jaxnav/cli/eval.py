@@ -287,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
                   "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
                   "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
         world = None
-        if map_name.lower().endswith(ROS_SUFFIXES):  # a ROS map: the first episode's path in metres too
+        if ns.map and map_name.lower().endswith(ROS_SUFFIXES):  # a ROS map named here: the path in metres too
             frame = rosmap.read_ros(resolve_map_path(map_name), ns.unknown_free)[1]
             ep, paths, _ = ev.recorded[0]
             world = frame.to_world(paths[: int(ep.length[0]) + 1, 0])

@@ -7,13 +7,14 @@ import sys
 import tempfile
 
 from jaxnav.adapters import onnx_export, policy
+from jaxnav.config import Parser
 from jaxnav.train import checkpoint
 
 TOLERANCE = 1e-5  # the largest difference from JAX's actions the check accepts
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="jaxnav-export", description="Write a trained jaxnav policy as an ONNX file "
+    p = Parser(prog="jaxnav-export", description="Write a trained jaxnav policy as an ONNX file "
                                 "(inputs sensor and goal, output action) and check it against JAX.")
     p.add_argument("run", help="run folder or checkpoint file")
     p.add_argument("out", help="the ONNX file to write, e.g. policy.onnx")
@@ -33,6 +34,13 @@ def main(argv: list[str] | None = None) -> int:
         folder = os.path.dirname(os.path.abspath(ns.out))
         if not os.path.isdir(folder):
             raise ValueError(f"{ns.out}: no folder {folder}")
+        if os.path.isdir(ns.out):
+            raise ValueError(f"{ns.out}: is a folder; name the .onnx file")
+        try:  # before the conversion, which takes a while
+            with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
+                pass
+        except OSError as e:
+            raise ValueError(f"{ns.out}: cannot write in {folder} ({e.strerror})") from None
         loaded = checkpoint.load(ns.run)
         pi = policy.Policy(loaded, ns.seed)
         fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".onnx", dir=folder)

@@ -209,6 +209,14 @@ def lost_peer(e: Exception, out: str) -> None:
     os._exit(3)
 
 
+def remove_unused(out: str) -> None:
+    """Remove a run folder this run made and wrote nothing to but its lock."""
+    from jaxnav.train.lock import FILENAME
+    if os.path.isdir(out) and os.listdir(out) == [FILENAME]:
+        os.unlink(os.path.join(out, FILENAME))
+        os.rmdir(out)
+
+
 def check_memory(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1) -> None:
     """Refuse up front a run that cannot fit in the memory available now."""
     from jaxnav.train.memory import available_bytes, estimate_bytes
@@ -242,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         from jaxnav.train import parallel
         parallel.layout_for(cfg)  # device errors before any write too
         lock = None
+        made = writer and loaded is None and not os.path.exists(out)  # removed again if the run never starts
         if writer:
             if loaded is None:
                 prepare_out(out, ns.overwrite)
@@ -253,12 +262,21 @@ def main(argv: list[str] | None = None) -> int:
         except (RuntimeError, ValueError) as e:  # a collective that failed: JAX raises either, by version
             if jax.process_count() > 1 and collective_failed(e):
                 lost_peer(e, out)
+            if made and isinstance(e, (ConfigError, MapError)):
+                remove_unused(out)
             raise
         finally:
             if lock is not None:
                 lock.release()
     except (ConfigError, MapError, checkpoint.CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a write that failed (a full disk): every file is written whole or not at all
+        where = e.filename or out
+        kept = os.path.exists(os.path.join(out, checkpoint.FILENAME))
+        then = (f"the last checkpoint in {out} stands: free some space and resume with python train.py --resume {out}"
+                if kept else "no checkpoint was written yet")
+        print(f"error: cannot write {where} ({e.strerror or e}); {then}", file=sys.stderr)
         return 2
     except Exception as e:  # noqa: BLE001 - the NaN guard and other run failures: one line, not a traceback
         from jaxnav.train.loop import RunError

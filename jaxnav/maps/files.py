@@ -67,6 +67,8 @@ def load_movingai(path: str) -> np.ndarray:
             header[parts[0]] = parts[1]
     else:
         raise MapError(f"map {path}: Moving AI map has no 'map' line")
+    if header.get("type", "octile") != "octile":  # the benchmark's grids are octile; others mean other moves
+        raise MapError(f"map {path}: Moving AI map type {header['type']} is not supported (only octile)")
     try:
         h, w = int(header["height"]), int(header["width"])
     except (KeyError, ValueError):

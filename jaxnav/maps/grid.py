@@ -18,6 +18,10 @@ from jaxnav.maps.files import read_blocked, resolve_map_path
 
 PATCH_SIZE = 11
 MAX_PAIRS = 1 << 17  # size of the start/goal table
+MAX_CELLS = 1 << 24  # 4096 x 4096: past it the host's wall distances (O(H^2 W)) and components take too long
+CHUNK_BYTES = 1 << 28  # wall_distance's row chunks stay within this
+HOST_BYTES_PER_CELL = 56  # wall_distance's and components' arrays besides the chunks (float64 and int64 rows)
+FIELD_GOALS = 64  # a training map's guidance fields by default (--goals-per-map), float32 each
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,11 +53,24 @@ def wall_distance(blocked: np.ndarray) -> np.ndarray:
     h_row = np.maximum(near - 0.5, 0.0) ** 2  # [k, j]: squared x-distance to blocked squares in row k
     rows = np.arange(hp)
     out = np.empty((hp, wp))
-    for start in range(0, hp, 64):
-        i = rows[start:start + 64]
+    step = int(np.clip(CHUNK_BYTES // (8 * hp * wp), 1, 64))  # rows of [step, hp, wp] float64 at a time
+    for start in range(0, hp, step):
+        i = rows[start:start + step]
         f = np.maximum(np.abs(i[:, None] - rows[None, :]) - 0.5, 0.0) ** 2  # [i, k]
-        out[start:start + 64] = np.min(f[:, :, None] + h_row[None, :, :], axis=1)
+        out[start:start + step] = np.min(f[:, :, None] + h_row[None, :, :], axis=1)
     return np.sqrt(out[1:-1, 1:-1]).astype(np.float32)
+
+
+def check_size(shape: tuple[int, ...], name: str) -> None:
+    """MapError for a map too large to precompute, with the memory it would take (before any is taken)."""
+    cells = int(np.prod(shape))
+    if cells <= MAX_CELLS:
+        return
+    host = cells * HOST_BYTES_PER_CELL + CHUNK_BYTES
+    fields = cells * 4 * FIELD_GOALS
+    raise MapError(f"map {name}: {shape[0]}x{shape[1]} = {cells:,} cells, over the limit of {MAX_CELLS:,} (4096x4096): "
+                   f"its wall distances and components would take about {host / 2**30:.1f} GiB on the host and "
+                   f"{FIELD_GOALS} geodesic fields {fields / 2**30:.1f} GiB; use a coarser map")
 
 
 def components(blocked: np.ndarray) -> np.ndarray:
@@ -78,7 +95,9 @@ def components(blocked: np.ndarray) -> np.ndarray:
 
 
 def _has_far_pair(cells: np.ndarray, min_goal_dist: float) -> bool:
-    """Whether two of these cell centres lie at least `min_goal_dist` apart (exact)."""
+    """Whether two of these cell centres lie at least `min_goal_dist` apart (exact), and in two cells."""
+    if len(cells) < 2:
+        return False
     # a set of unit cells of diameter < D fits in a disc of radius D/2 + 1
     if len(cells) > np.pi * (min_goal_dist / 2 + 1) ** 2 + 1:
         return True
@@ -92,9 +111,10 @@ def start_goal_pairs(
 ) -> np.ndarray:
     """A seeded table of valid (start, goal) cell pairs, so that `reset` is a single index draw.
 
-    Valid cells are free with clearance >= `min_clearance`; a goal lies in its start's component and at
-    least `min_goal_dist` away (between cell centres). A candidate draws its start uniformly among valid
-    cells and its goal uniformly among the valid cells of that component; candidates too close are
+    Valid cells are free with clearance >= `min_clearance`; a goal lies in its start's component, at
+    least `min_goal_dist` away (between cell centres), never in the start's own cell. A candidate draws
+    its start uniformly among valid cells and its goal uniformly among the valid cells of that
+    component; candidates too close are
     rejected here, on the host.
     """
     valid = (labels >= 0) & (wall_dist >= min_clearance)
@@ -109,7 +129,7 @@ def start_goal_pairs(
     if not usable.any():
         raise MapError(
             f"map {name}: no valid start/goal pair (clearance >= {min_clearance}, "
-            f"same component, >= {min_goal_dist} apart)")
+            f"same component, >= {min_goal_dist} apart, in two cells)")
     keep = np.isin(comp, uniq[usable])
     cells, comp = cells[keep], comp[keep]
     _, first, count = np.unique(comp, return_index=True, return_counts=True)
@@ -120,7 +140,7 @@ def start_goal_pairs(
         s = rng.integers(0, len(cells), size=4 * max_pairs)
         c = comp_of[s]
         g = first[c] + (rng.random(len(s)) * count[c]).astype(np.int64)
-        ok = ((cells[s] - cells[g]).astype(np.float64) ** 2).sum(-1) >= min_goal_dist**2
+        ok = ((cells[s] - cells[g]).astype(np.float64) ** 2).sum(-1) >= max(min_goal_dist**2, 1.0)
         out.append(np.concatenate([cells[s[ok]], cells[g[ok]]], axis=1))
         have += int(ok.sum())
         if have >= max_pairs:
@@ -146,6 +166,7 @@ def build_map(
             f"map {name}: {blocked.shape[0]}x{blocked.shape[1]} is smaller than the {patch_size}x{patch_size} patch")
     if blocked.all():
         raise MapError(f"map {name}: no free cell (everything is untraversable)")
+    check_size(blocked.shape, name)
     wd = wall_distance(blocked)
     if body and not (wd > body).any():
         raise MapError(f"map {name}: a robot of radius {body:g} fits nowhere (no cell centre is more than {body:g} "

@@ -17,7 +17,8 @@ import jax
 import numpy as np
 from flax import serialization
 
-from jaxnav.config import PAPER, RENAMED, TrainConfig
+from jaxnav.config import PAPER, RENAMED, TrainConfig, validate
+from jaxnav.errors import ConfigError
 
 MAGIC = b"JAXNAV01"
 FILENAME = "checkpoint.ckpt"
@@ -28,7 +29,15 @@ class CheckpointError(ValueError):
 
 
 def atomic_write(path: str, data: bytes) -> None:
-    """Write `data` to `path` so that readers see either the old file or the new one, never a part."""
+    """Write `data` to `path` so that readers see either the old file or the new one, never a part (an
+    OSError names `path`)."""
+    try:
+        _replace_with(path, data)
+    except OSError as e:
+        raise OSError(e.errno, e.strerror, path) from None
+
+
+def _replace_with(path: str, data: bytes) -> None:
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
     umask = os.umask(0)
@@ -71,6 +80,27 @@ class Loaded:
     bank: list[tuple[str, np.ndarray]]  # every training map, as (name, blocked)
 
 
+TYPES = {"int": int, "float": float, "str": str, "bool": bool}
+
+
+def stored_config(values: dict, path: str) -> TrainConfig:
+    """The stored configuration, its types and values checked as the flags' are (CheckpointError naming
+    the key)."""
+    kinds = {f.name: TYPES[f.type if isinstance(f.type, str) else f.type.__name__] for f in dataclasses.fields(TrainConfig)}
+    for key, value in values.items():
+        want = kinds[key]
+        ok = isinstance(value, want) and not (want is int and isinstance(value, bool)) or (
+            want is float and isinstance(value, int) and not isinstance(value, bool))
+        if not ok:
+            raise CheckpointError(f"checkpoint {path}: its stored config has {key} = {value!r}; expected {want.__name__}")
+    cfg = TrainConfig(**{k: float(v) if kinds[k] is float else v for k, v in values.items()})
+    try:
+        validate(cfg)
+    except ConfigError as e:
+        raise CheckpointError(f"checkpoint {path}: its stored config cannot run ({e})") from None
+    return cfg
+
+
 def load(path: str) -> Loaded:
     """Read and verify a checkpoint file (or the checkpoint inside a run folder)."""
     if os.path.isdir(path):
@@ -91,7 +121,7 @@ def load(path: str) -> Loaded:
         cfg_dict.setdefault("policy", "online")  # checkpoints from before --policy evaluated the online actor
         for key, value in PAPER.items():  # checkpoints from before the defaults left the paper's
             cfg_dict.setdefault(key, value)
-        cfg = TrainConfig(**{k: v for k, v in cfg_dict.items() if k in fields})
+        cfg = stored_config({k: v for k, v in cfg_dict.items() if k in fields}, path)
         stored = tree.get("bank") or {"0": tree["map"]}
         bank = [(str(stored[k]["name"]), np.asarray(stored[k]["blocked"]).astype(bool))
                 for k in sorted(stored, key=int)]

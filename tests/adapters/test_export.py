@@ -19,7 +19,10 @@ ROBOT = dict(robot_drive="diff", robot_sensor="lidar", robot_radius=0.5, disc_co
 def export(*args):
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = export_cli.main(list(args))
+        try:
+            code = export_cli.main(list(args))
+        except SystemExit as e:  # the parser's own errors
+            code = e.code
     return code, out.getvalue(), err.getvalue()
 
 
@@ -39,12 +42,16 @@ def test_onnx_actions_equal_jax_on_recorded_observations(tmp_path, robot):
 
 def test_export_refuses_bad_input_with_one_line(tmp_path):
     path = saved(tmp_path)
+    (tmp_path / "d.onnx").mkdir()
     for args, needle in [([path, str(tmp_path / "p.txt")], ".onnx"), ([path, "no/such/dir/p.onnx"], "no folder"),
                          ([str(tmp_path / "none"), str(tmp_path / "p.onnx")], "none"),
-                         ([path, str(tmp_path / "p.onnx"), "--check", "-1"], "--check")]:
+                         ([path, str(tmp_path / "p.onnx"), "--check", "-1"], "--check"),
+                         ([path, str(tmp_path / "d.onnx")], "is a folder"),
+                         ([path, "/proc/p.onnx"], "cannot write in /proc"),
+                         ([path, "x.onnx", "--sed", "1"], "did you mean --seed?")]:
         code, _, stderr = export(*args)
         assert code == 2 and stderr.count("\n") == 1 and stderr.startswith("error:") and needle in stderr
-    assert not list(tmp_path.glob("*.onnx")) and not list(tmp_path.glob(".tmp-*"))
+    assert [p.name for p in tmp_path.glob("*.onnx")] == ["d.onnx"] and not list(tmp_path.glob(".tmp-*"))
 
 
 @pytest.mark.slow

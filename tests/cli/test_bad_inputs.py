@@ -57,6 +57,7 @@ TRAIN = [  # (flags, what the error line must name)
     (["--robot-sensor", "lidar", "--robot-patch-spacing", "2"], "--robot-patch-spacing"),
     (["--robot-drve", "diff"], "--robot-drve: no such flag; did you mean --robot-drive?"),
     (["--zzz"], "--zzz: no such flag (--help lists them)"), (["--num-envs", "x"], "--num-envs"),
+    (["--agents", "64", "--robot-radius", "0.5", "--min-clearance", "1.2"], "too few for --agents 64"),
     (["--fleet", "lifelong"], "add --agents"), (["--horizon", "100"], "add --fleet lifelong"),
     (["--disc-radius", "2"], "--disc-radius changes the moving obstacles' settings"),
     (["--disc-speed", "0.2"], "add --disc-count"), (["--disc-min-count", "2"], "add --disc-count"),
@@ -101,6 +102,56 @@ def test_eval_refuses(tmp_path, flags, needle):
     base = ["--controller", "follow", "--map", "room16.png", "--episodes", "4", "--out", str(tmp_path / "ev")]
     assert_clean_error(inproc("eval.py", *base, *flags, cwd=str(tmp_path)), needle)
     assert not os.path.exists(tmp_path / "ev")
+
+
+def crafted(folder, **changes) -> str:
+    """A run folder whose checkpoint stores a config with `changes` (None: the key left out) and no state."""
+    import dataclasses
+    import hashlib
+    import json
+
+    from flax import serialization
+
+    from jaxnav.config import PAPER, TrainConfig
+    from jaxnav.train import checkpoint
+    stored = {**dataclasses.asdict(TrainConfig(**PAPER, map="room16.png")), **changes}
+    blocked = np.zeros((16, 16), np.uint8)
+    tree = {"config": json.dumps({k: v for k, v in stored.items() if v is not None}),
+            "map": {"blocked": blocked, "name": stored["map"]}, "bank": {"0": {"blocked": blocked, "name": stored["map"]}},
+            "state": serialization.to_state_dict({}), "extra": "{}"}
+    payload = serialization.msgpack_serialize(tree)
+    os.makedirs(folder, exist_ok=True)
+    with open(os.path.join(folder, checkpoint.FILENAME), "wb") as f:
+        f.write(checkpoint.MAGIC + hashlib.sha256(payload).digest() + payload)
+    return str(folder)
+
+
+CRAFTED = [({"num_envs": "many"}, "num_envs = 'many'; expected int"), ({"guidance": 3}, "guidance = 3; expected str"),
+           ({"td3": 1}, "td3 = 1; expected bool"), ({"gamma": 5.0}, "--gamma must be in [0, 1)"),
+           ({"collision_penalty": float("nan")}, "--collision-penalty must be a finite number"),
+           ({"hidden": [1, 2]}, "hidden = [1, 2]; expected str")]
+
+
+@pytest.mark.parametrize("changes,needle", CRAFTED, ids=[str(c) for c, _ in CRAFTED])
+def test_a_checkpoint_whose_stored_config_cannot_run_is_one_error(tmp_path, changes, needle):
+    """eval.py, --resume and policy.load check a stored config as the flags are checked."""
+    from jaxnav.adapters import policy
+    from jaxnav.train import checkpoint
+    run = crafted(tmp_path / "run", **changes)
+    assert_clean_error(inproc("eval.py", "--checkpoint", run, "--map", "room16.png", "--episodes", "4", cwd=str(tmp_path)),
+                       needle)
+    assert_clean_error(inproc("train.py", "--resume", run), needle)
+    with pytest.raises(checkpoint.CheckpointError, match="stored config"):
+        policy.load(run)
+
+
+def test_a_stored_ros_map_is_not_opened_without_map(tmp_path):
+    """A checkpoint's map name ending in .yaml is only a name: eval.py without --map uses the stored grid."""
+    (tmp_path / "secret.yaml").write_text("image: nothing.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n")
+    run = crafted(tmp_path / "run", map=str(tmp_path / "secret.yaml"))
+    proc = inproc("eval.py", "--checkpoint", run, "--controller", "follow", "--episodes", "2", "--min-clearance", "1",
+                  "--min-goal-dist", "2", "--out", str(tmp_path / "ev"), cwd=str(tmp_path))
+    assert proc.returncode == 0 and "nothing.pgm" not in proc.stderr and "metres" not in proc.stdout, proc.stderr
 
 
 @pytest.mark.slow

@@ -189,8 +189,8 @@ def test_bad_flags(tmp_path, flags, needle):
 
 
 def test_unknown_flag_and_unwritable_out(tmp_path):
-    proc = inproc("train.py", "--num-envz", "4")  # argparse's own message and exit code
-    assert proc.returncode == 2 and "unrecognized arguments" in proc.stderr
+    proc = inproc("train.py", "--num-envz", "4")
+    assert_clean_error(proc, "--num-envz: no such flag; did you mean --num-envs?")
     blocker = tmp_path / "file"
     blocker.write_text("x")
     assert_clean_error(inproc("train.py", *TINY, "--out", str(blocker / "sub")), "--out", "cannot write")

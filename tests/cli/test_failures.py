@@ -86,6 +86,28 @@ def test_eval_checks_its_outputs_before_the_episodes(tmp_path):
     assert taken.read_text() == "kept"
 
 
+@pytest.mark.slow
+def test_a_full_disk_during_training_is_one_line_and_the_last_checkpoint_stands(tmp_path, monkeypatch):
+    """The first chunk's files are written, then the disk is full: one line names the file that could not
+    be written and how to resume; the checkpoint left is the first chunk's, whole."""
+    from jaxnav.train import checkpoint
+    write, done = checkpoint.atomic_write, []
+
+    def filling(path, data):
+        if path.endswith(checkpoint.FILENAME) and checkpoint.FILENAME in done:
+            raise OSError(28, "No space left on device", path)  # the second chunk's checkpoint
+        done.append(os.path.basename(path))
+        write(path, data)
+
+    monkeypatch.setattr(checkpoint, "atomic_write", filling)
+    out = tmp_path / "run"
+    proc = inproc("train.py", *TINY, "--out", str(out))
+    last = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and last.startswith("error: cannot write")
+    assert "No space left on device" in last and f"--resume {out}" in last and "checkpoint.ckpt" in last
+    assert checkpoint.load(str(out)).extra["chunks"] == 1 and not list(out.glob(".tmp-*"))
+
+
 def test_eval_prints_its_results_before_a_write_that_fails(tmp_path, monkeypatch):
     from jaxnav.train import checkpoint
 

@@ -66,6 +66,17 @@ def test_movingai_map(tmp_path):
     np.testing.assert_array_equal(got, want)
 
 
+def test_no_episode_starts_on_its_goal():
+    """With no distance asked, a start and its goal still lie in two cells; islands of one cell give none."""
+    islands = np.ones((16, 16), bool)
+    islands[2:14:3, 2:14:3] = False  # one-cell islands
+    with pytest.raises(MapError, match="in two cells"):
+        build_map(islands, min_clearance=0.0, min_goal_dist=0.0)
+    islands[2, 3] = False  # one island of two cells
+    pairs = build_map(islands, min_clearance=0.0, min_goal_dist=0.0).pairs
+    assert len(pairs) and np.all(np.abs(pairs[:, :2] - pairs[:, 2:]).sum(1) > 0)
+
+
 def test_cell_convention_and_components():
     # rows 0-1 free, row 2 a wall with one gap, rows 3-4 free; a diagonal contact does not connect
     blocked = np.array([
@@ -121,6 +132,9 @@ def test_errors_name_file_and_reason(tmp_path):
     assert "smaller than the 11x11 patch" in err(tmp_path, "one.png", img=Image.new("L", (1, 1), 255))
     assert "smaller than the 11x11 patch" in err(tmp_path, "ten.png", img=Image.new("L", (40, 10), 255))
     assert "no free cell" in err(tmp_path, "black.png", img=Image.new("L", (20, 20), 0))
+    assert "over the limit of 16,777,216" in err(tmp_path, "huge.png", img=Image.new("L", (4100, 4100), 255))
+    assert "type hexagonal is not supported" in err(tmp_path, "hex.map", b"type hexagonal\nheight 12\nwidth 12\nmap\n"
+                                                      + b"." * 12 * 12)
     narrow = np.zeros((20, 20), dtype=np.uint8)
     narrow[8:12, :] = 255  # a corridor 4 wide: clearance at most 2
     assert "clearance" in err(tmp_path, "narrow.png", img=Image.fromarray(narrow))
