@@ -246,8 +246,6 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--fleet must be episodic or lifelong, got {cfg.fleet!r}")
     if cfg.agents == 1 and cfg.fleet != TrainConfig.fleet:
         raise ConfigError(f"--fleet {cfg.fleet} sets how a fleet's episodes run: add --agents N (N > 1)")
-    if cfg.fleet != "lifelong" and cfg.horizon != TrainConfig.horizon:
-        raise ConfigError("--horizon sets a lifelong fleet's episode length: add --fleet lifelong")
     if cfg.agents > 1 and not (cfg.robot_radius or cfg.robot_radius_m):
         raise ConfigError(f"--agents {cfg.agents} needs a body (--robot-radius > 0): point robots never meet")
     if cfg.agents > 1 and cfg.disc_count:

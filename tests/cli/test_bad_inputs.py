@@ -58,7 +58,7 @@ TRAIN = [  # (flags, what the error line must name)
     (["--robot-drve", "diff"], "--robot-drve: no such flag; did you mean --robot-drive?"),
     (["--zzz"], "--zzz: no such flag (--help lists them)"), (["--num-envs", "x"], "--num-envs"),
     (["--agents", "64", "--robot-radius", "0.5", "--min-clearance", "1.2"], "too few for --agents 64"),
-    (["--fleet", "lifelong"], "add --agents"), (["--horizon", "100"], "add --fleet lifelong"),
+    (["--fleet", "lifelong"], "add --agents"),
     (["--disc-radius", "2"], "--disc-radius changes the moving obstacles' settings"),
     (["--disc-speed", "0.2"], "add --disc-count"), (["--disc-min-count", "2"], "add --disc-count"),
 ]
