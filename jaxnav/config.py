@@ -9,10 +9,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import difflib
+import json
 import math
 import re
 import sys
 from typing import Any
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
 
 from jaxnav.env import discs as disc_spec
 from jaxnav.env import robot as robots
@@ -272,6 +278,83 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     return dataclasses.replace(cfg, procedural=cfg.procedural_maps)  # stored as the count it stands for
 
 
+# --help's topics, in its order: each field of TrainConfig in one (the disc_* and robot_* fields by prefix)
+TOPICS = {"map": ("map", "unknown_free", "procedural", "procedural_size", "procedural_seed", "guidance",
+                  "goals_per_map"),
+          "episodes": ("max_steps", "min_clearance", "min_goal_dist", "no_margin", "collision_penalty"),
+          "discs": ("disc_",), "robot": ("robot_",), "fleet": ("agents", "fleet", "horizon"),
+          "learner": ("batch_size", "updates_per_iter", "buffer_size", "warmup_steps", "actor_lr", "critic_lr", "gamma",
+                      "tau", "expl_noise", "reward_scale", "lr_decay", "action_reg", "max_grad_norm", "conv", "hidden",
+                      "goal_features", "policy", "td3", "target_noise", "noise_clip", "policy_delay"),
+          "run": ("num_envs", "total_steps", "seed", "num_seeds", "devices", "chunk_iters", "eval_episodes", "out")}
+TYPES = {"int": int, "float": float, "str": str, "bool": bool}
+
+
+def topic(field: str) -> str:
+    """The --help topic of a config field."""
+    return next(t for t, names in TOPICS.items() if field in names or any(field.startswith(n) for n in names
+                                                                            if n.endswith("_")))
+
+
+def kind(f: dataclasses.Field) -> type:
+    """A config field's Python type."""
+    return TYPES[f.type if isinstance(f.type, str) else f.type.__name__]
+
+
+def typed(values: dict, where: str) -> dict:
+    """`values` (field -> value, from a file) checked against the fields' types, ints taken as floats where
+    a float is due (ConfigError naming `where` and the key)."""
+    kinds = {f.name: kind(f) for f in dataclasses.fields(TrainConfig)}
+    out = {}
+    for key, value in values.items():
+        want = kinds[key]
+        exact = isinstance(value, want) and not (want is int and isinstance(value, bool))
+        if not exact and not (want is float and isinstance(value, int) and not isinstance(value, bool)):
+            raise ConfigError(f"{where}: {key} = {value!r}; expected {want.__name__}")
+        out[key] = float(value) if want is float else value
+    return out
+
+
+def read_toml(path: str) -> dict:
+    """The settings of a `--config` file: the flags' names as keys (with - or _), checked for names and
+    types (ConfigError naming the file and the key)."""
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"--config {path}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"--config {path}: is a folder") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"--config {path}: not a TOML file ({e})") from None
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    values = {}
+    for key, value in raw.items():
+        field = RENAMED.get(key.replace("-", "_"), key.replace("-", "_"))
+        if field not in names:
+            near = difflib.get_close_matches(key.replace("_", "-"), [n.replace("_", "-") for n in names], n=1)
+            raise ConfigError(f"--config {path}: no setting {key}" + (f"; did you mean {near[0]}?" if near else ""))
+        if field == "map" and isinstance(value, list) and all(isinstance(v, str) for v in value):
+            value = ",".join(value)
+        values[field] = value
+    return typed(values, f"--config {path}")
+
+
+def to_toml(cfg: TrainConfig) -> str:
+    """A config as a `--config` file, by topic, each setting under its flag's name."""
+    lines = []
+    for name in TOPICS:
+        lines.append(f"# {name}")
+        for f in dataclasses.fields(cfg):
+            if topic(f.name) == name:
+                v = getattr(cfg, f.name)
+                text = ("true" if v else "false") if isinstance(v, bool) else json.dumps(v) if isinstance(v, str) \
+                    else repr(v)
+                lines.append(f"{f.name.replace('_', '-')} = {text}")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def _int(text: str) -> int:
     try:
         return int(text)
@@ -322,20 +405,22 @@ def add_renamed(parser: argparse.ArgumentParser, field: str, **kwargs) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser, cls=TrainConfig) -> None:
-    """One flag per field of `cls`, with its help and default (and a renamed field's old names, hidden)."""
+    """One flag per field of `cls`, with its help and default (and a renamed field's old names, hidden), in
+    --help's topics."""
+    groups = {t: parser.add_argument_group(t) for t in TOPICS}
     for f in dataclasses.fields(cls):
-        flag = "--" + f.name.replace("_", "-")
+        flag, group = "--" + f.name.replace("_", "-"), groups[topic(f.name)]
         if f.name == "map":
-            parser.add_argument(flag, action="append", default=argparse.SUPPRESS, metavar="MAP", help=f.metadata["help"])
-        elif f.type in (bool, "bool"):
-            parser.add_argument(flag, action="store_true", help=f.metadata["help"])
-            add_renamed(parser, f.name, nargs=0)
+            group.add_argument(flag, action="append", default=argparse.SUPPRESS, metavar="MAP", help=f.metadata["help"])
+        elif kind(f) is bool:
+            group.add_argument(flag, action="store_true", help=f.metadata["help"])
+            add_renamed(group, f.name, nargs=0)
         else:
-            typ = {"int": _int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
+            typ = {int: _int}.get(kind(f), kind(f))
             text = f.metadata["help"]  # its own words for the default, or the value
-            parser.add_argument(flag, type=typ, default=f.default, metavar=f.name.upper(),
-                                help=text if "(default:" in text else text + " (default: %(default)s)")
-            add_renamed(parser, f.name, type=typ, metavar=f.name.upper())
+            group.add_argument(flag, type=typ, default=f.default, metavar=f.name.upper(),
+                               help=text if "(default:" in text else text + " (default: %(default)s)")
+            add_renamed(group, f.name, type=typ, metavar=f.name.upper())
 
 
 def from_args(ns: argparse.Namespace, cls=TrainConfig) -> Any:

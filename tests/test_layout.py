@@ -92,14 +92,17 @@ def test_the_environment_parameters_are_nested_by_concern():
     assert parts == [c.__name__ for c in (MapTables, Reward, Discs, Robot)]
 
 
-def test_the_package_says_its_version_and_names_a_missing_extra():
+def test_the_package_says_its_version_and_names_a_missing_extra(monkeypatch):
+    import importlib
+
     import jaxnav
     assert jaxnav.__version__.count(".") == 2
     for module, extra in (("gymnax_env", "gymnax"), ("gymnasium_env", "gymnasium")):
-        probe = f"import sys; sys.modules['{extra}'] = None; import jaxnav.adapters.{module}"
-        out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT)
-        last = out.stderr.strip().splitlines()[-1]
-        assert out.returncode == 1 and f"pip install 'jaxnav[{extra}]'" in last and last.startswith("ModuleNotFound")
+        monkeypatch.setitem(sys.modules, extra, None)  # as if not installed
+        monkeypatch.delitem(sys.modules, f"jaxnav.adapters.{module}", raising=False)
+        with pytest.raises(ModuleNotFoundError) as e:
+            importlib.import_module(f"jaxnav.adapters.{module}")
+        assert f"pip install 'jaxnav[{extra}]'" in str(e.value) and "\n" not in str(e.value)
 
 
 def test_the_checker_sees_an_upward_import(tmp_path):

@@ -37,7 +37,7 @@ ROBOT_FIELDS = tuple(f.name for f in dataclasses.fields(robots.Robot))
 TRAINED_AS = ("drive", "sensor", "beams", "reverse")
 
 
-def add_spec_flags(p: argparse.ArgumentParser, prefix: str, names: tuple[str, ...], spec) -> None:
+def add_spec_flags(p, prefix: str, names: tuple[str, ...], spec) -> None:
     """A flag for each field of a spec, named and explained as train.py's (its old names hidden)."""
     helps = {f.name: f.metadata["help"] for f in dataclasses.fields(TrainConfig)}
     for name in names:
@@ -58,43 +58,49 @@ def add_spec_flags(p: argparse.ArgumentParser, prefix: str, names: tuple[str, ..
 def parser() -> argparse.ArgumentParser:
     p = config.Parser(prog="eval.py", description="Evaluate a trained jaxnav agent, or a baseline "
                                 "controller, on a map.")
-    p.add_argument("--map", default=None, help="map: a name in maps/ or a path (default: the training map, "
+    g_map = p.add_argument_group("map")
+    g_ctl = p.add_argument_group("controller")
+    g_ep = p.add_argument_group("episodes")
+    g_fleet = p.add_argument_group("fleet")
+    g_out = p.add_argument_group("outputs")
+    g_map.add_argument("--map", default=None, help="map: a name in maps/ or a path (default: the training map, "
                                                 "when there was one)")
-    p.add_argument("--checkpoint", default=None, help="checkpoint file or run folder (default: latest under runs/)")
-    p.add_argument("--controller", default="policy", choices=fleet_eval.NAMES,
+    g_ctl.add_argument("--checkpoint", default=None, help="checkpoint file or run folder (default: latest under runs/)")
+    g_ctl.add_argument("--controller", default="policy", choices=fleet_eval.NAMES,
                    help="policy: the checkpoint's; follow: full speed along the observed goal vector; replan: "
                         "shortest path on the current occupancy, replanned every step; prioritized (fleets): "
                         "foreseeing replanning robot by robot in a fixed order (default: %(default)s)")
-    p.add_argument("--agents", type=int, default=None, help="robots per fleet, each the others' moving obstacle "
+    g_fleet.add_argument("--agents", type=int, default=None, help="robots per fleet, each the others' moving obstacle "
                    "(default: the checkpoint's, 1 without one); --episodes then counts robots")
-    p.add_argument("--fleet", default=None, choices=("episodic", "lifelong"), help="with --agents > 1 (default: the "
+    g_fleet.add_argument("--fleet", default=None, choices=("episodic", "lifelong"), help="with --agents > 1 (default: the "
                    "checkpoint's, episodic without one)")
-    p.add_argument("--horizon", type=int, default=None, help="--fleet lifelong: steps of each fleet (default: the "
+    g_fleet.add_argument("--horizon", type=int, default=None, help="--fleet lifelong: steps of each fleet (default: the "
                    "checkpoint's, 2000 without one)")
-    p.add_argument("--guidance", default=None, choices=("euclidean", "geodesic"),
+    g_ep.add_argument("--guidance", default=None, choices=("euclidean", "geodesic"),
                    help="goal guidance (default: the checkpoint's, geodesic without one)")
-    add_spec_flags(p, disc_spec.PREFIX, DISC_FIELDS, Discs)
-    add_spec_flags(p, robots.PREFIX, ROBOT_FIELDS, robots.Robot)
-    p.add_argument("--replan-window", type=int, default=0, help="replan on the (2R+1)^2 cells around the agent, "
+    add_spec_flags(p.add_argument_group("discs"), disc_spec.PREFIX, DISC_FIELDS, Discs)
+    add_spec_flags(p.add_argument_group("robot"), robots.PREFIX, ROBOT_FIELDS, robots.Robot)
+    g_ctl.add_argument("--replan-window", type=int, default=0, help="replan on the (2R+1)^2 cells around the agent, "
                    "leaving them at the static distance; 0 = the whole map (default: %(default)s)")
-    p.add_argument("--replan-horizon", type=int, default=0, help="the replanner plans in time: it avoids the "
+    g_ctl.add_argument("--replan-horizon", type=int, default=0, help="the replanner plans in time: it avoids the "
                    "cells an obstacle's straight-line course over the next H steps covers while the agent could be "
                    "there (default: %(default)s, the obstacles' cells now)")
-    p.add_argument("--episodes", type=int, default=1000, help="greedy episodes from random valid start/goal pairs "
+    g_ep.add_argument("--episodes", type=int, default=1000, help="greedy episodes from random valid start/goal pairs "
                                                               "(default: %(default)s)")
-    p.add_argument("--max-steps", type=int, default=500, help="episode time limit (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the start/goal and obstacle draws (default: %(default)s)")
-    p.add_argument("--scenarios", default=None, help="a Moving AI .scen file or a CSV of cell pairs (overrides --episodes)")
-    p.add_argument("--paths", type=int, default=12, help="paths drawn in the picture (default: %(default)s)")
-    p.add_argument("--gif", default=None, metavar="FILE", help=f"also write an animated GIF of the first episodes "
+    g_ep.add_argument("--max-steps", type=int, default=500, help="episode time limit (default: %(default)s)")
+    g_ep.add_argument("--seed", type=int, default=0, help="seed of the start/goal and obstacle draws (default: %(default)s)")
+    g_ep.add_argument("--scenarios", default=None,
+                      help="a Moving AI .scen file or a CSV of cell pairs (overrides --episodes)")
+    g_out.add_argument("--paths", type=int, default=12, help="paths drawn in the picture (default: %(default)s)")
+    g_out.add_argument("--gif", default=None, metavar="FILE", help=f"also write an animated GIF of the first episodes "
                                                                f"(their first {GIF_STEPS} steps)")
-    p.add_argument("--gif-episodes", type=int, default=3, help="episodes in the GIF (default: %(default)s)")
-    p.add_argument("--unknown-free", action="store_true", help="ROS map_server maps: unknown cells are free")
-    p.add_argument("--min-clearance", type=float, default=None, help="wall clearance of the start and goal cells drawn, "
+    g_out.add_argument("--gif-episodes", type=int, default=3, help="episodes in the GIF (default: %(default)s)")
+    g_map.add_argument("--unknown-free", action="store_true", help="ROS map_server maps: unknown cells are free")
+    g_ep.add_argument("--min-clearance", type=float, default=None, help="wall clearance of the start and goal cells drawn, "
                    "in cells (default: the checkpoint's, 3 without one)")
-    p.add_argument("--min-goal-dist", type=float, default=None, help="start-goal distance of the pairs drawn, in cells "
+    g_ep.add_argument("--min-goal-dist", type=float, default=None, help="start-goal distance of the pairs drawn, in cells "
                    "(default: the checkpoint's, 10 without one)")
-    p.add_argument("--out", default=None, help="output folder (default: <run folder>/eval, or runs/eval)")
+    g_out.add_argument("--out", default=None, help="output folder (default: <run folder>/eval, or runs/eval)")
     return p
 
 

@@ -26,7 +26,12 @@ def parser() -> argparse.ArgumentParser:
                    help="continue the run in DIR from its last checkpoint (its stored config is used; "
                         "--total-steps may extend it)")
     p.add_argument("--overwrite", action="store_true", help="replace a run already in the output folder")
-    hosts = p.add_argument_group("several hosts (jax.distributed; one process per host, the same command on each)")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="settings from a TOML file, keyed by the flags' names (num-envs = 512); flags given here "
+                        "override it")
+    p.add_argument("--dump-config", action="store_true",
+                   help="print the run's settings as such a file and exit (with --resume: the stored run's)")
+    hosts = p.add_argument_group("hosts (jax.distributed; one process per host, the same command on each)")
     hosts.add_argument("--coordinator", metavar="HOST:PORT", default=None, help="address of process 0")
     hosts.add_argument("--num-processes", type=config._int, default=1, help="processes in all (default: %(default)s)")
     hosts.add_argument("--process-id", type=config._int, default=0, help="this process's index (default: %(default)s)")
@@ -74,11 +79,18 @@ def join(jax, ns: argparse.Namespace) -> None:
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
-    """The flags, with the paper's defaults under --paper."""
+    """The flags; under --config the file's settings as defaults, then under --paper the paper's: the flags
+    given override both (ConfigError naming the file's key that cannot work)."""
     p = parser()
     ns = p.parse_args(argv)
-    if ns.paper:
-        p.set_defaults(**config.PAPER)
+    defaults = config.read_toml(ns.config) if ns.config else {}
+    if "map" in defaults:  # a repeatable flag: given on the command line, it replaces the file's
+        file_maps = defaults.pop("map")
+        if not given(argv, "map"):
+            defaults["map"] = [m for m in file_maps.split(",") if m]
+    defaults.update(config.PAPER if ns.paper else {})
+    if defaults:
+        p.set_defaults(**defaults)
         ns = p.parse_args(argv)
     return ns
 
@@ -231,8 +243,12 @@ def check_memory(cfg: TrainConfig, map_shape: tuple[int, int], n_maps: int = 1) 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    ns = parse(argv)
     try:
+        ns = parse(argv)
+        if ns.dump_config:
+            cfg = checkpoint.load(ns.resume).config if ns.resume else config.validate(config.from_args(ns))
+            print(config.to_toml(cfg), end="")
+            return 0
         compiler.use_cache()  # a later run of the same config loads its programs
         start_hosts(ns)
         cfg, out, loaded = resolve(ns, argv)

@@ -17,7 +17,7 @@ import jax
 import numpy as np
 from flax import serialization
 
-from jaxnav.config import PAPER, RENAMED, TrainConfig, validate
+from jaxnav.config import PAPER, RENAMED, TrainConfig, typed, validate
 from jaxnav.errors import ConfigError
 
 MAGIC = b"JAXNAV01"
@@ -80,24 +80,16 @@ class Loaded:
     bank: list[tuple[str, np.ndarray]]  # every training map, as (name, blocked)
 
 
-TYPES = {"int": int, "float": float, "str": str, "bool": bool}
-
-
 def stored_config(values: dict, path: str) -> TrainConfig:
     """The stored configuration, its types and values checked as the flags' are (CheckpointError naming
     the key)."""
-    kinds = {f.name: TYPES[f.type if isinstance(f.type, str) else f.type.__name__] for f in dataclasses.fields(TrainConfig)}
-    for key, value in values.items():
-        want = kinds[key]
-        ok = isinstance(value, want) and not (want is int and isinstance(value, bool)) or (
-            want is float and isinstance(value, int) and not isinstance(value, bool))
-        if not ok:
-            raise CheckpointError(f"checkpoint {path}: its stored config has {key} = {value!r}; expected {want.__name__}")
-    cfg = TrainConfig(**{k: float(v) if kinds[k] is float else v for k, v in values.items()})
     try:
+        cfg = TrainConfig(**typed(values, f"checkpoint {path}: its stored config"))
         validate(cfg)
     except ConfigError as e:
-        raise CheckpointError(f"checkpoint {path}: its stored config cannot run ({e})") from None
+        text = str(e)
+        raise CheckpointError(text if text.startswith("checkpoint") else
+                              f"checkpoint {path}: its stored config cannot run ({text})") from None
     return cfg
 
 

@@ -81,6 +81,8 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
           + (f"; {layout.mode} over {len(layout.devices)} devices" if layout.mode != "single" else ""),
           file=log, flush=True)
     t0 = time.time()
+    print("compiling the training program and its evaluation (the cache makes a later run of this config quick)",
+          file=log, flush=True)
     run_chunk = setup.run_chunk.lower(ts, setup.params).compile()
     first_replica = (lambda t: jax.tree_util.tree_map(lambda x: x[:1], t)) if layout.mode == "data" else (lambda t: t)
     acting = lambda ts: first_replica(ddpg.policy_params(ts.learner, cfg.policy))  # the actor evaluated
@@ -119,7 +121,9 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
                 save_outputs(out_dir, cfg, setup.maps, state, rows, timing, c + 1)
             steps = int(steps_of(state).max())
             mean_row = {k: mean_finite([r[k] for r in new]) for k in ("greedy_success", "success_rate", "ep_return")}
-            print(progress_line(steps, total, timing[-1]["env_steps_per_s"], mean_row), file=log, flush=True)
+            walls = [t["wall_s"] for t in timing[-(c + 1 - first):]]  # the chunks this process ran
+            eta = (n_chunks - c - 1) * sum(walls) / len(walls)
+            print(progress_line(steps, total, timing[-1]["env_steps_per_s"], mean_row, eta), file=log, flush=True)
             if stop.requested and c + 1 < n_chunks:
                 status = "interrupted"
                 break

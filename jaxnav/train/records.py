@@ -83,9 +83,20 @@ def figure(value: float, spec: str) -> str:
     return format(value, spec) if math.isfinite(value) else "-".rjust(len(format(0.0, spec)))
 
 
-def progress_line(steps: int, total: int, rate: float, row: dict, width: int = 24) -> str:
-    """The progress bar text: steps, steps per second, success rates, return."""
+def clock(seconds: float) -> str:
+    """A duration as a reader says it: 45 s, 3 min 20 s, 1 h 05 min."""
+    s = int(round(seconds))
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s // 3600} h {s % 3600 // 60:02d} min"
+
+
+def progress_line(steps: int, total: int, rate: float, row: dict, eta_s: float | None = None, width: int = 24) -> str:
+    """The progress bar text: steps, steps per second, success rates, return, and the time left (`eta_s`)."""
     done = min(1.0, steps / total)
     bar = "#" * int(done * width) + "." * (width - int(done * width))
+    eta = "" if eta_s is None else f"  {clock(eta_s)} left" if steps < total else "  done"
     return (f"[{bar}] {steps:>11,}/{total:,} steps  {rate / 1e3:6.1f}k steps/s  greedy {row['greedy_success']:6.1%}"
-            f"  train {figure(row['success_rate'], '6.1%')}  return {figure(row['ep_return'], '8.2f')}")
+            f"  train {figure(row['success_rate'], '6.1%')}  return {figure(row['ep_return'], '8.2f')}{eta}")

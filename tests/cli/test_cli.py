@@ -205,6 +205,8 @@ def test_progress_line_shows_a_dash_where_no_training_episode_ended():
     assert "greedy  50.0%  train  25.0%  return    -3.50" in line
     blank = progress_line(100, 1000, 5000.0, {**row, "success_rate": float("nan"), "ep_return": float("nan")})
     assert "nan" not in blank and blank.endswith("train      -  return        -") and len(blank) == len(line)
+    assert progress_line(100, 1000, 5000.0, row, 200.4).endswith("return    -3.50  3 min 20 s left")
+    assert progress_line(1000, 1000, 5000.0, row, 0.0).endswith("  done")
 
 
 def test_memory_estimate_refuses_huge_runs(tmp_path):
