@@ -60,7 +60,7 @@ def _blank(fs: fleet.FleetState, key: jax.Array, record: int) -> _Carry:
                        makespan=jnp.zeros(e, jnp.int32), steps=jnp.zeros(e, jnp.int32))
     rows = record + 1 if record else 0
     c = _Carry(fs=fs, key=key, best=jnp.full((e, n), jnp.inf), stall=zi, ep=ep, over=jnp.zeros(e, bool), t=jnp.int32(0),
-               path=jnp.zeros((rows, n, 2)), goal=jnp.zeros((rows, n, 2)), on_map=jnp.zeros((rows, n), bool))
+               path=jnp.full((rows, n, 2), jnp.nan), goal=jnp.zeros((rows, n, 2)), on_map=jnp.zeros((rows, n), bool))
     return _record(c, 0)
 
 

@@ -214,6 +214,7 @@ def test_metrics_on_hand_made_fleets():
     s = fleet_rollout.summary(ep, fp)
     assert s["success"] == 0.5 and s["sum_of_costs"] == 82 and s["deadlock"] == 0.5
     assert np.isnan(np.asarray(path)[3, 0]).all() and not np.isnan(np.asarray(path)[3, 1]).any()
+    assert np.isnan(np.asarray(path)[81:]).all()  # past the fleet's end no robot is drawn (zeros drew to the corner)
 
 
 @slow
