@@ -17,6 +17,7 @@ from flax import struct
 PREFIX = "robot_"  # a field's name in the config; its flag is `flag(name)`
 DRIVES = ("holonomic", "diff")
 SENSORS = ("patch", "lidar")
+MAX_RADIUS = 8  # cells: the body's test window (radius + sqrt 2 around it) stays inside the maps' padding
 START_JITTER = 0.45 * math.sqrt(2.0)  # how far a start or goal lies from its cell's centre at most (the reset's draw)
 DIFF_ONLY = ("max_turn", "reverse", "max_accel", "max_turn_accel")  # the fields that set the differential drive
 LIDAR_ONLY = ("beams", "lidar_range")
@@ -49,7 +50,7 @@ class Robot:
 
     def checked(self) -> Robot:
         """This spec, or RobotError naming the first flag out of range."""
-        rules = [("radius", 0 <= self.radius <= 2, "in [0, 2] cells"),
+        rules = [("radius", 0 <= self.radius <= MAX_RADIUS, f"in [0, {MAX_RADIUS}] cells"),
                  ("drive", self.drive in DRIVES, f"one of {', '.join(DRIVES)}"),
                  ("max_speed", 0 < self.max_speed <= 1, "in (0, 1] cells per step"),
                  ("max_turn", 0 < self.max_turn <= math.pi / 2, "in (0, pi/2] radians per step"),

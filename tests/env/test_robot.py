@@ -66,16 +66,19 @@ def test_body_stops_where_it_touches_a_wall_and_slides(jit):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("radius", [0.3, 0.5, 0.9])
-def test_body_motion_against_brute_force(radius):
+@pytest.mark.parametrize("radius, size, density", [(0.3, 12, 0.25), (0.5, 12, 0.25), (0.9, 12, 0.25), (8.0, 44, 0.004)])
+def test_body_motion_against_brute_force(radius, size, density):
     """No missed collision: along the whole motion the body keeps clear of every blocked cell; no false
-    one: a contact is reported only where the straight motion truly comes within the radius."""
+    one: a contact is reported only where the straight motion truly comes within the radius. Up to the
+    largest radius, 8 cells (a TurtleBot of 0.22 m on a 0.05 m map is 4.4), its starts near walls."""
     rng = np.random.default_rng(int(radius * 10))
     move = jax.jit(jax.vmap(body.timed_move, (None, 0, 0, None)), static_argnums=3)
+    contacts = 0
     for trial in range(6):
-        b = random_map(rng)
+        b = random_map(rng, size, density)
         wd = wall_distance(b)
-        free = np.argwhere(wd > radius + 0.75)
+        # the large bodies start near a wall, to meet it
+        free = np.argwhere((wd > radius + 0.3) & (wd < radius + 1.0) if radius > 2 else wd > radius + 0.75)
         if not len(free):
             continue
         cells = free[rng.integers(0, len(free), 64)]
@@ -88,12 +91,14 @@ def test_body_motion_against_brute_force(radius):
             along = clearance_np(b, polyline(points[i]))
             assert along.min() >= radius - 1e-5, (trial, i, along.min())
             straight = clearance_np(b, p[i] + np.linspace(0, 1, 2000)[:, None] * v[i]).min()
+            contacts += bool(contact[i])
             if contact[i]:
                 assert straight <= radius + 1e-4, (trial, i, straight)  # it truly touches on the way
                 assert clearance_np(b, bend[i:i + 1])[0] <= radius + body.PUSH + 1e-4  # and stops there
             else:
                 assert straight > radius - 1e-5
                 np.testing.assert_allclose(new[i], p[i] + v[i], atol=1e-5)
+    assert radius < 2 or contacts >= 20  # the large bodies met the walls often enough to test the contacts
 
 
 @pytest.mark.parametrize("radius, passes", [(0.6, True), (0.75, False)])
