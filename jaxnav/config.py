@@ -52,6 +52,9 @@ class TrainConfig:
 
     map: str = _f("", "training map: a name in maps/ or a path (an image, a Moving AI .map or a ROS .yaml); repeat the "
                       "flag or use a glob for a bank of maps (default: train.png, or none with --procedural)")
+    resolution: float = _f(0.0, "resample every --map, a ROS .yaml, to cells of this many metres, a whole multiple of "
+                                "its own: a coarse cell is blocked if any of its cells is, unknown ones as "
+                                "--unknown-free says (0: the maps' own cells)")
     unknown_free: bool = _f(False, "ROS map_server maps (.yaml): treat unknown cells as free, not as untraversable")
     procedural: int = _f(-1, "generated maps added to the bank (scattered shapes, rooms, corridors, U-traps, mazes) "
                              "(default: -1, 32 without --map and none with it)")
@@ -217,7 +220,7 @@ RANGES = {"num_envs": (1, 1 << 30), "total_steps": (1, 1 << 40), "num_seeds": (1
           "expl_noise": (0.0, 10.0), "target_noise": (0.0, 10.0), "noise_clip": (0.0, 10.0), "lr_decay": (0.0, 1.0),
           "action_reg": (0.0, 100.0), "warmup_steps": (0, 1 << 40), "collision_penalty": (0.0, 10_000.0),
           "procedural_size": (16, 1024),
-          "robot_radius_m": (0.0, 1000.0), "agents": (1, 65_536),
+          "robot_radius_m": (0.0, 1000.0), "resolution": (0.0, 1000.0), "agents": (1, 65_536),
           "horizon": (1, 1_000_000)}  # (learning rates and the gradient clip: any positive value; the NaN guard names
 # a run they make diverge)
 
@@ -250,6 +253,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--guidance must be euclidean or geodesic, got {cfg.guidance!r}")
     if cfg.fleet not in ("episodic", "lifelong"):
         raise ConfigError(f"--fleet must be episodic or lifelong, got {cfg.fleet!r}")
+    if cfg.resolution and (cfg.procedural_maps or not cfg.map):
+        raise ConfigError("--resolution resamples ROS maps (--map office.yaml): generated maps have no cells in metres")
     if cfg.agents == 1 and cfg.fleet != TrainConfig.fleet:
         raise ConfigError(f"--fleet {cfg.fleet} sets how a fleet's episodes run: add --agents N (N > 1)")
     if cfg.agents > 1 and not (cfg.robot_radius or cfg.robot_radius_m):
@@ -279,7 +284,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
 
 
 # --help's topics, in its order: each field of TrainConfig in one (the disc_* and robot_* fields by prefix)
-TOPICS = {"map": ("map", "unknown_free", "procedural", "procedural_size", "procedural_seed", "guidance",
+TOPICS = {"map": ("map", "resolution", "unknown_free", "procedural", "procedural_size", "procedural_seed", "guidance",
                   "goals_per_map"),
           "episodes": ("max_steps", "min_clearance", "min_goal_dist", "no_margin", "collision_penalty"),
           "discs": ("disc_",), "robot": ("robot_",), "fleet": ("agents", "fleet", "horizon"),

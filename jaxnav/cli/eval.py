@@ -96,6 +96,9 @@ def parser() -> argparse.ArgumentParser:
                                                                f"(their first {GIF_STEPS} steps)")
     g_out.add_argument("--gif-episodes", type=int, default=3, help="episodes in the GIF (default: %(default)s)")
     g_map.add_argument("--unknown-free", action="store_true", help="ROS map_server maps: unknown cells are free")
+    g_map.add_argument("--resolution", type=float, default=None, metavar="METRES",
+                       help="resample the --map, a ROS .yaml, to cells of this many metres, a whole multiple of its "
+                            "own (default: the checkpoint's, the map's own cells without one)")
     g_ep.add_argument("--min-clearance", type=float, default=None, help="wall clearance of the start and goal cells drawn, "
                    "in cells (default: the checkpoint's, 3 without one)")
     g_ep.add_argument("--min-goal-dist", type=float, default=None, help="start-goal distance of the pairs drawn, in cells "
@@ -111,16 +114,32 @@ def latest_run(root: str = "runs") -> str:
     return found[-1]
 
 
+LENGTHS = ("min_clearance",)  # the metrics in cells, also reported in metres on a ROS map (`*_m`)
+
+
+def in_metres(res: dict, resolution: float) -> dict:
+    """A seed's metrics with each length's `*_m` twin, in metres."""
+    return {**res, **{f"{m}_m": {k: None if v is None else v * resolution for k, v in res[m].items()} for m in LENGTHS}}
+
+
+def paths_in_metres(recorded: tuple, frame, n: int) -> list[list[list[float]]]:
+    """The first `n` episodes' paths (x, y) in the map's frame, in metres, each to where it ended."""
+    ep, paths, _ = recorded
+    return [np.round(frame.to_world(paths[: int(ep.length[k]) + 1, k]), 3).tolist() for k in range(n)]
+
+
 def table(ev: evaluate.Evaluation) -> str:
-    """A text table: one row per seed (mean +- std over episodes), then mean +- std over seeds."""
-    head = f"{'seed' if ev.controller == 'policy' else '':>6} " + " ".join(f"{m:>16}" for m in METRICS)
+    """A text table: one row per seed (mean +- std over episodes), then mean +- std over seeds; on a ROS
+    map the lengths in metres too."""
+    metrics = METRICS + [f"{m}_m" for m in LENGTHS if f"{m}_m" in ev.per_seed[0]]
+    head = f"{'seed' if ev.controller == 'policy' else '':>6} " + " ".join(f"{m:>16}" for m in metrics)
     lines = [f"map {ev.map_name} ({ev.guidance} guidance), controller {ev.controller}: one decision for all "
              f"episodes takes {ev.decision_ms:.3g} ms", head]
     for s, res in enumerate(ev.per_seed):
         name = str(s) if ev.controller == "policy" else ev.controller
-        lines.append(f"{name:>6} " + " ".join(f"{res[m]['mean']:>8.3f} ±{res[m]['std']:<6.3f}" for m in METRICS))
+        lines.append(f"{name:>6} " + " ".join(f"{res[m]['mean']:>8.3f} ±{res[m]['std']:<6.3f}" for m in metrics))
     if len(ev.per_seed) > 1:
-        means = {m: np.array([r[m]["mean"] for r in ev.per_seed]) for m in METRICS}
+        means = {m: np.array([r[m]["mean"] for r in ev.per_seed]) for m in metrics}
         lines.append(f"{'all':>6} " + " ".join(f"{np.nanmean(v):>8.3f} ±{np.nanstd(v):<6.3f}" for v in means.values()))
     return "\n".join(lines)
 
@@ -139,6 +158,8 @@ def check(ns: argparse.Namespace) -> None:
         v = getattr(ns, flag)
         if v is not None and not lo <= v <= hi:
             raise ValueError(f"--{flag} must be in [{lo}, {hi}], got {v}")
+    if ns.resolution is not None and not 0 <= ns.resolution <= 1000:
+        raise ValueError(f"--resolution must be in [0, 1000] metres (0: the map's own cells), got {ns.resolution}")
     if not 0 <= ns.replan_window <= MAX_WINDOW:
         raise ValueError(f"--replan-window must be in [0, {MAX_WINDOW}] (0: the whole map), got {ns.replan_window}")
     if not 0 <= ns.replan_horizon <= 64:
@@ -254,10 +275,11 @@ def main(argv: list[str] | None = None) -> int:
         if loaded is None and ns.map is None:
             raise ValueError("--map: name the map (there is no checkpoint to take it from)")
         map_name = ns.map or loaded.map_name
-        blocked = read_blocked(resolve_map_path(map_name), ns.unknown_free) if ns.map else loaded.blocked
+        cfg = loaded.config if loaded is not None else TrainConfig()
+        resolution = ns.resolution if ns.resolution is not None else cfg.resolution if ns.map else 0.0
+        blocked = read_blocked(resolve_map_path(map_name), ns.unknown_free, resolution) if ns.map else loaded.blocked
         pairs = scenarios.load(ns.scenarios, blocked) if ns.scenarios else None
         n = len(pairs) if pairs is not None else ns.episodes
-        cfg = loaded.config if loaded is not None else TrainConfig()
         changes = {name: getattr(ns, disc_spec.PREFIX + name) for name in DISC_FIELDS}
         asked = {name: getattr(ns, robots.PREFIX + name) for name in ROBOT_FIELDS}
         robot = dataclasses.replace(cfg.robot, **{name: v for name, v in asked.items() if v is not None})
@@ -292,13 +314,13 @@ def main(argv: list[str] | None = None) -> int:
                   "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,
                   "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
                   "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
-        world = None
-        if ns.map and map_name.lower().endswith(ROS_SUFFIXES):  # a ROS map named here: the path in metres too
-            frame = rosmap.read_ros(resolve_map_path(map_name), ns.unknown_free)[1]
-            ep, paths, _ = ev.recorded[0]
-            world = frame.to_world(paths[: int(ep.length[0]) + 1, 0])
+        frame = None
+        if ns.map and map_name.lower().endswith(ROS_SUFFIXES):  # a ROS map named here: metres too
+            frame = rosmap.read_ros(resolve_map_path(map_name), ns.unknown_free, resolution)[1]
+            ev = dataclasses.replace(ev, per_seed=[in_metres(r, frame.resolution) for r in ev.per_seed])
+            result["per_seed"] = ev.per_seed
             result["frame"] = {"resolution": frame.resolution, "origin": list(frame.origin)}
-            result["path_m"] = np.round(world, 3).tolist()
+            result["paths_m"] = paths_in_metres(ev.recorded[0], frame, min(n, max(ns.paths, 1)))
         buf = io.BytesIO()
         plot.side_by_side(ev.pictures).save(buf, format="PNG")
         animation = None
@@ -306,9 +328,9 @@ def main(argv: list[str] | None = None) -> int:
             frames = evaluate.episode_frames(ev, ev.recorded[0], ns.gif_episodes, scene.discs.radius, GIF_STEPS)
             animation = plot.gif_bytes(frames)
         print(table(ev), flush=True)  # before any file: a failed write loses no result
-        if world is not None:
-            print(f"episode 0 in metres ({rosmap.frame_line(resolve_map_path(map_name))}): "
-                  + " -> ".join(f"({x:.2f}, {y:.2f})" for x, y in world), flush=True)
+        if frame is not None:
+            print(f"in metres: {rosmap.frame_line(resolve_map_path(map_name), resolution)}; the JSON holds the "
+                  f"*_m metrics and the paths of the first {len(result['paths_m'])} episodes (paths_m)", flush=True)
         json_path, png_path = os.path.join(out, f"{stem}.json"), os.path.join(out, f"{stem}.png")
         files = {json_path: json.dumps(evaluate.jsonable(result), indent=1).encode(), png_path: buf.getvalue(),
                  **({ns.gif: animation} if animation is not None else {})}

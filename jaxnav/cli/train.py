@@ -260,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         maps = bank.bank_for(cfg, loaded.bank if loaded is not None else None)  # map errors before any write
         for m in maps if loaded is None and writer else []:
             if m.name.lower().endswith(ROS_SUFFIXES):
-                print(f"map {m.name}: {rosmap.frame_line(m.name)}", file=sys.stderr)
+                print(f"map {m.name}: {rosmap.frame_line(m.name, cfg.resolution)}", file=sys.stderr)
         shape = tuple(max(m.blocked.shape[k] for m in maps) for k in (0, 1))
         check_memory(cfg, shape, len(maps))
         from jaxnav.train import parallel

@@ -83,13 +83,16 @@ def load_movingai(path: str) -> np.ndarray:
 ROS_SUFFIXES = (".yaml", ".yml")
 
 
-def read_blocked(path: str, unknown_free: bool = False) -> np.ndarray:
+def read_blocked(path: str, unknown_free: bool = False, resolution: float = 0.0) -> np.ndarray:
     """Read any supported map file: an image, a Moving AI `.map`, or a ROS map_server `.yaml` (whose unknown
-    cells are untraversable unless `unknown_free`)."""
+    cells are untraversable unless `unknown_free`; with `resolution` resampled to cells of that many
+    metres, which only a ROS map's cells have)."""
+    if resolution and not path.lower().endswith(ROS_SUFFIXES):
+        raise MapError(f"map {path}: --resolution needs a ROS map (.yaml): its cells have no size in metres")
     if path.lower().endswith(".map"):
         return load_movingai(path)
     if path.lower().endswith(ROS_SUFFIXES):
-        return rosmap.read_ros(path, unknown_free)[0]
+        return rosmap.read_ros(path, unknown_free, resolution)[0]
     return load_image(path)
 
 

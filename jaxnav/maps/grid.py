@@ -176,10 +176,11 @@ def build_map(
     return MapData(name=name, blocked=blocked, wall_dist=wd, labels=labels, pairs=pairs)
 
 
-def load_map(path: str, unknown_free: bool = False, **kwargs) -> MapData:
-    """Read a map file, a path or a name among the bundled maps (`maze2.png`, `heldout/maze.png`), and
-    precompute everything for it (see `build_map` for the options)."""
-    return build_map(read_blocked(resolve_map_path(path), unknown_free), name=path, **kwargs)
+def load_map(path: str, unknown_free: bool = False, resolution: float = 0.0, **kwargs) -> MapData:
+    """Read a map file, a path or a name among the bundled maps (`maze2.png`, `heldout/maze.png`), a ROS
+    map resampled to `resolution` metres when given, and precompute everything for it (see `build_map`
+    for the options)."""
+    return build_map(read_blocked(resolve_map_path(path), unknown_free, resolution), name=path, **kwargs)
 
 
 def unique_cells(cells: np.ndarray) -> np.ndarray:

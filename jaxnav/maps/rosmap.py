@@ -139,14 +139,31 @@ def classify(arr: np.ndarray, mode: str, negate: bool, occ: float, free: float) 
     return occupied, known_free
 
 
-def frame_line(path: str) -> str:
+def frame_line(path: str, resolution: float = 0.0) -> str:
     """A ROS map's frame in words: its resolution and origin."""
-    f = read_ros(path)[1]
+    f = read_ros(path, resolution=resolution)[1]
     return f"{f.resolution:g} m per cell, origin ({f.origin[0]:g}, {f.origin[1]:g}, yaw {f.origin[2]:g})"
 
 
-def read_ros(path: str, unknown_free: bool = False) -> tuple[np.ndarray, Frame]:
-    """`blocked[H, W]` and the world frame of a map_server yaml file (MapError naming what is wrong)."""
+def coarsen(blocked: np.ndarray, frame: Frame, resolution: float, path: str) -> tuple[np.ndarray, Frame]:
+    """The grid resampled to cells of `resolution` metres, a whole multiple of the map's: a coarse cell is
+    blocked if any of its fine cells is (the map's edge padded with blocked cells, as outside it is);
+    the origin, the lower-left corner, stays where it was."""
+    factor = resolution / frame.resolution
+    k = int(round(factor))
+    if k < 1 or abs(factor - k) > 1e-6 * factor:
+        raise MapError(f"map {path}: --resolution {resolution:g} must be a whole multiple of its "
+                       f"{frame.resolution:g} m cells")
+    h, w = blocked.shape
+    top, right = (-h) % k, (-w) % k  # the padding goes on top, so the lower-left corner keeps its place
+    grid = np.pad(blocked, ((top, 0), (0, right)), constant_values=True)
+    coarse = grid.reshape(grid.shape[0] // k, k, grid.shape[1] // k, k).any(axis=(1, 3))
+    return coarse, Frame(resolution=frame.resolution * k, origin=frame.origin, height=coarse.shape[0])
+
+
+def read_ros(path: str, unknown_free: bool = False, resolution: float = 0.0) -> tuple[np.ndarray, Frame]:
+    """`blocked[H, W]` and the world frame of a map_server yaml file (MapError naming what is wrong), at
+    its own resolution or resampled to cells of `resolution` metres (`coarsen`)."""
     meta = parse_yaml(path)
     missing = [k for k in REQUIRED if k not in meta]
     if missing:
@@ -179,4 +196,4 @@ def read_ros(path: str, unknown_free: bool = False) -> tuple[np.ndarray, Frame]:
     occupied, known_free = classify(arr, mode, negate, occ, free)
     blocked = occupied | (~known_free & ~np.asarray(unknown_free))
     frame = Frame(resolution=float(meta["resolution"]), origin=(origin[0], origin[1], origin[2]), height=blocked.shape[0])
-    return blocked, frame
+    return coarsen(blocked, frame, resolution, path) if resolution else (blocked, frame)

@@ -28,7 +28,7 @@ def bank_for(cfg: TrainConfig, stored: list[tuple[str, np.ndarray]] | None = Non
         found = sorted(glob.glob(path)) if glob.has_magic(path) else [path]
         if not found:
             raise MapError(f"map {name}: the pattern matches no file")
-        maps += [load_map(f, cfg.unknown_free, **kw) for f in found]
+        maps += [load_map(f, cfg.unknown_free, cfg.resolution, **kw) for f in found]
     for i in range(cfg.procedural_maps):
         kind, blocked = mapgen.procedural_map(cfg.procedural_size, cfg.procedural_seed + i)
         maps.append(build_map(blocked, name=f"procedural-{cfg.procedural_seed + i}-{kind}", **kw))
@@ -54,7 +54,7 @@ def radius_in_cells(cfg: TrainConfig) -> TrainConfig:
         path = resolve_map_path(name)
         if not path.lower().endswith(ROS_SUFFIXES):
             raise ConfigError(f"--robot-radius-m needs ROS maps (.yaml): {name} is not one")
-        resolutions[name] = rosmap.read_ros(path, cfg.unknown_free)[1].resolution
+        resolutions[name] = rosmap.read_ros(path, cfg.unknown_free, cfg.resolution)[1].resolution
     if len(set(resolutions.values())) > 1:
         listed = ", ".join(f"{n} {r:g} m" for n, r in resolutions.items())
         raise ConfigError(f"--robot-radius-m: the maps' resolutions differ ({listed})")

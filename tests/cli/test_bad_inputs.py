@@ -58,7 +58,8 @@ TRAIN = [  # (flags, what the error line must name)
     (["--robot-drve", "diff"], "--robot-drve: no such flag; did you mean --robot-drive?"),
     (["--zzz"], "--zzz: no such flag (--help lists them)"), (["--num-envs", "x"], "--num-envs"),
     (["--agents", "64", "--robot-radius", "0.5", "--min-clearance", "1.2"], "too few for --agents 64"),
-    (["--fleet", "lifelong"], "add --agents"),
+    (["--fleet", "lifelong"], "add --agents"), (["--resolution", "0.1"], "--resolution needs a ROS map"),
+    (["--resolution", "-1"], "--resolution"),
     (["--disc-radius", "2"], "--disc-radius changes the moving obstacles' settings"),
     (["--disc-speed", "0.2"], "add --disc-count"), (["--disc-min-count", "2"], "add --disc-count"),
 ]
@@ -85,7 +86,8 @@ EVAL = [
     (["--robot-reverse"], "add --robot-drive diff"),
     (["--robot-radius", "1.5", "--min-clearance", "1"], "needs --min-clearance"),
     (["--disc-radius", "2"], "--disc-radius changes the moving obstacles' settings"),
-    (["--disc-speed", "0.1"], "add --disc-count"), (["--disc-cont", "2"], "did you mean --disc-count?"),
+    (["--disc-speed", "0.1"], "add --disc-count"), (["--resolution", "0.1"], "--resolution needs a ROS map"),
+    (["--disc-cont", "2"], "did you mean --disc-count?"), (["--resolution", "-1"], "--resolution must be in"),
     (["--checkpoint", "no-such-run"], "no-such-run"), (["--controller", "policy", "--checkpoint", "."], "checkpoint"),
 ]
 

@@ -124,10 +124,24 @@ def test_scale_and_raw_modes(tmp_path):
     np.testing.assert_array_equal(read_blocked(path, unknown_free=True)[:, 0], [False, True, False, False])
 
 
+def test_coarsen_blocks_a_cell_if_any_of_its_cells_is():
+    from jaxnav.maps.rosmap import Frame, coarsen
+    fine = np.zeros((5, 4), bool)
+    fine[4, 1] = True  # the lower-left block of the coarse grid
+    fine[1, 3] = True
+    coarse, frame = coarsen(fine, Frame(0.05, (1.0, 2.0, 0.0), 5), 0.1, "m.yaml")
+    # a row of blocked cells pads the top (the lower-left corner, the origin, stays), then 2x2 blocks
+    np.testing.assert_array_equal(coarse, [[True, True], [False, True], [True, False]])
+    assert frame == Frame(0.1, (1.0, 2.0, 0.0), 3)
+    np.testing.assert_allclose(frame.to_world(np.array([3.0, 0.0])), (1.0, 2.0))  # the corner, in both frames
+    with pytest.raises(MapError, match="whole multiple"):
+        coarsen(fine, Frame(0.05, (0, 0, 0), 5), 0.12, "m.yaml")
+
+
 @pytest.mark.slow
 def test_eval_prints_a_path_in_metres(tmp_path):
-    """eval.py on a ROS map (a baseline, no checkpoint): the JSON keeps the frame and the first path in
-    metres, and the output prints it."""
+    """eval.py on a ROS map (a baseline, no checkpoint): the JSON keeps the frame, every length metric in
+    metres too and the episodes' paths in metres, one list each; --resolution resamples the map."""
     from helpers import assert_clean_error, inproc
     room = np.full((24, 24), 254, np.uint8)
     room[10:14, 10:14] = 0
@@ -138,9 +152,52 @@ def test_eval_prints_a_path_in_metres(tmp_path):
     assert proc.returncode == 0, proc.stderr
     res = json.load(open(tmp_path / "ev" / "m-follow.json"))
     assert res["frame"] == {"resolution": 0.05, "origin": [-1.0, 2.0, 0.0]}
-    xy = np.array(res["path_m"])
-    assert xy.shape[1] == 2 and np.all((xy[:, 0] > -1.0) & (xy[:, 0] < 0.2) & (xy[:, 1] > 2.0) & (xy[:, 1] < 3.2))
-    assert "episode 0 in metres (0.05 m per cell" in proc.stdout
+    assert len(res["paths_m"]) == 4
+    for ep in res["paths_m"]:
+        xy = np.array(ep)
+        assert xy.shape[1] == 2 and np.all((xy[:, 0] > -1.0) & (xy[:, 0] < 0.2) & (xy[:, 1] > 2.0) & (xy[:, 1] < 3.2))
+    row = res["per_seed"][0]
+    assert row["min_clearance_m"]["mean"] == pytest.approx(row["min_clearance"]["mean"] * 0.05)
+    assert "in metres: 0.05 m per cell" in proc.stdout and "min_clearance_m" in proc.stdout
+    proc = inproc("eval.py", "--controller", "follow", "--map", path, "--episodes", "4", "--max-steps", "40",
+                  "--resolution", "0.1", "--min-clearance", "1.5", "--min-goal-dist", "3", "--out", str(tmp_path / "ev2"),
+                  cwd=str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    res = json.load(open(tmp_path / "ev2" / "m-follow.json"))
+    assert res["frame"]["resolution"] == 0.1 and "0.1 m per cell" in proc.stdout
+    assert_clean_error(inproc("eval.py", "--controller", "follow", "--map", path, "--resolution", "0.07"),
+                       "whole multiple of its 0.05 m cells")
     bad = write(tmp_path, room, occ=0.1, free=0.3)
     assert_clean_error(inproc("train.py", "--map", bad, "--out", str(tmp_path / "o")), "thresholds out of order")
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_a_turtlebot_trains_and_evaluates_on_a_ros_map_at_its_size(tmp_path):
+    """A TurtleBot Waffle (radius 0.22 m) on a 0.05 m map is 4.4 cells: it trains and is evaluated there,
+    with its clearance in metres in the results; on the map resampled to 0.1 m cells it is 2.2 cells, where
+    a baseline drives it."""
+    from helpers import TINY, inproc
+
+    from jaxnav.train import checkpoint
+    room = np.full((64, 64), 254, np.uint8)
+    room[28:36, 20:44] = 0  # a 0.4 m wall across the middle of a 3.2 m room
+    path = write(tmp_path, room)
+    flags = [f for f in TINY if f not in ("--map", "room16.png", "--min-goal-dist", "4")]
+    run = tmp_path / "run"
+    proc = inproc("train.py", *flags, "--map", path, "--robot-radius-m", "0.22", "--min-clearance", "5.1",
+                  "--min-goal-dist", "6", "--total-steps", "320", "--warmup-steps", "16", "--eval-episodes", "4",
+                  "--out", str(run), cwd=str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert checkpoint.load(str(run)).config.robot_radius == pytest.approx(4.4)
+    for extra, resolution, cells in ((["--checkpoint", str(run)], 0.05, 4.4),
+                                     (["--controller", "follow", "--resolution", "0.1", "--robot-radius", "2.2",
+                                       "--min-clearance", "2.9", "--min-goal-dist", "3"], 0.1, 2.2)):
+        out = tmp_path / f"ev-{resolution}"
+        proc = inproc("eval.py", *extra, "--map", path, "--episodes", "8", "--max-steps", "40", "--out", str(out),
+                      cwd=str(tmp_path))
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        res = json.load(open(next(out.glob("*.json"))))
+        assert res["frame"]["resolution"] == resolution and res["robot_radius"] == pytest.approx(cells)
+        row = res["per_seed"][0]
+        assert row["min_clearance_m"]["mean"] == pytest.approx(row["min_clearance"]["mean"] * resolution)
