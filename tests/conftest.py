@@ -150,8 +150,9 @@ def pytest_unconfigure(config):
 # their usual order. Worker-seconds on a 2-core Intel Xeon, as the suite compiles at -O0, beside each; the
 # order was set by earlier figures, and sorting by these measured slower (245 s against 236-238 s).
 HEAVIEST_FIRST = ["test_obstacles.py", "test_bank.py", "test_cli_bank.py", "test_parallel.py", "test_cli.py",
-                  "test_bench.py", "test_trainer.py", "test_hosts.py", "test_controllers.py", "test_env.py",
-                  "test_adapters.py", "test_learner.py", "test_policy.py"]
+                  "test_bench.py", "test_trainer.py", "test_hosts.py", "test_fleet_cli.py", "test_fleet_learning.py",
+                  "test_robot_learning.py", "test_fleet.py", "test_robot.py", "test_rosmap.py", "test_failures.py",
+                  "test_controllers.py", "test_env.py", "test_adapters.py", "test_learner.py", "test_policy.py"]
 
 
 def pytest_collection_modifyitems(config, items):

@@ -98,7 +98,9 @@ def test_the_package_says_its_version_and_names_a_missing_extra(monkeypatch):
     import jaxnav
     assert jaxnav.__version__.count(".") == 2
     for module, extra in (("gymnax_env", "gymnax"), ("gymnasium_env", "gymnasium")):
-        monkeypatch.setitem(sys.modules, extra, None)  # as if not installed
+        for name in [n for n in sys.modules if n == extra or n.startswith(extra + ".")]:
+            monkeypatch.setitem(sys.modules, name, None)  # as if not installed (its submodules too)
+        monkeypatch.setitem(sys.modules, extra, None)
         monkeypatch.delitem(sys.modules, f"jaxnav.adapters.{module}", raising=False)
         with pytest.raises(ModuleNotFoundError) as e:
             importlib.import_module(f"jaxnav.adapters.{module}")
