@@ -13,7 +13,7 @@ from helpers import ROOT
 PACKAGE = os.path.join(ROOT, "jaxnav")
 MAX_LINES = 450
 # lowest first; a module may import its own layer and those before it
-LAYERS = [{"errors", "compiler", "plot"}, {"maps"}, {"env"}, {"learn"}, {"config"}, {"control"}, {"train"},
+LAYERS = [{"errors", "extras", "compiler", "plot"}, {"maps"}, {"env"}, {"learn"}, {"config"}, {"control"}, {"train"},
           {"evaluation"}, {"adapters"}, {"cli"}, {"studies"}]
 
 
@@ -105,6 +105,11 @@ def test_the_package_says_its_version_and_names_a_missing_extra(monkeypatch):
         with pytest.raises(ModuleNotFoundError) as e:
             importlib.import_module(f"jaxnav.adapters.{module}")
         assert f"pip install 'jaxnav[{extra}]'" in str(e.value) and "\n" not in str(e.value)
+    from jaxnav.errors import ConfigError
+    from jaxnav.train import records
+    monkeypatch.setitem(sys.modules, "tensorboardX", None)
+    with pytest.raises(ConfigError, match=r"--tensorboard tb: it needs the tensorboard extra: pip install 'jaxnav\["):
+        records.need_tensorboard("tb")
 
 
 def test_the_checker_sees_an_upward_import(tmp_path):

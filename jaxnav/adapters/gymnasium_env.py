@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.adapters import extras
+from jaxnav import extras
 
 try:
     import gymnasium

@@ -13,7 +13,7 @@ import logging
 import jax
 import numpy as np
 
-from jaxnav.adapters import extras
+from jaxnav import extras
 from jaxnav.adapters.policy import Policy
 from jaxnav.env import nav
 from jaxnav.maps.grid import PATCH_SIZE

@@ -29,6 +29,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", default=None,
                    help="settings from a TOML file, keyed by the flags' names (num-envs = 512); flags given here "
                         "override it")
+    p.add_argument("--tensorboard", metavar="DIR", default=None,
+                   help="also log every metrics.csv column to TensorBoard in DIR (the tensorboard extra)")
     p.add_argument("--dump-config", action="store_true",
                    help="print the run's settings as such a file and exit (with --resume: the stored run's)")
     hosts = p.add_argument_group("hosts (jax.distributed; one process per host, the same command on each)")
@@ -257,6 +259,9 @@ def main(argv: list[str] | None = None) -> int:
         for line in warnings_for(cfg) if writer else []:
             print(f"warning: {line}", file=sys.stderr)
         from jaxnav.train import bank, loop
+        if ns.tensorboard and writer:  # the extra, before any write
+            from jaxnav.train.records import need_tensorboard
+            need_tensorboard(ns.tensorboard)
         maps = bank.bank_for(cfg, loaded.bank if loaded is not None else None)  # map errors before any write
         for m in maps if loaded is None and writer else []:
             if m.name.lower().endswith(ROS_SUFFIXES):
@@ -274,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
             for path in remove_partial_writes(out):
                 print(f"removed {path}, a write a killed run left unfinished", file=sys.stderr)
         try:
-            summary = loop.train(cfg, out, loaded, maps=maps)
+            summary = loop.train(cfg, out, loaded, maps=maps, board_dir=ns.tensorboard)
         except (RuntimeError, ValueError) as e:  # a collective that failed: JAX raises either, by version
             if jax.process_count() > 1 and collective_failed(e):
                 lost_peer(e, out)

@@ -20,7 +20,16 @@ from jaxnav.learn import buffer, ddpg
 from jaxnav.maps.grid import MapData
 from jaxnav.train import checkpoint, parallel, trainer
 from jaxnav.train.bank import bank_for
-from jaxnav.train.records import columns, csv_text, draw_curves, mean_finite, metric_rows, progress_line
+from jaxnav.train.records import (
+    columns,
+    csv_text,
+    draw_curves,
+    log_rows,
+    mean_finite,
+    metric_rows,
+    progress_line,
+    tensorboard,
+)
 from jaxnav.train.setup import config_hyper, make_setup, seed_keys
 from jaxnav.train.stop import Stop
 
@@ -44,11 +53,12 @@ def nonfinite(m: trainer.IterMetrics, ts: trainer.TrainState, cfg: TrainConfig, 
 
 
 def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = None, log=None,
-          maps: list[MapData] | None = None) -> dict:
+          maps: list[MapData] | None = None, board_dir: str | None = None) -> dict:
     """Run (or continue) training into `out_dir`; returns the summary. Raises RunError on a NaN stop.
 
     The maps are `maps` when given, else the resumed checkpoint's, else those the config names. Progress
-    goes to `log`, by default the `sys.stderr` of the call (so a redirected stderr gets it).
+    goes to `log`, by default the `sys.stderr` of the call (so a redirected stderr gets it), and with
+    `board_dir` every metrics row to TensorBoard there too.
     """
     t_start = time.time()
     log = sys.stderr if log is None else log
@@ -58,6 +68,7 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
     layout = setup.layout
     writer = jax.process_index() == 0  # across hosts only process 0 prints and writes
     log = log if writer else open(os.devnull, "w")
+    board = tensorboard(board_dir) if board_dir and writer else None
     ckpt_path = os.path.join(out_dir, checkpoint.FILENAME)
     rows, timing, first = [], [], 0
     if resumed is None:
@@ -114,6 +125,8 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
             success = np.asarray(ep.success).mean(axis=1)
             new = metric_rows(m, success, c, steps_of(state), np.asarray(ep.collided).mean(axis=1))
             rows += new
+            if board is not None:
+                log_rows(board, new, columns(cfg))
             dt = time.time() - tc
             timing.append({"chunk": c, "wall_s": dt, "elapsed_s": offset + time.time() - t_start,
                            "env_steps_per_s": cfg.chunk_iters * cfg.steps_per_iter * cfg.num_seeds / dt})

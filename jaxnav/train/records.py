@@ -2,14 +2,16 @@
 from __future__ import annotations
 
 import csv
+import importlib.util
 import io
 import math
 
 import jax
 import numpy as np
 
-from jaxnav import plot
+from jaxnav import extras, plot
 from jaxnav.config import TrainConfig
+from jaxnav.errors import ConfigError
 from jaxnav.train import checkpoint, trainer
 
 COLUMNS = ["seed", "chunk", "env_steps", "greedy_success", "success_rate", "ep_return", "ep_length", "episodes",
@@ -91,6 +93,29 @@ def clock(seconds: float) -> str:
     if s < 3600:
         return f"{s // 60} min {s % 60:02d} s"
     return f"{s // 3600} h {s % 3600 // 60:02d} min"
+
+
+def need_tensorboard(folder: str) -> None:
+    """ConfigError naming the extra when tensorboardX is not installed (nothing written)."""
+    if importlib.util.find_spec("tensorboardX") is None:
+        raise ConfigError(f"--tensorboard {folder}: {extras.hint('tensorboard', 'it')}; tensorboardX is not installed")
+
+
+def tensorboard(folder: str):
+    """A TensorBoard writer into `folder` (ConfigError naming the extra when tensorboardX is missing)."""
+    need_tensorboard(folder)
+    from tensorboardX import SummaryWriter
+    return SummaryWriter(folder)
+
+
+def log_rows(board, rows: list[dict], cols: list[str]) -> None:
+    """Every metrics.csv column of `rows` as a TensorBoard scalar, `seed<S>/<column>` at the row's env steps."""
+    for r in rows:
+        for c in cols:
+            v = r[c]
+            if c not in ("seed", "chunk", "env_steps") and isinstance(v, (int, float)) and math.isfinite(v):
+                board.add_scalar(f"seed{r['seed']}/{c}", v, r["env_steps"])
+    board.flush()
 
 
 def progress_line(steps: int, total: int, rate: float, row: dict, eta_s: float | None = None, width: int = 24) -> str:

@@ -1,4 +1,5 @@
 """train.py and eval.py as a user runs them: subprocesses, bad input, checkpoints, resume, determinism."""
+import glob
 import json
 import os
 import signal
@@ -15,7 +16,7 @@ from PIL import Image
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("runs") / "a")
-    proc = cli("train.py", *TINY, "--out", out)
+    proc = cli("train.py", *TINY, "--out", out, "--tensorboard", os.path.join(out, "tb"))
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, proc
 
@@ -31,6 +32,10 @@ def test_train_writes_a_complete_run(tiny_run):
     assert "replay buffer: 512 transitions" in proc.stderr and "steps/s" in proc.stderr
     assert f"(compilation cache: {CACHE})" in proc.stderr  # train.py's own, from JAXNAV_CACHE_DIR (helpers.cli_env)
     assert Image.open(os.path.join(out, "curves.png")).size[0] > 100
+    lines = proc.stderr.splitlines()
+    assert "compiling the training program" in proc.stderr and " left" in lines[-2] and lines[-1].endswith("  done")
+    events = b"".join(open(p, "rb").read() for p in glob.glob(os.path.join(out, "tb", "events.out.tfevents.*")))
+    assert all(f"seed0/{c}".encode() in events for c in ("greedy_success", "critic_loss", "ep_return"))
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""The optional extras the adapters need, named in one line when one is missing."""
+"""The optional extras (the adapters', ONNX export, TensorBoard), named in one line when one is missing."""
 from __future__ import annotations
 
 
