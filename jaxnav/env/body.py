@@ -18,6 +18,7 @@ import jax.numpy as jnp
 from jaxnav.env import physics
 
 PUSH = 1e-3  # a body stopped at a wall is placed this far clear of it along the contact normal (undoes rounding)
+FREE_MARGIN = 1e-2  # cells of slack in `far_from_walls`' bound, far above float32 rounding
 
 
 def reach(radius: float, speed: float = 1.0) -> int:
@@ -105,6 +106,22 @@ def timed_move(occ: jax.Array, p: jax.Array, v: jax.Array, radius: float):
     p2 = stop(p1, rest, t2, n2, hit2)
     times = jnp.stack([0.0, t1, t1 + (1.0 - t1) * t2, 1.0])
     return p2, p1, hit1 | hit2, times, jnp.stack([p, p1, p2, p2])
+
+
+def far_from_walls(wall_dist: jax.Array, p: jax.Array, v: jax.Array, radius: float) -> jax.Array:
+    """Whether the whole move p -> p + v keeps more than `radius` from every wall, by the wall distance at
+    p's cell centre: distance to a set is 1-Lipschitz, and every point of the move lies within sqrt(1/2)
+    + |v| of that centre. Where it holds, `timed_move` touches nothing (`free_move`)."""
+    cell = jnp.clip(jnp.floor(p).astype(jnp.int32), 0, jnp.array(wall_dist.shape) - 1)
+    reach_ = math.sqrt(0.5) + jnp.sqrt(jnp.sum(v * v))
+    return wall_dist[cell[0], cell[1]] - reach_ > radius + FREE_MARGIN
+
+
+def free_move(p: jax.Array, v: jax.Array):
+    """`timed_move`'s outputs for a move that touches nothing, the same floats: (p + v, p + v, False,
+    times [0, 1, 1, 1], points [p, p + v, p + v, p + v])."""
+    q = p + v
+    return q, q, jnp.zeros((), bool), jnp.array([0.0, 1.0, 1.0, 1.0], jnp.float32), jnp.stack([p, q, q, q])
 
 
 def advance(occ: jax.Array, p: jax.Array, v: jax.Array, radius: float) -> tuple[jax.Array, jax.Array, jax.Array]:

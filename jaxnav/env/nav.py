@@ -53,6 +53,7 @@ from jaxnav.maps import geodesic
 # discs and 1/SPARSE_RESETS of the environments at a time (more rounds when more need them)
 SPARSE_DISCS = 32
 SPARSE_RESETS = 128
+SPARSE_BODIES = 4  # and a holonomic body's exact swept test for at most 1/SPARSE_BODIES of the environments
 
 
 @struct.dataclass
@@ -227,6 +228,27 @@ def agent_motion(state: EnvState, action: jax.Array, params: EnvParams) -> tuple
     return (*physics.timed_move(params.map.occupancy, state.pos, params.robot.max_speed * a), None)
 
 
+def swept_in_rows(params: EnvParams) -> bool:
+    """Whether the batched step runs the body's swept test only where a wall is near (a holonomic body)."""
+    return params.robot.drive != "diff" and bool(params.robot.radius)
+
+
+def batch_agent_motion(state: EnvState, action: jax.Array, params: EnvParams) -> tuple[jax.Array, ...]:
+    """`agent_motion` for a batch (leading axis). A holonomic body far from every wall this step moves
+    freely (`body.far_from_walls`, `body.free_move`); the exact swept test runs only for the others, a
+    share of the batch at a time (`sparse.update_where`): the same results."""
+    if not swept_in_rows(params):
+        return jax.vmap(agent_motion, (0, 0, None))(state, action, params)
+    rb = params.robot
+    v = rb.max_speed * jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
+    far = jax.vmap(body.far_from_walls, (None, 0, 0, None))(params.map.wall_dist, state.pos, v, rb.radius)
+    exact = jax.vmap(body.timed_move, (None, 0, 0, None))
+    rows = lambda idx: exact(params.map.occupancy, state.pos[idx], v[idx], rb.radius)
+    moved = sparse.update_where(~far, rows, jax.vmap(body.free_move)(state.pos, v),
+                                max(1, action.shape[0] // SPARSE_BODIES))
+    return (*moved, None)
+
+
 TURN_STREAM = 9  # a step's key, folded with this, draws the wandering discs' turns (its reset uses others)
 TUMBLE_STREAM = 10  # and folded with this, the tumbling discs' new headings
 STOP_STREAM = 11  # and with this, which discs halt or set off and their fresh courses
@@ -376,10 +398,15 @@ def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams, keys:
     may meet a wall this step or come close enough to touch the agent (`obstacles.batch_step`); the
     results are the same.
     """
-    if not params.discs.count:
+    if not params.discs.count and not swept_in_rows(params):
         return jax.vmap(step_env, (0, 0, None))(state, action, params)
+    new_pos, bend, contact, times, points, d = batch_agent_motion(state, action, params)
+    if not params.discs.count:
+        n = action.shape[0]
+        mo = Motion(pos=new_pos, bend=bend, contact=contact, times=times, points=points, obstacles=state.obstacles,
+                    o_times=jnp.zeros((n, 0, 4), jnp.float32), o_points=jnp.zeros((n, 0, 4, 2), jnp.float32), drive=d)
+        return jax.vmap(outcome, (0, 0, None, None))(state, mo, None, params)
     discs = jax.vmap(turned, (0, None, 0))(state.obstacles, params, keys)  # as they are unless random
-    new_pos, bend, contact, times, points, d = jax.vmap(agent_motion, (0, 0, None))(state, action, params)
     size = max(1, action.shape[0] * params.discs.count // SPARSE_DISCS)
     moved, collision = obstacles.batch_step(params.map.disc_grid, discs, times, points, hit_radius(params), size)
     mo = Motion(pos=new_pos, bend=bend, contact=contact, times=times, points=points, obstacles=moved,
@@ -395,8 +422,14 @@ def vector_step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvP
     """
     n = action.shape[0]
     keys = jax.random.split(key, n)
-    if not params.discs.count:
+    if not params.discs.count and not swept_in_rows(params):
         return jax.vmap(step, in_axes=(0, 0, 0, None))(keys, state, action, params)
+    if not params.discs.count:  # `step` for each, its motion batched (a body's swept test where walls are near)
+        stepped, r, terminated, info = vector_step_env(state, action, params, keys)
+        fresh = jax.vmap(reset_state, (0, None))(keys, params)
+        pick = lambda d, a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(d, x, y), a, b)
+        nxt = jax.vmap(pick)(jax.vmap(_done, (0, 0, None))(stepped, terminated, params), fresh, stepped)
+        return jax.vmap(_ended, (0, 0, 0, 0, 0, None))(stepped, r, terminated, info, nxt, params)
     stepped, r, terminated, info = vector_step_env(state, action, params, keys)
     nxt = reset_where(keys, _done(stepped, terminated, params), stepped, params, max(1, n // SPARSE_RESETS))
     return jax.vmap(_ended, (0, 0, 0, 0, 0, None))(stepped, r, terminated, info, nxt, params)

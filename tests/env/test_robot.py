@@ -101,6 +101,53 @@ def test_body_motion_against_brute_force(radius, size, density):
     assert radius < 2 or contacts >= 20  # the large bodies met the walls often enough to test the contacts
 
 
+def test_a_body_far_from_walls_is_far_along_its_whole_move():
+    """`far_from_walls` is a sound bound: wherever it holds, the move's every point keeps more than the
+    radius from every blocked square (brute force), and `free_move` is then `timed_move`'s own answer."""
+    rng = np.random.default_rng(3)
+    b = random_map(rng, 24, 0.05)
+    wd = jnp.asarray(wall_distance(b))
+    p = rng.uniform(1, 23, (400, 2)).astype(np.float32)
+    p = p[~b[p[:, 0].astype(int), p[:, 1].astype(int)]]
+    v = rng.uniform(-1, 1, p.shape).astype(np.float32)
+    far = np.asarray(jax.vmap(body.far_from_walls, (None, 0, 0, None))(wd, p, v, 0.5))
+    assert 0.2 < far.mean() < 0.9  # both kinds among the samples
+    occ = jnp.asarray(physics.pad_occupancy(b))
+    idx = np.nonzero(far)[0]
+    for i in idx[:60]:
+        assert clearance_np(b, p[i] + np.linspace(0, 1, 200)[:, None] * v[i]).min() > 0.5
+    exact = jax.jit(jax.vmap(body.timed_move, (None, 0, 0, None)), static_argnums=3)(occ, p[idx], v[idx], 0.5)
+    free = jax.jit(jax.vmap(body.free_move))(p[idx], v[idx])
+    assert all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(exact, free))
+
+
+@pytest.mark.slow
+def test_the_batched_body_step_equals_stepping_each_environment():
+    """A holonomic body's batched step runs the exact swept test only near walls: bit for bit the per-
+    environment step, with and without discs, contacts included."""
+    from jaxnav.env import nav
+    from jaxnav.env.discs import Discs
+    from jaxnav.env.robot import Robot
+    m = build_map(random_map(np.random.default_rng(1), 24, 0.05), min_clearance=1.2, min_goal_dist=4.0, body=0.5)
+    contacts = 0
+    for discs in (0, 2):
+        params = nav.make_params(m, discs=Discs(count=discs), robot=Robot(radius=0.5), max_steps=30)
+        n, key = 64, jax.random.PRNGKey(0)
+        vec = jax.jit(lambda k, s, a, params=params: nav.vector_step(k, s, a, params))
+        each = jax.jit(lambda k, s, a, params=params: jax.vmap(nav.step, (0, 0, 0, None))(jax.random.split(k, n), s,
+                                                                                             a, params))
+        sa = sb = nav.vector_reset(key, params, n)[1]
+        for t in range(40):
+            k = jax.random.fold_in(key, t)
+            a = nav.random_actions(jax.random.fold_in(k, 1), n)
+            out_a, out_b = vec(k, sa, a), each(k, sb, a)
+            assert all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+                       for x, y in zip(jax.tree_util.tree_leaves(out_a), jax.tree_util.tree_leaves(out_b))), (discs, t)
+            contacts += int(np.asarray(out_a[5]["contact"]).sum())
+            sa, sb = out_a[1], out_b[1]
+    assert contacts > 20
+
+
 @pytest.mark.parametrize("radius, passes", [(0.6, True), (0.75, False)])
 def test_diagonal_gap_narrower_than_the_body_stops_it(radius, passes):
     # blocked (4, 4) and (6, 6): between their corners (5, 5) and (6, 6) a diagonal gap sqrt(2) = 1.41 wide
