@@ -123,8 +123,12 @@ def test_a_body_far_from_walls_is_far_along_its_whole_move():
 
 @pytest.mark.slow
 def test_the_batched_body_step_equals_stepping_each_environment():
-    """A holonomic body's batched step runs the exact swept test only near walls: bit for bit the per-
-    environment step, with and without discs, contacts included."""
+    """A holonomic body's batched step runs the exact swept test only near walls: the per-environment
+    step's results, with and without discs, contacts included, from the same states each step. Two
+    programs of the same operations: floats equal up to a few units in the last place (a fusion may round
+    a multiply-add once where the other rounds twice; measured equal bit for bit at XLA's defaults, and at
+    the suite's -O0 up to 1.9e-6 in a disc's drawn edge, whose slope magnifies the positions' last
+    place), flags and counts exactly."""
     from jaxnav.env import nav
     from jaxnav.env.discs import Discs
     from jaxnav.env.robot import Robot
@@ -136,15 +140,19 @@ def test_the_batched_body_step_equals_stepping_each_environment():
         vec = jax.jit(lambda k, s, a, params=params: nav.vector_step(k, s, a, params))
         each = jax.jit(lambda k, s, a, params=params: jax.vmap(nav.step, (0, 0, 0, None))(jax.random.split(k, n), s,
                                                                                              a, params))
-        sa = sb = nav.vector_reset(key, params, n)[1]
+        state = nav.vector_reset(key, params, n)[1]
         for t in range(40):
             k = jax.random.fold_in(key, t)
             a = nav.random_actions(jax.random.fold_in(k, 1), n)
-            out_a, out_b = vec(k, sa, a), each(k, sb, a)
-            assert all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
-                       for x, y in zip(jax.tree_util.tree_leaves(out_a), jax.tree_util.tree_leaves(out_b))), (discs, t)
+            out_a, out_b = vec(k, state, a), each(k, state, a)
+            for x, y in zip(jax.tree_util.tree_leaves(out_a), jax.tree_util.tree_leaves(out_b)):
+                x, y = np.asarray(x), np.asarray(y)
+                if np.issubdtype(x.dtype, np.floating):
+                    np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-5, err_msg=f"discs {discs}, step {t}")
+                else:
+                    np.testing.assert_array_equal(x, y, err_msg=f"discs {discs}, step {t}")
             contacts += int(np.asarray(out_a[5]["contact"]).sum())
-            sa, sb = out_a[1], out_b[1]
+            state = out_a[1]
     assert contacts > 20
 
 
