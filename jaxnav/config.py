@@ -159,25 +159,31 @@ class TrainConfig:
         """How many generated maps join the bank: --procedural, or for -1 32 without --map and none with it."""
         return self.procedural if self.procedural >= 0 else (0 if self.map else DEFAULT_PROCEDURAL)
 
+    def _spec(self, cls, prefix: str):
+        """The spec `cls` from this config's fields named `prefix` + each of its fields."""
+        return cls(**{f.name: getattr(self, prefix + f.name) for f in dataclasses.fields(cls)})
+
+    def _with_spec(self, spec, prefix: str) -> TrainConfig:
+        """This config with the fields `prefix` + each of the spec's set from it."""
+        return dataclasses.replace(self, **{prefix + f.name: getattr(spec, f.name) for f in dataclasses.fields(spec)})
+
     @property
     def discs(self) -> Discs:
         """The moving obstacles of the training episodes (the disc_* fields, --disc-* flags)."""
-        return Discs(**{f.name: getattr(self, disc_spec.PREFIX + f.name) for f in dataclasses.fields(Discs)})
+        return self._spec(Discs, disc_spec.PREFIX)
 
     @property
     def robot(self) -> robots.Robot:
         """The robot (the robot_* fields, --robot-* flags)."""
-        return robots.Robot(**{f.name: getattr(self, robots.PREFIX + f.name) for f in dataclasses.fields(robots.Robot)})
+        return self._spec(robots.Robot, robots.PREFIX)
 
     def with_discs(self, discs: Discs) -> TrainConfig:
         """This config with another disc spec."""
-        return dataclasses.replace(self, **{disc_spec.PREFIX + f.name: getattr(discs, f.name)
-                                            for f in dataclasses.fields(Discs)})
+        return self._with_spec(discs, disc_spec.PREFIX)
 
     def with_robot(self, robot: robots.Robot) -> TrainConfig:
         """This config with another robot."""
-        return dataclasses.replace(self, **{robots.PREFIX + f.name: getattr(robot, f.name)
-                                            for f in dataclasses.fields(robots.Robot)})
+        return self._with_spec(robot, robots.PREFIX)
 
     @property
     def discs_seen(self) -> int:
@@ -414,7 +420,7 @@ def add_arguments(parser: argparse.ArgumentParser, cls=TrainConfig) -> None:
     --help's topics."""
     groups = {t: parser.add_argument_group(t) for t in TOPICS}
     for f in dataclasses.fields(cls):
-        flag, group = "--" + f.name.replace("_", "-"), groups[topic(f.name)]
+        flag, group = flag_of(f.name), groups[topic(f.name)]
         if f.name == "map":
             group.add_argument(flag, action="append", default=argparse.SUPPRESS, metavar="MAP", help=f.metadata["help"])
         elif kind(f) is bool:

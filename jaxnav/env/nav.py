@@ -222,10 +222,15 @@ def agent_motion(state: EnvState, action: jax.Array, params: EnvParams) -> tuple
         v, w = drive.command(action, state.drive, rb.max_speed, rb.max_turn, rb.reverse, rb.max_accel, rb.max_turn_accel)
         new, contact, times, points, d = drive.move(params.map.occupancy, state.pos, state.drive, v, w, rb.radius)
         return new, points[1], contact, times, points, d
-    a = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
+    v = velocity(action, params)
     if params.robot.radius:
-        return (*body.timed_move(params.map.occupancy, state.pos, params.robot.max_speed * a, params.robot.radius), None)
-    return (*physics.timed_move(params.map.occupancy, state.pos, params.robot.max_speed * a), None)
+        return (*body.timed_move(params.map.occupancy, state.pos, v, params.robot.radius), None)
+    return (*physics.timed_move(params.map.occupancy, state.pos, v), None)
+
+
+def velocity(action: jax.Array, params: EnvParams) -> jax.Array:
+    """A holonomic agent's velocity for its action: clipped to [-1, 1] per axis (NaN as 0), times max_speed."""
+    return params.robot.max_speed * jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
 
 
 def swept_in_rows(params: EnvParams) -> bool:
@@ -240,7 +245,7 @@ def batch_agent_motion(state: EnvState, action: jax.Array, params: EnvParams) ->
     if not swept_in_rows(params):
         return jax.vmap(agent_motion, (0, 0, None))(state, action, params)
     rb = params.robot
-    v = rb.max_speed * jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
+    v = velocity(action, params)
     far = jax.vmap(body.far_from_walls, (None, 0, 0, None))(params.map.wall_dist, state.pos, v, rb.radius)
     exact = jax.vmap(body.timed_move, (None, 0, 0, None))
     rows = lambda idx: exact(params.map.occupancy, state.pos[idx], v[idx], rb.radius)
@@ -417,19 +422,13 @@ def vector_step_env(state: EnvState, action: jax.Array, params: EnvParams, keys:
 def vector_step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
     """Step a batch of environments (leading axis of `state` and `action`) at once: `step` for each.
 
-    With moving obstacles it is `vector_step_env`, and the reset (drawing K obstacles) is computed only
+    With moving obstacles, or a holonomic body, it is `vector_step_env`, and the reset is computed only
     for the environments whose episode ended (`reset_where`); the results are the same.
     """
     n = action.shape[0]
     keys = jax.random.split(key, n)
     if not params.discs.count and not swept_in_rows(params):
         return jax.vmap(step, in_axes=(0, 0, 0, None))(keys, state, action, params)
-    if not params.discs.count:  # `step` for each, its motion batched (a body's swept test where walls are near)
-        stepped, r, terminated, info = vector_step_env(state, action, params, keys)
-        fresh = jax.vmap(reset_state, (0, None))(keys, params)
-        pick = lambda d, a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(d, x, y), a, b)
-        nxt = jax.vmap(pick)(jax.vmap(_done, (0, 0, None))(stepped, terminated, params), fresh, stepped)
-        return jax.vmap(_ended, (0, 0, 0, 0, 0, None))(stepped, r, terminated, info, nxt, params)
     stepped, r, terminated, info = vector_step_env(state, action, params, keys)
     nxt = reset_where(keys, _done(stepped, terminated, params), stepped, params, max(1, n // SPARSE_RESETS))
     return jax.vmap(_ended, (0, 0, 0, 0, 0, None))(stepped, r, terminated, info, nxt, params)
