@@ -6,6 +6,7 @@
     actions = pi(patches, goals)      # or batched: [n, 11, 11], [n, 2] -> [n, 2]
     action = pi.act(blocked, position, goal)             # straight from a map (bool[H, W], True = blocked)
     action = pi.act(blocked, position, goal, heading=h, velocity=(v, w))   # a diff-drive robot's run
+    safe = policy.load("runs/robot", shield=ShieldSpec())   # act's actions checked by the safety shield
 
 A run's robot sets the shapes: a lidar run reads a scan [B] ([B, 2]) instead of the patch, a diff-drive
 run a goal part [4] (the goal vector in its own frame, then its speed and turn rate over their limits).
@@ -14,7 +15,9 @@ run a goal part [4] (the goal vector in its own frame, then its speed and turn r
 ((row, col) in cells), and the goal vector under the run's guidance (the straight line, or the
 geodesic field to the goal's cell, built the first time a goal cell is seen). A run trained with moving
 obstacles also needs their centres now and one step earlier. The observation and the actor are each
-compiled once per input shape.
+compiled once per input shape. With a shield (`jaxnav.control.shield`), `act` checks each action against
+the map's walls and the obstacles' courses (their velocity: now less one step earlier) and replaces an
+unsafe one; `last_interventions` says which it replaced.
 """
 from __future__ import annotations
 
@@ -25,7 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import compiler
-from jaxnav.env import drive, nav
+from jaxnav.control import shield as shields
+from jaxnav.env import drive, nav, obstacles
 from jaxnav.env.discs import Discs
 from jaxnav.env.robot import fits
 from jaxnav.evaluation import evaluate
@@ -38,8 +42,12 @@ from jaxnav.train import checkpoint
 class Policy:
     """The greedy policy of one seed of a checkpoint (its --policy: the target actor by default)."""
 
-    def __init__(self, loaded: checkpoint.Loaded, seed: int = 0):
+    def __init__(self, loaded: checkpoint.Loaded, seed: int = 0, shield: shields.ShieldSpec | None = None):
         self.config = loaded.config
+        if shield is not None:
+            shield.check()
+        self.shield = shield
+        self.last_interventions = None  # bool[n] of the last `act` under a shield
         nets = ddpg.make_networks(self.config.learner)
         actor = evaluate.checked_actor(loaded, nets, PATCH_SIZE)
         n = jax.tree_util.tree_leaves(actor)[0].shape[0]
@@ -131,6 +139,10 @@ class Policy:
             fields, slots = self._field_rows(key, m, np.floor(g).astype(np.int32))
         patch, goal_vector = observations(params, fields, jnp.asarray(slots, jnp.int32), pos, g, now, prev, d, stack)
         actions = self(patch, goal_vector)
+        if self.shield is not None:
+            sp = shields.make(params.replace(discs=params.discs.replace(count=now.shape[1])), self.shield)
+            actions, changed = shielded(sp, jnp.asarray(actions), pos, g, now, prev, d)
+            actions, self.last_interventions = np.asarray(actions), np.asarray(changed)
         return actions[0] if single else actions
 
 
@@ -155,6 +167,17 @@ def observations(params: nav.EnvParams, fields: jax.Array | None, slots, pos, go
     return jax.vmap(one)(slots, pos, goal, now, prev, d)
 
 
-def load(path: str, seed: int = 0) -> Policy:
-    """The policy of a run folder or checkpoint file (CheckpointError naming the file if it cannot be)."""
-    return Policy(checkpoint.load(path), seed)
+@jax.jit
+def shielded(sp: shields.ShieldParams, actions, pos, goal, now, prev, d: drive.Drive | None):
+    """The shield over n agents' actions: (actions [n, 2], which it replaced bool[n])."""
+    n = pos.shape[0]
+    obs = obstacles.Obstacles(pos=now, vel=now - prev, prev=prev)
+    state = nav.EnvState(pos=pos, goal=goal, time=jnp.zeros(n, jnp.int32), slot=jnp.zeros(n, jnp.int32), obstacles=obs,
+                         drive=d)
+    return shields.apply(sp, state, actions)
+
+
+def load(path: str, seed: int = 0, shield: shields.ShieldSpec | None = None) -> Policy:
+    """The policy of a run folder or checkpoint file (CheckpointError naming the file if it cannot be),
+    under the safety shield when `shield` is given."""
+    return Policy(checkpoint.load(path), seed, shield)

@@ -14,6 +14,7 @@ import numpy as np
 
 from jaxnav import compiler, config, plot
 from jaxnav.config import TrainConfig
+from jaxnav.control import mppi, shield
 from jaxnav.env import discs as disc_spec
 from jaxnav.env import robot as robots
 from jaxnav.env.discs import Discs
@@ -55,6 +56,43 @@ def add_spec_flags(p, prefix: str, names: tuple[str, ...], spec) -> None:
         config.add_renamed(p, field, type=typ, metavar=field.upper())
 
 
+MPPI_HELP = {"samples": "sampled control sequences per agent and step", "horizon": "steps of each sequence",
+             "temperature": "softmin selectiveness of the samples by cost", "noise": "std of the sampled "
+             "perturbation per action axis", "gamma": "Nav2's control-cost weight", "w_goal": "weight of progress "
+             "along the geodesic distance", "w_wall": "weight of wall repulsion", "w_disc": "weight of disc repulsion",
+             "w_smooth": "weight of action changes", "margin": "clearance (cells) below which a point collides",
+             "inflation": "clearance (cells) within which repulsion applies"}
+
+
+def add_mppi_flags(g) -> None:
+    """--mppi-<setting> for each `MppiSpec` field, its default the spec's."""
+    for f in dataclasses.fields(mppi.MppiSpec):
+        g.add_argument("--mppi-" + f.name.replace("_", "-"), type=f.type if callable(f.type) else
+                       type(f.default), default=f.default, metavar=f.name.upper(),
+                       help=f"--controller mppi: {MPPI_HELP[f.name]} (default: %(default)s)")
+
+
+def mppi_spec(ns: argparse.Namespace) -> mppi.MppiSpec:
+    """The MPPI settings the flags give (ValueError naming one out of range)."""
+    spec = mppi.MppiSpec(**{f.name: getattr(ns, "mppi_" + f.name) for f in dataclasses.fields(mppi.MppiSpec)})
+    spec.check()
+    return spec
+
+
+def guard_of(ns: argparse.Namespace) -> shield.ShieldSpec | None:
+    """The shield the flags ask for (None without --shield; ValueError naming a setting out of range or
+    given without --shield)."""
+    default = shield.ShieldSpec()
+    if not ns.shield:
+        for name in ("horizon", "margin"):
+            if getattr(ns, "shield_" + name) != getattr(default, name):
+                raise ValueError(f"--shield-{name}: only with --shield")
+        return None
+    spec = shield.ShieldSpec(horizon=ns.shield_horizon, margin=ns.shield_margin)
+    spec.check()
+    return spec
+
+
 def parser() -> argparse.ArgumentParser:
     p = config.Parser(prog="eval.py", description="Evaluate a trained jaxnav agent, or a baseline "
                                 "controller, on a map.")
@@ -69,7 +107,8 @@ def parser() -> argparse.ArgumentParser:
     g_ctl.add_argument("--controller", default="policy", choices=fleet_eval.NAMES,
                    help="policy: the checkpoint's; follow: full speed along the observed goal vector; replan: "
                         "shortest path on the current occupancy, replanned every step; prioritized (fleets): "
-                        "foreseeing replanning robot by robot in a fixed order (default: %(default)s)")
+                        "foreseeing replanning robot by robot in a fixed order; mppi: sampling model-predictive "
+                        "control as Nav2's MPPI controller, under the robot's kinematics (default: %(default)s)")
     g_fleet.add_argument("--agents", type=int, default=None, help="robots per fleet, each the others' moving obstacle "
                    "(default: the checkpoint's, 1 without one); --episodes then counts robots")
     g_fleet.add_argument("--fleet", default=None, choices=("episodic", "lifelong"), help="with --agents > 1 (default: the "
@@ -80,6 +119,14 @@ def parser() -> argparse.ArgumentParser:
                    help="goal guidance (default: the checkpoint's, geodesic without one)")
     add_spec_flags(p.add_argument_group("discs"), disc_spec.PREFIX, DISC_FIELDS, Discs)
     add_spec_flags(p.add_argument_group("robot"), robots.PREFIX, ROBOT_FIELDS, robots.Robot)
+    add_mppi_flags(g_ctl)
+    g_ctl.add_argument("--shield", action="store_true", help="check every action over a short horizon against the "
+                       "walls and the discs' courses and, if it would collide, take the nearest safe one of a fixed "
+                       "set (braking last); the table's `shield` is the share of steps it intervened")
+    g_ctl.add_argument("--shield-horizon", type=int, default=shield.ShieldSpec.horizon,
+                       help="--shield: steps checked (default: %(default)s)")
+    g_ctl.add_argument("--shield-margin", type=float, default=shield.ShieldSpec.margin,
+                       help="--shield: cells kept beyond contact (default: %(default)s)")
     g_ctl.add_argument("--replan-window", type=int, default=0, help="replan on the (2R+1)^2 cells around the agent, "
                    "leaving them at the static distance; 0 = the whole map (default: %(default)s)")
     g_ctl.add_argument("--replan-horizon", type=int, default=0, help="the replanner plans in time: it avoids the "
@@ -131,12 +178,14 @@ def paths_in_metres(recorded: tuple, frame, n: int) -> list[list[list[float]]]:
 def table(ev: evaluate.Evaluation) -> str:
     """A text table: one row per seed (mean +- std over episodes), then mean +- std over seeds; on a ROS
     map the lengths in metres too."""
-    metrics = METRICS + [f"{m}_m" for m in LENGTHS if f"{m}_m" in ev.per_seed[0]]
-    head = f"{'seed' if ev.controller == 'policy' else '':>6} " + " ".join(f"{m:>16}" for m in metrics)
+    metrics = METRICS + [f"{m}_m" for m in LENGTHS if f"{m}_m" in ev.per_seed[0]] + (
+        ["shield"] if "shield" in ev.per_seed[0] else [])
+    learned = ev.controller.startswith("policy")
+    head = f"{'seed' if learned else '':>6} " + " ".join(f"{m:>16}" for m in metrics)
     lines = [f"map {ev.map_name} ({ev.guidance} guidance), controller {ev.controller}: one decision for all "
              f"episodes takes {ev.decision_ms:.3g} ms", head]
     for s, res in enumerate(ev.per_seed):
-        name = str(s) if ev.controller == "policy" else ev.controller
+        name = str(s) if learned else ev.controller
         lines.append(f"{name:>6} " + " ".join(f"{res[m]['mean']:>8.3f} ±{res[m]['std']:<6.3f}" for m in metrics))
     if len(ev.per_seed) > 1:
         means = {m: np.array([r[m]["mean"] for r in ev.per_seed]) for m in metrics}
@@ -238,7 +287,7 @@ def fleet_table(ev: fleet_eval.FleetEvaluation) -> str:
     lines = [f"map {ev.map_name}, {ev.mode} fleets of {ev.agents} robots, controller {ev.controller}: one decision "
              f"for all robots takes {ev.decision_ms:.3g} ms", f"{'':>6} " + " ".join(f"{k:>20}" for k in keys)]
     for s, res in enumerate(ev.per_seed):
-        name = str(s) if ev.controller == "policy" else ev.controller
+        name = str(s) if ev.controller.startswith("policy") else ev.controller
         lines.append(f"{name:>6} " + " ".join(f"{res[k]:>20.4g}" for k in keys))
     return "\n".join(lines)
 
@@ -247,8 +296,8 @@ def fleet_main(ns: argparse.Namespace, loaded, path, cfg: TrainConfig, map_name:
                stem: str) -> int:
     """eval.py for fleets: the table, the JSON, the first fleet's picture and animation."""
     fleets = -(-ns.episodes // cfg.agents)
-    ev = fleet_eval.on_map(loaded, cfg, map_name, blocked, fleets, ns.seed, ns.controller)
-    result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "agents": cfg.agents,
+    ev = fleet_eval.on_map(loaded, cfg, map_name, blocked, fleets, ns.seed, ns.controller, mppi_spec(ns), guard_of(ns))
+    result = {"map": map_name, "checkpoint": path, "controller": ev.controller, "agents": cfg.agents,
               "fleet": cfg.fleet, "horizon": cfg.horizon, "fleets": fleets, "max_steps": cfg.max_steps,
               "seed": ns.seed, **{robots.PREFIX + name: getattr(cfg.robot, name) for name in ROBOT_FIELDS},
               "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
@@ -293,7 +342,9 @@ def main(argv: list[str] | None = None) -> int:
         scene = dataclasses.replace(scene, robot=robot)
         asked = {k: v for k, v in changes.items() if v is not None and k != "count"}
         Discs(count=scene.discs.count, **asked).strict()  # a setting asked of no disc
-        stem = os.path.splitext(os.path.basename(map_name))[0] + ("" if ns.controller == "policy" else f"-{ns.controller}")
+        guard, spec = guard_of(ns), mppi_spec(ns)
+        stem = (os.path.splitext(os.path.basename(map_name))[0] + ("" if ns.controller == "policy" else f"-{ns.controller}")
+                + ("-shield" if guard is not None else ""))
         run_dir = None if path is None else path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
         out = ns.out or os.path.join(run_dir or "runs", "eval")
         agents = ns.agents if ns.agents is not None else cfg.agents
@@ -307,8 +358,9 @@ def main(argv: list[str] | None = None) -> int:
         ev = evaluate.on_map(loaded, map_name, n, ns.max_steps, ns.seed, pairs=pairs, blocked=blocked,
                              n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window,
                              horizon=ns.replan_horizon,
-                             start_rules={"min_clearance": ns.min_clearance, "min_goal_dist": ns.min_goal_dist})
-        result = {"map": map_name, "checkpoint": path, "controller": ns.controller, "guidance": scene.guidance,
+                             start_rules={"min_clearance": ns.min_clearance, "min_goal_dist": ns.min_goal_dist},
+                             spec=spec, guard=guard)
+        result = {"map": map_name, "checkpoint": path, "controller": ev.controller, "guidance": scene.guidance,
                   **{disc_spec.PREFIX + name: getattr(scene.discs, name) for name in DISC_FIELDS},
                   **{robots.PREFIX + name: getattr(scene.robot, name) for name in ROBOT_FIELDS},
                   "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,

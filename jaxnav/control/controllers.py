@@ -44,11 +44,21 @@ INFLATE = 0.5  # the replanner treats a disc as this much larger (an obstacle mo
 
 
 class Controller(NamedTuple):
-    """A controller and its parameters: `act(params, obs, state) -> action [B, 2]`."""
+    """A controller and its parameters: `act(params, obs, state) -> action [B, 2]`; one with a memory
+    (`init(params, state) -> memory` for a batch at its start) is `act(params, obs, state, memory) ->
+    (action, memory)`."""
 
     name: str
     act: Callable
     params: Any
+    init: Callable | None = None
+
+
+def decide(ctrl: Controller, obs: nav.Observation, states: nav.EnvState):
+    """One decision of `ctrl` for a batch from its start: the actions."""
+    if ctrl.init is None:
+        return ctrl.act(ctrl.params, obs, states)
+    return ctrl.act(ctrl.params, obs, states, ctrl.init(ctrl.params, states))[0]
 
 
 def full_speed(direction: jax.Array) -> jax.Array:
@@ -299,7 +309,7 @@ def learned(act: Callable, actor_params) -> Controller:
 def timing(ctrl: Controller, env_params: nav.EnvParams, states: nav.EnvState, repeats: int = 5) -> float:
     """Seconds one decision of `ctrl` takes for the whole batch `states` (observation included, compiled,
     best of `repeats`)."""
-    fn = compiler.jit(lambda p, s: ctrl.act(p, jax.vmap(nav.observe, (0, None))(s, env_params), s))
+    fn = compiler.jit(lambda p, s: decide(ctrl._replace(params=p), jax.vmap(nav.observe, (0, None))(s, env_params), s))
     jax.block_until_ready(fn(ctrl.params, states))
     best = float("inf")
     for _ in range(repeats):

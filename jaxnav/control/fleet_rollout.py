@@ -14,6 +14,7 @@ robots, `max_steps` for one that did not reach its goal).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -51,6 +52,7 @@ class _Carry:
     path: jax.Array  # float32[T + 1, N, 2]: fleet 0's robots after each step ([0, N, 2]: not recording)
     goal: jax.Array  # float32[T + 1, N, 2]: and their goals
     on_map: jax.Array  # bool[T + 1, N]: and which were on the map
+    memory: Any = ()  # the controller's (`rollout`), leaves [E N, ...]
 
 
 def _blank(fs: fleet.FleetState, key: jax.Array, record: int) -> _Carry:
@@ -72,12 +74,19 @@ def _record(c: _Carry, row) -> _Carry:
                      goal=c.goal.at[row].set(r.goal[0]), on_map=c.on_map.at[row].set(c.fs.active[0]))
 
 
-def _advance(c: _Carry, act: Callable, params, fp: fleet.FleetParams) -> _Carry:
+def _advance(c: _Carry, act: Callable, params, fp: fleet.FleetParams, init: Callable | None) -> _Carry:
     """One step of every running fleet; ended fleets stay frozen."""
     e, n = c.fs.active.shape
     robots = fleet.robots_of(c.fs)
     obs = jax.vmap(nav.observe, (0, None))(robots, fp.env)
-    action = act(params, obs, robots).reshape(e, n, -1)
+    if init is None:
+        action = act(params, obs, robots)
+    else:  # the memory of a robot that has left, or of an ended fleet, stays as it was
+        action, memory = act(params, obs, robots, c.memory)
+        moving = (c.fs.active & ~c.over[:, None]).reshape(-1)
+        keep = lambda a, b: jnp.where(moving.reshape(moving.shape + (1,) * (a.ndim - 1)), a, b)
+        c = c.replace(memory=jax.tree_util.tree_map(keep, memory, c.memory))
+    action = action.reshape(e, n, -1)
     keys = jax.random.split(jax.random.fold_in(c.key, c.t), e)
     nxt, r, term, trunc, info, over = jax.vmap(fleet._advance, (0, 0, 0, None))(keys, c.fs, action, fp)
     run = ~c.over
@@ -120,18 +129,22 @@ def starts(key: jax.Array, fp: fleet.FleetParams, e: int) -> fleet.FleetState:
     return jax.vmap(fleet.reset_state, (0, None))(jax.random.split(key, e), fp)
 
 
-def run(act: Callable, params, fp: fleet.FleetParams, fs: fleet.FleetState, key: jax.Array, record: int = 0):
+def run(act: Callable, params, fp: fleet.FleetParams, fs: fleet.FleetState, key: jax.Array, record: int = 0,
+        init: Callable | None = None):
     """Every fleet of `fs` ([E, ...]) driven by the controller until it ends (episodic) or for its
     horizon (lifelong), new goals and starts drawn with `key`: the FleetEpisodes, and with `record` > 0
     fleet 0's positions, goals and presence over its first `record` steps ([record + 1, N, ...], NaN
-    where a robot has left; `record` must cover the whole run)."""
-    step = lambda c: _advance(c, act, params, fp)
+    where a robot has left; `record` must cover the whole run), and the controller's memory at the end
+    (`init`: a controller with one, as `rollout` runs it; () without)."""
+    step = lambda c: _advance(c, act, params, fp, init)
     c = _blank(fs, key, record)
+    if init is not None:
+        c = c.replace(memory=init(params, fleet.robots_of(fs)))
     if fp.mode == "lifelong":
         c = jax.lax.fori_loop(0, fp.horizon, lambda _, c: step(c), c)
     else:
         c = jax.lax.while_loop(lambda c: ~jnp.all(c.over), step, c)
-    return _finish(c, fp), c.path, c.goal, c.on_map
+    return _finish(c, fp), c.path, c.goal, c.on_map, c.memory
 
 
 def summary(ep: FleetEpisodes, fp: fleet.FleetParams) -> dict:

@@ -1,11 +1,14 @@
 """Greedy episodes of a controller, many at once: outcomes only (fast), or with the full paths recorded.
 
 A controller is `act(params, obs, state) -> action` for a batch: a learned policy reads only the
-observation; a planner (`jaxnav.control.controllers`) may read the full state, obstacles included.
+observation; a planner (`jaxnav.control.controllers`) may read the full state, obstacles included. One
+with a memory (MPPI's warm start) passes its `init` and is `act(params, obs, state, memory) -> (action,
+memory)`; the memory's leaves are per episode.
 """
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -34,16 +37,21 @@ class _Carry:
     path: jax.Array  # float32[T + 1, n, 2]: positions after each step ([0, n, 2] when not recording)
     centres: jax.Array  # float32[T + 1, n, K, 2]: obstacle centres likewise
     keys: jax.Array  # uint32[n, 2]: each episode's key for its obstacles' random courses ([n, 0] without)
+    memory: Any = ()  # the controller's, leaves [n, ...] (none for a controller without one)
 
 
-def _advance(c: _Carry, act: Callable, params, env_params: nav.EnvParams) -> _Carry:
+def _advance(c: _Carry, act: Callable, params, env_params: nav.EnvParams, init: Callable | None) -> _Carry:
     """One greedy step of every unfinished episode; finished ones stay frozen."""
     obs = jax.vmap(nav.observe, (0, None))(c.state, env_params)
-    action = act(params, obs, c.state)
-    keys = jax.vmap(jax.random.fold_in, (0, None))(c.keys, c.t) if nav.draws_turns(env_params) else None
-    nxt, r, term, info = nav.vector_step_env(c.state, action, env_params, keys)
     live = ~c.done
     keep = lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b)
+    if init is None:
+        action = act(params, obs, c.state)
+    else:  # a finished episode's memory stays as it was
+        action, memory = act(params, obs, c.state, c.memory)
+        c = c.replace(memory=jax.tree_util.tree_map(keep, memory, c.memory))
+    keys = jax.vmap(jax.random.fold_in, (0, None))(c.keys, c.t) if nav.draws_turns(env_params) else None
+    nxt, r, term, info = nav.vector_step_env(c.state, action, env_params, keys)
     state = jax.tree_util.tree_map(keep, nxt, c.state)
     hit = live & info["collision"]
     ep = Episodes(success=c.ep.success | (live & term & ~hit), collided=c.ep.collided | hit,
@@ -55,7 +63,8 @@ def _advance(c: _Carry, act: Callable, params, env_params: nav.EnvParams) -> _Ca
     return c.replace(state=state, done=done, ep=ep, t=c.t + 1)
 
 
-def _start(key: jax.Array, env_params: nav.EnvParams, n: int, starts: nav.EnvState | None, record: int) -> _Carry:
+def _start(key: jax.Array, env_params: nav.EnvParams, n: int, starts: nav.EnvState | None, record: int,
+           memory=()) -> _Carry:
     state = starts if starts is not None else nav.vector_reset(key, env_params, n)[1]
     n = state.pos.shape[0]
     zeros = jnp.zeros(n, jnp.int32)
@@ -68,7 +77,8 @@ def _start(key: jax.Array, env_params: nav.EnvParams, n: int, starts: nav.EnvSta
         path, centres = path.at[0].set(state.pos), centres.at[0].set(state.obstacles.pos)
     keys = (jax.random.split(jax.random.fold_in(key, nav.TURN_STREAM), n) if nav.draws_turns(env_params)
             else jnp.zeros((n, 0), jnp.uint32))
-    return _Carry(state=state, done=no, ep=ep, t=jnp.int32(0), path=path, centres=centres, keys=keys)
+    memory = memory(state) if callable(memory) else memory
+    return _Carry(state=state, done=no, ep=ep, t=jnp.int32(0), path=path, centres=centres, keys=keys, memory=memory)
 
 
 # Episodes from which `_run` finishes the last few on their own (a second compiled copy of the step): it
@@ -78,14 +88,14 @@ TAIL_MIN_EPISODES = 256
 
 
 def _run(act: Callable, params, env_params: nav.EnvParams, key: jax.Array, n: int, starts: nav.EnvState | None,
-         record: int) -> _Carry:
+         record: int, init: Callable | None = None) -> _Carry:
     """Every episode until it ends. Of `TAIL_MIN_EPISODES` or more, once at most n // 8 are still running,
     those few are gathered and finish on their own, so one slow episode does not keep all n stepping to
     `max_steps` (the periodic evaluation was then about 40% of a default training run). Each episode's
     steps are the same either way."""
-    c = _start(key, env_params, n, starts, record)
+    c = _start(key, env_params, n, starts, record, () if init is None else lambda s: init(params, s))
     n = c.done.shape[0]
-    step = lambda c: _advance(c, act, params, env_params)
+    step = lambda c: _advance(c, act, params, env_params, init)
     unfinished = lambda c: ~jnp.all(c.done)
     if n < TAIL_MIN_EPISODES:
         return jax.lax.while_loop(unfinished, step, c)
@@ -96,25 +106,33 @@ def _run(act: Callable, params, env_params: nav.EnvParams, key: jax.Array, n: in
     take_rows = lambda x: x[:, jnp.minimum(idx, n - 1)]
     tail = _Carry(state=jax.tree_util.tree_map(take, c.state), done=take(c.done) | (idx == n),
                   ep=jax.tree_util.tree_map(take, c.ep), t=c.t, path=take_rows(c.path), centres=take_rows(c.centres),
-                  keys=take(c.keys))
+                  keys=take(c.keys), memory=jax.tree_util.tree_map(take, c.memory))
     tail = jax.lax.while_loop(unfinished, step, tail)
     put = lambda full, part: full.at[idx].set(part, mode="drop")
     put_rows = lambda full, part: full.at[:, idx].set(part, mode="drop")
     return c.replace(ep=jax.tree_util.tree_map(put, c.ep, tail.ep), path=put_rows(c.path, tail.path),
-                     centres=put_rows(c.centres, tail.centres))
+                     centres=put_rows(c.centres, tail.centres), memory=jax.tree_util.tree_map(put, c.memory, tail.memory))
 
 
 def run_greedy(act: Callable, params, env_params: nav.EnvParams, key: jax.Array, n: int,
-               starts: nav.EnvState | None = None) -> Episodes:
-    """n episodes from fresh start/goal pairs (or `starts`), until all have ended; no paths kept."""
-    return _run(act, params, env_params, key, n, starts, 0).ep
+               starts: nav.EnvState | None = None, init: Callable | None = None) -> Episodes:
+    """n episodes from fresh start/goal pairs (or `starts`), until all have ended; no paths kept (`init`:
+    a controller's memory, see above)."""
+    return _run(act, params, env_params, key, n, starts, 0, init).ep
 
 
 def record_paths(act: Callable, params, env_params: nav.EnvParams, key: jax.Array, n: int, max_steps: int,
-                 starts: nav.EnvState | None = None) -> tuple[Episodes, jax.Array, nav.EnvState, jax.Array]:
+                 starts: nav.EnvState | None = None,
+                 init: Callable | None = None) -> tuple[Episodes, jax.Array, nav.EnvState, jax.Array]:
     """Like `run_greedy` (with `env_params.max_steps` = `max_steps`), also returning positions
     [max_steps + 1, n, 2] (row t after step t; rows past an episode's length are not written), the
     starts and the obstacle centres [max_steps + 1, n, K, 2]."""
+    return record(act, params, env_params, key, n, max_steps, starts, init)[:4]
+
+
+def record(act: Callable, params, env_params: nav.EnvParams, key: jax.Array, n: int, max_steps: int,
+           starts: nav.EnvState | None = None, init: Callable | None = None):
+    """`record_paths`, and the controller's memory at the end (per episode, as it was when it ended)."""
     c0 = _start(key, env_params, n, starts, 0)
-    c = _run(act, params, env_params, key, n, c0.state, max_steps)
-    return c.ep, c.path, c0.state, c.centres
+    c = _run(act, params, env_params, key, n, c0.state, max_steps, init)
+    return c.ep, c.path, c0.state, c.centres, c.memory

@@ -27,7 +27,7 @@ import numpy as np
 
 from jaxnav import compiler, plot
 from jaxnav.config import TrainConfig
-from jaxnav.control import controllers, rollout
+from jaxnav.control import controllers, mppi, rollout, shield
 from jaxnav.env import nav
 from jaxnav.env.discs import Discs
 from jaxnav.env.robot import Robot
@@ -188,10 +188,12 @@ def episodes_for(cfg: TrainConfig, scene: Scene, map_path: str, blocked: np.ndar
 
 def make_controllers(name: str, loaded: checkpoint.Loaded | None, cfg: TrainConfig, params: nav.EnvParams,
                      blocked: np.ndarray, starts: nav.EnvState, window: int = 0,
-                     horizon: int = 0) -> list[controllers.Controller]:
+                     horizon: int = 0, spec: mppi.MppiSpec | None = None) -> list[controllers.Controller]:
     """The controllers evaluated: one per seed of the checkpoint's policy, or one baseline."""
     if name == "follow":
         return [controllers.follow(params)]
+    if name == "mppi":
+        return [mppi.controller(params, blocked, np.asarray(starts.goal), spec or mppi.MppiSpec())]
     if name == "replan":
         return [controllers.replan(params, blocked, np.asarray(starts.goal), window, horizon)]
     if loaded is None:
@@ -214,32 +216,39 @@ def make_controllers(name: str, loaded: checkpoint.Loaded | None, cfg: TrainConf
 def on_map(loaded: checkpoint.Loaded | None, map_path: str, episodes: int, max_steps: int, seed: int,
              pairs: np.ndarray | None = None, blocked: np.ndarray | None = None, n_pictures: int = 12,
              controller: str = "policy", scene: Scene | None = None, window: int = 0,
-             horizon: int = 0, start_rules: dict | None = None) -> Evaluation:
+             horizon: int = 0, start_rules: dict | None = None, spec: mppi.MppiSpec | None = None,
+             guard: shield.ShieldSpec | None = None) -> Evaluation:
     """Greedy episodes of a controller on a map (the checkpoint's policy: each of its seeds), under the
     checkpoint's scene unless `scene` is given; metrics and a path picture per seed. `window` and
-    `horizon` are the replanner's (`controllers.replan`); `start_rules` changes the run's min_clearance
-    and min_goal_dist for the start/goal draws."""
+    `horizon` are the replanner's (`controllers.replan`), `spec` MPPI's; `guard` puts the shield over
+    the controller (its metric `shield`: the share of an episode's steps at which it intervened);
+    `start_rules` changes the run's min_clearance and min_goal_dist for the start/goal draws."""
     cfg = loaded.config if loaded is not None else TrainConfig()
     cfg = dataclasses.replace(cfg, **{k: v for k, v in (start_rules or {}).items() if v is not None})
     scene = scene or Scene.of(cfg)
     blocked = read_blocked(resolve_map_path(map_path)) if blocked is None else blocked
     m, params, starts = episodes_for(cfg, scene, map_path, blocked, episodes, max_steps, seed, pairs)
-    ctrls = make_controllers(controller, loaded, cfg, params, blocked, starts, window, horizon)
-    act = ctrls[0].act
+    ctrls = make_controllers(controller, loaded, cfg, params, blocked, starts, window, horizon, spec)
+    if guard is not None:
+        ctrls = [shield.wrap(c, shield.make(params, guard)) for c in ctrls]
+    act, init = ctrls[0].act, ctrls[0].init
     key = jax.random.PRNGKey(seed)  # with the starts given, it draws only the turns of wandering obstacles
-    run = compiler.jit(lambda p, s: rollout.record_paths(act, p, params, key, 0, max_steps, starts=s))
+    run = compiler.jit(lambda p, s: rollout.record(act, p, params, key, 0, max_steps, starts=s, init=init))
     runs = [jax.device_get(run(ctrl.params, starts)) for ctrl in ctrls]
     ref = reference_lengths(blocked, starts, np.any([r[0].success for r in runs], axis=0))
     per_seed, pictures, recorded = [], [], []
-    for s, (ep, paths, _, centres) in enumerate(runs):
+    for s, (ep, paths, _, centres, memory) in enumerate(runs):
         met = episode_metrics(blocked, paths, ep.length, ep.success, ep.contacts, ref, np.asarray(starts.goal),
                               ep.collided, params.robot.radius)
+        if guard is not None:
+            met["shield"] = np.asarray(memory.interventions) / np.maximum(np.asarray(ep.length), 1)
         per_seed.append(summarise(met))
         label = f"seed {s}" if controller == "policy" else controller
         pictures.append(path_picture(blocked, paths, ep, starts, n_pictures, f"{map_path} - {label}"))
         recorded.append((ep, paths, centres))
     decision_ms = 1e3 * controllers.timing(ctrls[0], params, starts)
-    return Evaluation(map_name=map_path, guidance=scene.guidance, controller=controller, per_seed=per_seed,
+    name = controller + (" + shield" if guard is not None else "")
+    return Evaluation(map_name=map_path, guidance=scene.guidance, controller=name, per_seed=per_seed,
                       pictures=pictures, decision_ms=decision_ms, recorded=recorded, starts=starts, blocked=blocked)
 
 

@@ -9,14 +9,14 @@ import numpy as np
 
 from jaxnav import compiler, plot
 from jaxnav.config import TrainConfig
-from jaxnav.control import controllers, fleet_rollout
+from jaxnav.control import controllers, fleet_rollout, mppi, shield
 from jaxnav.env import fleet
 from jaxnav.env.robot import Robot
 from jaxnav.evaluation import evaluate
 from jaxnav.maps.grid import MapData, build_map
 from jaxnav.train import bank, checkpoint
 
-NAMES = ("policy", "follow", "replan", "prioritized")
+NAMES = ("policy", "follow", "replan", "prioritized", "mppi")
 WINDOW = 12  # the replanners' window radius (the robot study's)
 HORIZON = 8  # their foresight, steps (the others' courses; prioritized replanning needs one)
 RECORD = 400  # steps of the first fleet recorded for its picture and animation
@@ -54,7 +54,7 @@ def fleets_for(cfg: TrainConfig, map_path: str, blocked: np.ndarray, seed: int,
 
 
 def make_controllers(name: str, loaded: checkpoint.Loaded | None, cfg: TrainConfig, fp: fleet.FleetParams,
-                     m: MapData) -> list[controllers.Controller]:
+                     m: MapData, spec: mppi.MppiSpec | None = None) -> list[controllers.Controller]:
     """The controllers evaluated: one per seed of the checkpoint's policy, or one baseline. The replanners
     plan each robot around the others it sees, foreseeing their courses; `prioritized` also in a fixed
     order, each robot after those before it have chosen."""
@@ -62,27 +62,37 @@ def make_controllers(name: str, loaded: checkpoint.Loaded | None, cfg: TrainConf
     if name in ("replan", "prioritized"):
         rp = controllers.replan(fp.env, m.blocked, goals, WINDOW, HORIZON)
         return [rp if name == "replan" else controllers.prioritized(rp, fp.env, fp.agents)]
+    if name == "mppi":  # each robot plans around the others it sees, at their current velocity
+        return [mppi.controller(fp.env, m.blocked, goals, spec or mppi.MppiSpec())]
     return evaluate.make_controllers(name, loaded, cfg, fp.env, m.blocked, None)
 
 
 def on_map(loaded: checkpoint.Loaded | None, cfg: TrainConfig, map_path: str, blocked: np.ndarray, fleets: int,
-           seed: int, controller: str = "policy") -> FleetEvaluation:
-    """`fleets` fleets of `cfg.agents` robots (`fleet_config`) driven by a controller on a map."""
+           seed: int, controller: str = "policy", spec: mppi.MppiSpec | None = None,
+           guard: shield.ShieldSpec | None = None) -> FleetEvaluation:
+    """`fleets` fleets of `cfg.agents` robots (`fleet_config`) driven by a controller on a map, under the
+    shield when `guard` is given (its metric `shield`: the share of robot steps at which it intervened)."""
     m, fp, starts = fleets_for(cfg, map_path, blocked, seed, fleets)
-    ctrls = make_controllers(controller, loaded, cfg, fp, m)
-    act = ctrls[0].act
+    ctrls = make_controllers(controller, loaded, cfg, fp, m, spec)
+    if guard is not None:
+        ctrls = [shield.wrap(c, shield.make(fp.env, guard)) for c in ctrls]
+    act, init = ctrls[0].act, ctrls[0].init
     record = min(RECORD, cfg.horizon if cfg.fleet == "lifelong" else cfg.max_steps)
-    run = compiler.jit(lambda p, s: fleet_rollout.run(act, p, fp, s, jax.random.PRNGKey(seed), record))
+    run = compiler.jit(lambda p, s: fleet_rollout.run(act, p, fp, s, jax.random.PRNGKey(seed), record, init))
     per_seed, pictures, recorded = [], [], []
     for s, ctrl in enumerate(ctrls):
-        ep, path, goal, _ = jax.device_get(run(ctrl.params, starts))
+        ep, path, goal, _, memory = jax.device_get(run(ctrl.params, starts))
         per_seed.append(fleet_rollout.summary(ep, fp))
+        if guard is not None:
+            steps = ep.length if fp.mode == "episodic" else np.repeat(ep.steps, fp.agents)
+            per_seed[-1]["shield"] = float(np.sum(memory.interventions) / max(int(np.sum(steps)), 1))
         label = f"seed {s}" if controller == "policy" else controller
         scale = max(2, min(8, 600 // max(blocked.shape)))
         pictures.append(plot.fleet_picture(blocked, path, goal, scale, f"{map_path} - {label}, fleet 0 of {fleets}"))
         recorded.append((path, goal))
     decision_ms = 1e3 * controllers.timing(ctrls[0], fp.env, fleet.robots_of(starts))
-    return FleetEvaluation(map_name=map_path, mode=fp.mode, agents=fp.agents, controller=controller, per_seed=per_seed,
+    name = controller + (" + shield" if guard is not None else "")
+    return FleetEvaluation(map_name=map_path, mode=fp.mode, agents=fp.agents, controller=name, per_seed=per_seed,
                            decision_ms=decision_ms, pictures=pictures, recorded=recorded, blocked=blocked)
 
 

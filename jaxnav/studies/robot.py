@@ -15,6 +15,7 @@ import math
 import os
 import sys
 
+from jaxnav.control import shield
 from jaxnav.env.robot import START_JITTER
 from jaxnav.evaluation import evaluate
 from jaxnav.maps.errors import MapError
@@ -23,14 +24,16 @@ from jaxnav.train import checkpoint
 
 WINDOW = 12  # the replanners plan on the 25 x 25 cells around the robot (the whole map: about 30x the compute)
 CONTROLLERS = [("policy", 0, "learned"), ("follow", 0, "follow the guidance"), ("replan", 0, "replan every step"),
-               ("replan", 16, "replan, foreseeing 16 steps")]  # (controller, horizon, label)
+               ("replan", 16, "replan, foreseeing 16 steps"), ("mppi", 0, "MPPI")]  # (controller, horizon, label)
+SHIELD = " + shield"  # a label ending so runs its controller under the safety shield
 
 
 def row(ev: evaluate.Evaluation) -> dict:
     """Success, collision, timeout (means over the episodes; over seeds for a policy) and decision cost."""
     mean = lambda k: sum(s[k]["mean"] for s in ev.per_seed) / len(ev.per_seed)
-    return {"success": mean("success"), "collision": mean("collision"), "timeout": mean("timeout"),
-            "decision_ms": ev.decision_ms}
+    out = {"success": mean("success"), "collision": mean("collision"), "timeout": mean("timeout"),
+           "decision_ms": ev.decision_ms}
+    return {**out, "shield": mean("shield")} if "shield" in ev.per_seed[0] else out
 
 
 def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float | None, seed: int = 0,
@@ -47,9 +50,10 @@ def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float 
             scene = evaluate.Scene.of(cfg, count=k)
             for controller, horizon, label in controllers:
                 try:
+                    guard = shield.ShieldSpec() if label.endswith(SHIELD) else None
                     ev = evaluate.on_map(loaded, path, episodes, cfg.max_steps, seed, n_pictures=0,
                                          controller=controller, scene=scene, window=WINDOW, horizon=horizon,
-                                         start_rules={"min_clearance": clearance})
+                                         start_rules={"min_clearance": clearance}, guard=guard)
                 except (MapError, ValueError) as e:
                     skipped[name] = str(e)
                     break
@@ -80,18 +84,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-clearance", type=float, default=None)
     p.add_argument("--json", default=None, help="write the results here")
     p.add_argument("--policy-only", default=None, metavar="LABEL", help="evaluate only the run's policy, as LABEL, and "
-                   "add its rows to the results in --json (the baselines' episodes are the same for every run)")
+                   "add its rows to the results in --json (the baselines' episodes are the same for every run); a "
+                   f"LABEL ending in '{SHIELD}' runs it under the safety shield")
+    p.add_argument("--only", default=None, help="evaluate only these controllers (comma-separated labels of "
+                   "CONTROLLERS) and add their rows to the results in --json")
     ns = p.parse_args(argv)
     try:
         ctrls = [("policy", 0, ns.policy_only)] if ns.policy_only else CONTROLLERS
+        if ns.only:
+            ctrls = [c for c in CONTROLLERS if c[2] in ns.only.split(",")]
         out = study(ns.run, ns.episodes, tuple(int(k) for k in ns.discs.split(",")), ns.min_clearance, controllers=ctrls)
-        if ns.policy_only and ns.json and os.path.exists(ns.json):
+        if (ns.policy_only or ns.only) and ns.json and os.path.exists(ns.json):
             with open(ns.json) as f:
                 old = json.load(f)
             for name, by_k in out["results"].items():
                 for k, rows in by_k.items():
                     old["results"].setdefault(name, {}).setdefault(k, {}).update(rows)
-            old.setdefault("runs", {})[ns.policy_only] = ns.run
+            if ns.policy_only:
+                old.setdefault("runs", {})[ns.policy_only] = ns.run
             out = old
     except (checkpoint.CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

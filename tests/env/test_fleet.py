@@ -206,7 +206,8 @@ def test_metrics_on_hand_made_fleets():
         go = controllers.full_speed(state.goal - state.pos)
         return go.at[1].set(0.0)
 
-    ep, path, goal, on_map = jax.jit(fleet_rollout.run, static_argnums=(0, 5))(act, None, fp, fs, jax.random.PRNGKey(1), 90)
+    run = jax.jit(fleet_rollout.run, static_argnums=(0, 5))
+    ep, path, goal, on_map, _ = run(act, None, fp, fs, jax.random.PRNGKey(1), 90)
     assert np.asarray(ep.success).tolist() == [True, False]
     assert np.asarray(ep.length).tolist() == [2, 80]
     assert np.asarray(ep.deadlocked).tolist() == [False, True]

@@ -1,0 +1,233 @@
+"""A safety shield over any controller's action: a pure function a robot can run beside its policy.
+
+Each step it checks the proposed action over a short horizon, under the agent's own kinematics (a
+holonomic agent moves by its velocity, a diff-drive one on its arcs within its speed, turn and
+acceleration limits), against the walls and the discs' courses at their current velocity (bouncing off
+walls as the environment's discs do; a fleet's other robots straight on). An action is safe when
+its first step keeps clear and, after it, the agent can keep clear for the rest of the horizon either by
+holding the action or by braking. The course is sampled `SUBSTEPS` times a step; `margin` covers what
+moves between two samples. A safe proposal passes unchanged; otherwise the shield takes the nearest safe
+action (in action space) from a fixed set of candidates under the same kinematics, braking last: when
+no candidate is safe it brakes.
+
+The walls are measured exactly: the distance from a sampled centre to the nearest blocked square around
+it (the cells of `body.window`), which must exceed the body's radius and the margin.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxnav.control.controllers import Controller
+from jaxnav.env import drive, nav, obstacles, physics
+
+SUBSTEPS = 4  # samples of the course per step
+DIRECTIONS = 16  # holonomic candidates: this many headings at full and half speed
+
+
+@dataclasses.dataclass(frozen=True)
+class ShieldSpec:
+    """The shield's settings (--shield-horizon, --shield-margin)."""
+
+    horizon: int = 3  # steps checked
+    margin: float = 0.25  # cells kept beyond contact
+
+    def check(self) -> None:
+        """ValueError naming the setting out of range."""
+        if not 1 <= self.horizon <= 64:
+            raise ValueError(f"--shield-horizon must be in [1, 64], got {self.horizon}")
+        if not 0 <= self.margin <= 4:
+            raise ValueError(f"--shield-margin must be in [0, 4] cells, got {self.margin}")
+
+
+@struct.dataclass
+class ShieldParams:
+    """What the shield knows: the padded occupancy and the agent's kinematics and size."""
+
+    occupancy: jax.Array  # the environment's padded occupancy (`physics.is_blocked`)
+    disc_grid: jax.Array  # where a disc's centre may not be (`obstacles.bounce`); [1, 1]: courses do not bounce
+    radius: jax.Array  # the body's radius (0: a point)
+    hit: jax.Array  # a disc's centre closer than this collides (`nav.hit_radius`)
+    max_speed: jax.Array
+    max_turn: jax.Array
+    margin: jax.Array  # cells kept beyond contact
+    candidates: jax.Array  # float32[C, 2], the fixed set; the last brakes
+    horizon: int = struct.field(pytree_node=False, default=3)  # steps checked
+    window: int = struct.field(pytree_node=False, default=2)  # cells around a sample searched for walls
+    diff: bool = struct.field(pytree_node=False, default=False)
+    reverse: bool = struct.field(pytree_node=False, default=False)
+    max_accel: float = struct.field(pytree_node=False, default=0.0)
+    max_turn_accel: float = struct.field(pytree_node=False, default=0.0)
+
+
+def brake(diff: bool, reverse: bool) -> np.ndarray:
+    """The action that asks for standing still: zero velocity (forward-only diff drive: speed action -1)."""
+    return np.array([-1.0 if diff and not reverse else 0.0, 0.0], np.float32)
+
+
+def candidates(diff: bool, reverse: bool) -> np.ndarray:
+    """float32[C, 2]: the fixed candidate set, braking last. Holonomic: `DIRECTIONS` headings at full and
+    half speed (the box's largest action along each); diff drive: a 5 x 5 grid of (speed, turn) actions."""
+    if diff:
+        grid = np.linspace(-1.0, 1.0, 5)
+        out = np.array([(v, w) for v in grid for w in grid], np.float32)
+    else:
+        ang = 2 * np.pi * np.arange(DIRECTIONS) / DIRECTIONS
+        unit = np.stack([np.sin(ang), np.cos(ang)], 1)
+        unit = unit / np.max(np.abs(unit), axis=1, keepdims=True)
+        out = np.concatenate([unit, 0.5 * unit]).astype(np.float32)
+    stop = brake(diff, reverse)
+    out = out[~np.all(out == stop, axis=1)]
+    return np.concatenate([out, stop[None]])
+
+
+def make(env_params: nav.EnvParams, spec: ShieldSpec = ShieldSpec()) -> ShieldParams:
+    """The shield for one environment's params (one map)."""
+    if nav.num_maps(env_params) != 1:
+        raise ValueError("the shield checks one map, not a bank")
+    spec.check()
+    horizon, margin = spec.horizon, spec.margin
+    rb = env_params.robot
+    diff = rb.drive == "diff"
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    grid = env_params.map.disc_grid
+    grid = grid if grid.shape == env_params.map.occupancy.shape else jnp.zeros((1, 1), jnp.float32)
+    return ShieldParams(occupancy=env_params.map.occupancy, disc_grid=grid, radius=f32(rb.radius),
+                        hit=f32(nav.hit_radius(env_params)),
+                        max_speed=f32(rb.max_speed), max_turn=f32(rb.max_turn), margin=f32(margin),
+                        candidates=jnp.asarray(candidates(diff, rb.reverse)), horizon=horizon,
+                        window=int(math.ceil(rb.radius + margin)) + 1, diff=diff, reverse=rb.reverse,
+                        max_accel=rb.max_accel, max_turn_accel=rb.max_turn_accel)
+
+
+def course(p: ShieldParams, pos: jax.Array, d: drive.Drive | None, actions: jax.Array):
+    """The centre's samples [S T, 2] over the steps' actions [T, 2] (S = `SUBSTEPS` a step), and the drive
+    state after them."""
+    frac = jnp.arange(1, SUBSTEPS + 1, dtype=jnp.float32) / SUBSTEPS
+
+    def step(carry, a):
+        q, dd = carry
+        if not p.diff:
+            v = p.max_speed * jnp.clip(a, -1.0, 1.0)
+            return (q + v, dd), q + frac[:, None] * v
+        v, w = drive.command(a, dd, p.max_speed, p.max_turn, p.reverse, p.max_accel, p.max_turn_accel)
+        pts = jax.vmap(lambda t: drive.arc_point(q, dd.heading, v, w, t))(frac)
+        return (pts[-1], drive.Drive(heading=drive.wrap(dd.heading + w), speed=v, turn=w)), pts
+
+    carry, pts = (pos, d), []
+    for a in actions:  # unrolled: a few steps, and a graph an ONNX runtime runs without a loop
+        carry, q = step(carry, a)
+        pts.append(q)
+    return jnp.concatenate(pts), carry[1]
+
+
+def blocked_at(occ: jax.Array, cells: jax.Array) -> jax.Array:
+    """`physics.is_blocked` for cells [n, 2], written without a boolean select (which onnxruntime lacks)."""
+    i, j = cells[:, 0] + physics.PAD, cells[:, 1] + physics.PAD
+    inside = (i >= 0) & (i < occ.shape[0]) & (j >= 0) & (j < occ.shape[1])
+    return ~inside | (occ[jnp.clip(i, 0, occ.shape[0] - 1), jnp.clip(j, 0, occ.shape[1] - 1)] > 0.5)
+
+
+def wall_clearance(p: ShieldParams, q: jax.Array) -> jax.Array:
+    """Exact distance from a point to the nearest blocked square within `window` cells of its own (at
+    least `window` - 0.5 when none is)."""
+    base = jnp.floor(q).astype(jnp.int32)
+    off = jnp.arange(-p.window, p.window + 1, dtype=jnp.int32)
+    corners = (base + jnp.stack(jnp.meshgrid(off, off, indexing="ij"), -1).reshape(-1, 2)).astype(jnp.float32)
+    blocked = blocked_at(p.occupancy, corners.astype(jnp.int32))
+    gap = jnp.maximum(jnp.abs(q - (corners + 0.5)) - 0.5, 0.0)
+    d = jnp.sqrt(jnp.sum(gap * gap, axis=-1))
+    return jnp.minimum(jnp.min(jnp.where(blocked, d, jnp.inf)), p.window - 0.5)
+
+
+def disc_courses(p: ShieldParams, obs: obstacles.Obstacles, steps: int) -> jax.Array:
+    """The discs' centres [S T, K, 2] at the course's samples over `steps` steps: each on its straight
+    course, bouncing off the walls as the environment's discs do (`obstacles.advance`; without a disc grid,
+    a fleet's other robots, at constant velocity)."""
+    frac = jnp.arange(1, SUBSTEPS + 1, dtype=jnp.float32) / SUBSTEPS
+    out = []
+    for _ in range(steps):
+        if p.disc_grid.shape == (1, 1):
+            out.append(obs.pos[None] + frac[:, None, None] * obs.vel[None])
+            obs = obs.replace(pos=obs.pos + obs.vel, prev=obs.pos)
+            continue
+        nxt, times, points = obstacles.advance(p.disc_grid, obs)
+        at = jax.vmap(lambda t, q: jnp.stack([jnp.interp(frac, t, q[:, 0]), jnp.interp(frac, t, q[:, 1])], -1))
+        out.append(jnp.moveaxis(at(times, points), 0, 1))  # [S, K, 2]
+        obs = nxt
+    return jnp.concatenate(out)
+
+
+def clear(p: ShieldParams, pts: jax.Array, centres: jax.Array) -> jax.Array:
+    """Whether the samples `pts` [S T, 2] keep clear of the walls and of the discs at `centres` [S T, K, 2]."""
+    walls = jax.vmap(lambda q: wall_clearance(p, q))(pts)
+    ok = jnp.all(walls > p.radius + p.margin)
+    if centres.shape[1]:
+        d2 = jnp.sum((centres - pts[:, None]) ** 2, axis=-1)
+        ok &= jnp.all(d2 > (p.hit + p.margin) ** 2)
+    return ok
+
+
+def safe(p: ShieldParams, state: nav.EnvState, action: jax.Array, centres: jax.Array | None = None) -> jax.Array:
+    """Whether one agent's action is safe: its first step clear, then holding it or braking clear
+    (`centres`: the discs' courses, `disc_courses`, computed when not given)."""
+    if centres is None:
+        centres = disc_courses(p, state.obstacles, p.horizon)
+    first, d1 = course(p, state.pos, state.drive, action[None])
+    ok = clear(p, first, centres[:SUBSTEPS])
+    if p.horizon == 1:
+        return ok
+    rest = p.horizon - 1
+    hold, _ = course(p, first[-1], d1, jnp.broadcast_to(action, (rest, 2)))
+    stop, _ = course(p, first[-1], d1, jnp.broadcast_to(p.candidates[-1], (rest, 2)))
+    later = centres[SUBSTEPS:]
+    return ok & (clear(p, hold, later) | clear(p, stop, later))
+
+
+def shield_one(p: ShieldParams, state: nav.EnvState, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """One agent's (shielded action, whether the shield changed it)."""
+    action = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
+    centres = disc_courses(p, state.obstacles, p.horizon)
+    ok = safe(p, state, action, centres)
+    cand_ok = jax.vmap(lambda a: safe(p, state, a, centres))(p.candidates)
+    dist = jnp.sum((p.candidates - action) ** 2, axis=1)
+    dist = jnp.where(cand_ok, dist, jnp.inf).at[-1].set(jnp.where(cand_ok[-1], 1e9, jnp.inf))  # braking last
+    pick = jnp.where(jnp.any(cand_ok), jnp.argmin(dist), p.candidates.shape[0] - 1)
+    return jnp.where(ok, action, p.candidates[pick]), ~ok
+
+
+def apply(p: ShieldParams, state: nav.EnvState, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """A batch's shielded actions [B, 2] and where the shield intervened, bool[B]."""
+    return jax.vmap(lambda s, a: shield_one(p, s, a))(state, action)
+
+
+@struct.dataclass
+class Memory:
+    """The shielded controller's memory: the inner controller's and the interventions counted."""
+
+    inner: object
+    interventions: jax.Array  # int32[B]
+
+
+def wrap(ctrl: Controller, p: ShieldParams) -> Controller:
+    """`ctrl` with the shield over its actions ("<name> + shield"), counting interventions in its memory."""
+
+    def init(params, state):
+        inner = () if ctrl.init is None else ctrl.init(params[0], state)
+        return Memory(inner=inner, interventions=jnp.zeros(state.pos.shape[0], jnp.int32))
+
+    def act(params, obs, state, memory):
+        inner_params, sp = params
+        if ctrl.init is None:
+            a, inner = ctrl.act(inner_params, obs, state), ()
+        else:
+            a, inner = ctrl.act(inner_params, obs, state, memory.inner)
+        a, changed = apply(sp, state, a)
+        return a, Memory(inner=inner, interventions=memory.interventions + changed)
+
+    return Controller(f"{ctrl.name} + shield", act, (ctrl.params, p), init)

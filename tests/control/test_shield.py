@@ -1,0 +1,114 @@
+"""The safety shield on adversarial cases: a disc aimed at the robot, a wall ahead at full speed, and
+random states near walls and discs, each checked step run through the environment's exact step."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav.control import shield
+from jaxnav.env import drive, nav
+from jaxnav.env.discs import Discs
+from jaxnav.env.robot import Robot
+from jaxnav.maps.grid import build_map
+
+ROOM = np.zeros((21, 21), bool)
+ROOM[:, 15:] = True  # a wall from column 15 on
+
+ROBOTS = {"point": Robot(), "body": Robot(radius=0.5), "diff": Robot(drive="diff", radius=0.5)}
+
+
+def setup(robot, discs=1):
+    m = build_map(ROOM, name="room", min_goal_dist=2.0, min_clearance=1.0)
+    params = nav.make_params(m, discs=Discs(count=discs, radius=1.0), robot=robot, max_steps=100)
+    return params, nav.reset(jax.random.PRNGKey(0), params)[1]
+
+
+def placed(state, pos, heading=0.0, centres=(), vel=()):
+    """The state with the agent at `pos` (heading `heading`, at rest) and the discs at `centres` moving
+    by `vel`."""
+    c = jnp.asarray(np.reshape(centres, (-1, 2)), jnp.float32)
+    v = jnp.asarray(np.reshape(vel, (-1, 2)), jnp.float32)
+    d = None if state.drive is None else drive.still(heading)
+    return state.replace(pos=jnp.asarray(pos, jnp.float32), drive=d,
+                         obstacles=state.obstacles.replace(pos=c, vel=v, prev=c - v))
+
+
+@pytest.mark.parametrize("kind", ["point", "body", "diff"])
+def test_a_disc_aimed_at_a_standing_robot_is_escaped(kind):
+    params, s0 = setup(ROBOTS[kind])
+    sp = shield.make(params)
+    rest = shield.brake(kind == "diff", False)
+    state = placed(s0, (10.5, 5.5), np.pi / 2, [(10.5, 9.0)], [(0.0, -0.5)])  # the disc comes along the row
+    step = jax.jit(lambda s, a: nav.step_env(s, a, params))
+    guard = jax.jit(lambda s, a: shield.shield_one(sp, s, a))
+    hit_unshielded = False
+    s = state
+    for _ in range(6):  # standing still, the robot is run over
+        s, _, _, info = step(s, jnp.asarray(rest))
+        hit_unshielded |= bool(info["collision"])
+    assert hit_unshielded
+    s, changed = state, []
+    for _ in range(6):
+        a, c = guard(s, jnp.asarray(rest))
+        changed.append(bool(c))
+        s, _, _, info = step(s, a)
+        assert not bool(info["collision"]) and not bool(info["contact"])
+    assert any(changed)
+
+
+@pytest.mark.parametrize("kind", ["point", "body", "diff"])
+def test_a_wall_ahead_at_full_speed_is_never_touched(kind):
+    params, s0 = setup(ROBOTS[kind], discs=1)
+    sp = shield.make(params)
+    full = jnp.array([1.0, 0.0]) if kind == "diff" else jnp.array([0.0, 1.0])  # along +col, into the wall
+    s = placed(s0, (10.5, 11.5), 0.0, [(2.0, 2.0)], [(0.0, 0.0)])
+    step = jax.jit(lambda s, a: nav.step_env(s, a, params))
+    guard = jax.jit(lambda s, a: shield.shield_one(sp, s, a))
+    for _ in range(8):
+        a, _ = guard(s, full)
+        s, _, _, info = step(s, a)
+        assert not bool(info["contact"])
+    assert float(s.pos[1]) > 12.0  # it did drive on towards the wall before it stopped
+
+
+def test_a_safe_action_in_the_open_passes_unchanged():
+    params, s0 = setup(ROBOTS["diff"])
+    sp = shield.make(params)
+    s = placed(s0, (10.5, 5.5), 0.0, [(2.0, 2.0)], [(0.0, 0.0)])
+    a = jnp.array([0.3, -0.4])
+    out, changed = shield.shield_one(sp, s, a)
+    assert not bool(changed)
+    np.testing.assert_array_equal(out, a)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["point", "body", "diff"])
+def test_no_shielded_step_collides_when_a_safe_candidate_exists(kind):
+    # random states near the wall and three discs; random proposals
+    params, s0 = setup(ROBOTS[kind], discs=3)
+    sp = shield.make(params)
+    rng = np.random.default_rng(7)
+    n = 400
+    pos = np.stack([rng.uniform(2, 18, n), rng.uniform(9, 14.2, n)], 1)
+    centres = pos[:, None] + rng.uniform(-3.5, 3.5, (n, 3, 2))
+    vel = rng.uniform(-0.5, 0.5, (n, 3, 2))
+    heading = rng.uniform(-np.pi, np.pi, n)
+    proposal = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
+
+    def one(p, c, v, h, a):
+        s = placed(s0, p, h, c, v)
+        s = s.replace(obstacles=s.obstacles.replace(pos=jnp.asarray(c, jnp.float32), vel=jnp.asarray(v, jnp.float32),
+                                                     prev=jnp.asarray(c - v, jnp.float32)))
+        started_clear = shield.clear(sp, s.pos[None], s.obstacles.pos[None])
+        any_safe = jnp.any(jax.vmap(lambda x: shield.safe(sp, s, x))(sp.candidates))
+        out, _ = shield.shield_one(sp, s, a)
+        info = nav.step_env(s, out, params)[3]
+        return started_clear & any_safe, info["collision"] | info["contact"]
+
+    f = jax.jit(jax.vmap(lambda p, c, v, h, a: one(p, c, v, h, a)))
+    checked, bad = f(jnp.asarray(pos, jnp.float32), jnp.asarray(centres, jnp.float32), jnp.asarray(vel, jnp.float32),
+                     jnp.asarray(heading, jnp.float32), jnp.asarray(proposal))
+    checked, bad = np.asarray(checked), np.asarray(bad)
+    assert checked.sum() > 100  # most random states are ones the shield can act in
+    assert not (checked & bad).any(), f"{int((checked & bad).sum())} shielded steps collided"
+
