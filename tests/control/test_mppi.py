@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from test_controllers import episodes
 
 from jaxnav.control import controllers, mppi, rollout
@@ -83,6 +84,7 @@ def test_the_diff_drive_model_is_the_environments_arc():
         np.testing.assert_allclose(got[k], q, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_mppi_goes_round_the_wall_and_a_disc_where_following_the_line_would_not():
     # the goal lies behind the wall; a disc stands beyond the gap, on the shortest way round
     m, params, state = episodes(WALLED, (3.5, 3.5), (12.5, 3.5), [(11.0, 10.0)], max_steps=80)

@@ -33,6 +33,7 @@ def placed(state, pos, heading=0.0, centres=(), vel=()):
                          obstacles=state.obstacles.replace(pos=c, vel=v, prev=c - v))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["point", "body", "diff"])
 def test_a_disc_aimed_at_a_standing_robot_is_escaped(kind):
     params, s0 = setup(ROBOTS[kind])
@@ -56,6 +57,7 @@ def test_a_disc_aimed_at_a_standing_robot_is_escaped(kind):
     assert any(changed)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["point", "body", "diff"])
 def test_a_wall_ahead_at_full_speed_is_never_touched(kind):
     params, s0 = setup(ROBOTS[kind], discs=1)
