@@ -34,6 +34,7 @@ import numpy as np
 from flax import struct
 
 from jaxnav import compiler
+from jaxnav.control import rollout
 from jaxnav.env import drive, nav, obstacles, sparse
 from jaxnav.env.robot import fits
 from jaxnav.maps import geodesic
@@ -52,13 +53,6 @@ class Controller(NamedTuple):
     act: Callable
     params: Any
     init: Callable | None = None
-
-
-def decide(ctrl: Controller, obs: nav.Observation, states: nav.EnvState):
-    """One decision of `ctrl` for a batch from its start: the actions."""
-    if ctrl.init is None:
-        return ctrl.act(ctrl.params, obs, states)
-    return ctrl.act(ctrl.params, obs, states, ctrl.init(ctrl.params, states))[0]
 
 
 def full_speed(direction: jax.Array) -> jax.Array:
@@ -309,7 +303,11 @@ def learned(act: Callable, actor_params) -> Controller:
 def timing(ctrl: Controller, env_params: nav.EnvParams, states: nav.EnvState, repeats: int = 5) -> float:
     """Seconds one decision of `ctrl` takes for the whole batch `states` (observation included, compiled,
     best of `repeats`)."""
-    fn = compiler.jit(lambda p, s: decide(ctrl._replace(params=p), jax.vmap(nav.observe, (0, None))(s, env_params), s))
+    def fn(p, s):  # from the batch's start: a fresh memory for a controller with one
+        obs = jax.vmap(nav.observe, (0, None))(s, env_params)
+        return rollout.decide(ctrl.act, ctrl.init, p, obs, s, rollout.start_memory(ctrl.init, p, s))[0]
+
+    fn = compiler.jit(fn)
     jax.block_until_ready(fn(ctrl.params, states))
     best = float("inf")
     for _ in range(repeats):

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxnav.control import rollout
 from jaxnav.env import fleet, nav
 
 STALL = 50  # steps without progress that make a deadlock
@@ -79,13 +80,10 @@ def _advance(c: _Carry, act: Callable, params, fp: fleet.FleetParams, init: Call
     e, n = c.fs.active.shape
     robots = fleet.robots_of(c.fs)
     obs = jax.vmap(nav.observe, (0, None))(robots, fp.env)
-    if init is None:
-        action = act(params, obs, robots)
-    else:  # the memory of a robot that has left, or of an ended fleet, stays as it was
-        action, memory = act(params, obs, robots, c.memory)
-        moving = (c.fs.active & ~c.over[:, None]).reshape(-1)
-        keep = lambda a, b: jnp.where(moving.reshape(moving.shape + (1,) * (a.ndim - 1)), a, b)
-        c = c.replace(memory=jax.tree_util.tree_map(keep, memory, c.memory))
+    action, memory = rollout.decide(act, init, params, obs, robots, c.memory)
+    moving = (c.fs.active & ~c.over[:, None]).reshape(-1)  # the memory of a robot that has left stays as it was
+    keep = lambda a, b: jnp.where(moving.reshape(moving.shape + (1,) * (a.ndim - 1)), a, b)
+    c = c.replace(memory=jax.tree_util.tree_map(keep, memory, c.memory))
     action = action.reshape(e, n, -1)
     keys = jax.random.split(jax.random.fold_in(c.key, c.t), e)
     nxt, r, term, trunc, info, over = jax.vmap(fleet._advance, (0, 0, 0, None))(keys, c.fs, action, fp)
@@ -137,9 +135,7 @@ def run(act: Callable, params, fp: fleet.FleetParams, fs: fleet.FleetState, key:
     where a robot has left; `record` must cover the whole run), and the controller's memory at the end
     (`init`: a controller with one, as `rollout` runs it; () without)."""
     step = lambda c: _advance(c, act, params, fp, init)
-    c = _blank(fs, key, record)
-    if init is not None:
-        c = c.replace(memory=init(params, fleet.robots_of(fs)))
+    c = _blank(fs, key, record).replace(memory=rollout.start_memory(init, params, fleet.robots_of(fs)))
     if fp.mode == "lifelong":
         c = jax.lax.fori_loop(0, fp.horizon, lambda _, c: step(c), c)
     else:

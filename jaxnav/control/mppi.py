@@ -187,8 +187,8 @@ def critics(p: MppiParams, state: nav.EnvState, field: jax.Array, actions: jax.A
     return progress + jnp.sum(near(wall, w_wall) + near(edge, w_disc)) + w_smooth * jnp.sum(d * d)
 
 
-def plan_one(p: MppiParams, state: nav.EnvState, nominal: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """One agent's MPPI update: (the new nominal sequence [H, 2], the costs of its samples [K])."""
+def plan_one(p: MppiParams, state: nav.EnvState, nominal: jax.Array, key: jax.Array) -> jax.Array:
+    """One agent's MPPI update: the new nominal sequence [H, 2]."""
     eps = p.noise * jax.random.normal(key, (p.samples, p.horizon, 2), jnp.float32)
     eps = eps.at[0].set(0.0)  # the nominal itself is always a candidate
     seqs = jnp.clip(nominal[None] + eps, -1.0, 1.0)
@@ -199,7 +199,7 @@ def plan_one(p: MppiParams, state: nav.EnvState, nominal: jax.Array, key: jax.Ar
     cost = jax.vmap(lambda s: critics(p, state, field, s, prev))(seqs)
     cost = cost + p.gamma / jnp.maximum(p.noise * p.noise, 1e-6) * jnp.sum(nominal[None] * eps, axis=(1, 2))
     w = jax.nn.softmax(-(cost - jnp.min(cost)) / p.temperature)
-    return jnp.einsum("k,khc->hc", w, seqs), cost
+    return jnp.einsum("k,khc->hc", w, seqs)
 
 
 def init(p: MppiParams, state: nav.EnvState) -> Memory:
@@ -213,7 +213,7 @@ def init(p: MppiParams, state: nav.EnvState) -> Memory:
 def act(p: MppiParams, obs: nav.Observation, state: nav.EnvState, memory: Memory) -> tuple[jax.Array, Memory]:
     """Every agent's action and warm start (a batch)."""
     keys = jax.vmap(jax.random.split)(memory.key)
-    nominal = jax.vmap(lambda s, u, k: plan_one(p, s, u, k)[0])(state, memory.nominal, keys[:, 0])
+    nominal = jax.vmap(lambda s, u, k: plan_one(p, s, u, k))(state, memory.nominal, keys[:, 0])
     shifted = jnp.concatenate([nominal[:, 1:], nominal[:, -1:]], axis=1)
     return nominal[:, 0], Memory(nominal=shifted, key=keys[:, 1])
 

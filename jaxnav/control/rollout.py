@@ -40,16 +40,25 @@ class _Carry:
     memory: Any = ()  # the controller's, leaves [n, ...] (none for a controller without one)
 
 
-def _advance(c: _Carry, act: Callable, params, env_params: nav.EnvParams, init: Callable | None) -> _Carry:
+def decide(act: Callable, init: Callable | None, params, obs: nav.Observation, state: nav.EnvState, memory):
+    """(actions, memory) of a controller with or without a memory (`init` None: `memory` passes through)."""
+    if init is None:
+        return act(params, obs, state), memory
+    return act(params, obs, state, memory)
+
+
+def start_memory(init: Callable | None, params, state: nav.EnvState):
+    """A controller's memory for a batch at its start (() for one without)."""
+    return () if init is None else init(params, state)
+
+
+def _advance(c: _Carry, act: Callable, params, env_params: nav.EnvParams, init: Callable | None = None) -> _Carry:
     """One greedy step of every unfinished episode; finished ones stay frozen."""
     obs = jax.vmap(nav.observe, (0, None))(c.state, env_params)
     live = ~c.done
     keep = lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b)
-    if init is None:
-        action = act(params, obs, c.state)
-    else:  # a finished episode's memory stays as it was
-        action, memory = act(params, obs, c.state, c.memory)
-        c = c.replace(memory=jax.tree_util.tree_map(keep, memory, c.memory))
+    action, memory = decide(act, init, params, obs, c.state, c.memory)
+    c = c.replace(memory=jax.tree_util.tree_map(keep, memory, c.memory))  # a finished episode's stays as it was
     keys = jax.vmap(jax.random.fold_in, (0, None))(c.keys, c.t) if nav.draws_turns(env_params) else None
     nxt, r, term, info = nav.vector_step_env(c.state, action, env_params, keys)
     state = jax.tree_util.tree_map(keep, nxt, c.state)
@@ -64,7 +73,7 @@ def _advance(c: _Carry, act: Callable, params, env_params: nav.EnvParams, init: 
 
 
 def _start(key: jax.Array, env_params: nav.EnvParams, n: int, starts: nav.EnvState | None, record: int,
-           memory=()) -> _Carry:
+           init: Callable | None = None, params=None) -> _Carry:
     state = starts if starts is not None else nav.vector_reset(key, env_params, n)[1]
     n = state.pos.shape[0]
     zeros = jnp.zeros(n, jnp.int32)
@@ -77,8 +86,8 @@ def _start(key: jax.Array, env_params: nav.EnvParams, n: int, starts: nav.EnvSta
         path, centres = path.at[0].set(state.pos), centres.at[0].set(state.obstacles.pos)
     keys = (jax.random.split(jax.random.fold_in(key, nav.TURN_STREAM), n) if nav.draws_turns(env_params)
             else jnp.zeros((n, 0), jnp.uint32))
-    memory = memory(state) if callable(memory) else memory
-    return _Carry(state=state, done=no, ep=ep, t=jnp.int32(0), path=path, centres=centres, keys=keys, memory=memory)
+    return _Carry(state=state, done=no, ep=ep, t=jnp.int32(0), path=path, centres=centres, keys=keys,
+                  memory=start_memory(init, params, state))
 
 
 # Episodes from which `_run` finishes the last few on their own (a second compiled copy of the step): it
@@ -93,7 +102,7 @@ def _run(act: Callable, params, env_params: nav.EnvParams, key: jax.Array, n: in
     those few are gathered and finish on their own, so one slow episode does not keep all n stepping to
     `max_steps` (the periodic evaluation was then about 40% of a default training run). Each episode's
     steps are the same either way."""
-    c = _start(key, env_params, n, starts, record, () if init is None else lambda s: init(params, s))
+    c = _start(key, env_params, n, starts, record, init, params)
     n = c.done.shape[0]
     step = lambda c: _advance(c, act, params, env_params, init)
     unfinished = lambda c: ~jnp.all(c.done)

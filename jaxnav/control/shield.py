@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxnav.control import rollout
 from jaxnav.control.controllers import Controller
 from jaxnav.env import drive, nav, obstacles, physics
 
@@ -218,15 +219,12 @@ def wrap(ctrl: Controller, p: ShieldParams) -> Controller:
     """`ctrl` with the shield over its actions ("<name> + shield"), counting interventions in its memory."""
 
     def init(params, state):
-        inner = () if ctrl.init is None else ctrl.init(params[0], state)
-        return Memory(inner=inner, interventions=jnp.zeros(state.pos.shape[0], jnp.int32))
+        return Memory(inner=rollout.start_memory(ctrl.init, params[0], state),
+                      interventions=jnp.zeros(state.pos.shape[0], jnp.int32))
 
     def act(params, obs, state, memory):
         inner_params, sp = params
-        if ctrl.init is None:
-            a, inner = ctrl.act(inner_params, obs, state), ()
-        else:
-            a, inner = ctrl.act(inner_params, obs, state, memory.inner)
+        a, inner = rollout.decide(ctrl.act, ctrl.init, inner_params, obs, state, memory.inner)
         a, changed = apply(sp, state, a)
         return a, Memory(inner=inner, interventions=memory.interventions + changed)
 

@@ -105,9 +105,9 @@ def test_the_warm_start_is_the_new_nominal_shifted_one_step():
     p = mppi.make(params, m.blocked, np.asarray(state.goal), spec)
     mem = mppi.init(p, state)
     obs = jax.vmap(nav.observe, (0, None))(state, params)
-    a, new = mppi.act(p, obs, state, mem)
+    a, new = jax.jit(mppi.act)(p, obs, state, mem)  # compiled: op by op it takes seconds
     keys = jax.vmap(jax.random.split)(mem.key)
-    nominal, _ = mppi.plan_one(p, jax.tree_util.tree_map(lambda x: x[0], state), mem.nominal[0], keys[0, 0])
+    nominal = jax.jit(mppi.plan_one)(p, jax.tree_util.tree_map(lambda x: x[0], state), mem.nominal[0], keys[0, 0])
     np.testing.assert_allclose(a[0], nominal[0], atol=1e-6)
     np.testing.assert_allclose(new.nominal[0, :-1], nominal[1:], atol=1e-6)
     np.testing.assert_allclose(new.nominal[0, -1], nominal[-1], atol=1e-6)

@@ -1,5 +1,7 @@
 """The safety shield on adversarial cases: a disc aimed at the robot, a wall ahead at full speed, and
 random states near walls and discs, each checked step run through the environment's exact step."""
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,10 +19,12 @@ ROOM[:, 15:] = True  # a wall from column 15 on
 ROBOTS = {"point": Robot(), "body": Robot(radius=0.5), "diff": Robot(drive="diff", radius=0.5)}
 
 
-def setup(robot, discs=1):
+@functools.lru_cache  # the map's tables and a compiled reset, once per robot and disc count
+def setup(kind, discs=1):
+    robot = ROBOTS[kind]
     m = build_map(ROOM, name="room", min_goal_dist=2.0, min_clearance=1.0)
     params = nav.make_params(m, discs=Discs(count=discs, radius=1.0), robot=robot, max_steps=100)
-    return params, nav.reset(jax.random.PRNGKey(0), params)[1]
+    return params, jax.jit(lambda k: nav.reset(k, params)[1])(jax.random.PRNGKey(0))  # op by op: 15 s
 
 
 def placed(state, pos, heading=0.0, centres=(), vel=()):
@@ -36,7 +40,7 @@ def placed(state, pos, heading=0.0, centres=(), vel=()):
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["point", "body", "diff"])
 def test_a_disc_aimed_at_a_standing_robot_is_escaped(kind):
-    params, s0 = setup(ROBOTS[kind])
+    params, s0 = setup(kind)
     sp = shield.make(params)
     rest = shield.brake(kind == "diff", False)
     state = placed(s0, (10.5, 5.5), np.pi / 2, [(10.5, 9.0)], [(0.0, -0.5)])  # the disc comes along the row
@@ -60,7 +64,7 @@ def test_a_disc_aimed_at_a_standing_robot_is_escaped(kind):
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["point", "body", "diff"])
 def test_a_wall_ahead_at_full_speed_is_never_touched(kind):
-    params, s0 = setup(ROBOTS[kind], discs=1)
+    params, s0 = setup(kind, discs=1)
     sp = shield.make(params)
     full = jnp.array([1.0, 0.0]) if kind == "diff" else jnp.array([0.0, 1.0])  # along +col, into the wall
     s = placed(s0, (10.5, 11.5), 0.0, [(2.0, 2.0)], [(0.0, 0.0)])
@@ -74,11 +78,11 @@ def test_a_wall_ahead_at_full_speed_is_never_touched(kind):
 
 
 def test_a_safe_action_in_the_open_passes_unchanged():
-    params, s0 = setup(ROBOTS["diff"])
+    params, s0 = setup("diff")
     sp = shield.make(params)
     s = placed(s0, (10.5, 5.5), 0.0, [(2.0, 2.0)], [(0.0, 0.0)])
     a = jnp.array([0.3, -0.4])
-    out, changed = shield.shield_one(sp, s, a)
+    out, changed = jax.jit(shield.shield_one)(sp, s, a)  # compiled: op by op it takes seconds
     assert not bool(changed)
     np.testing.assert_array_equal(out, a)
 
@@ -87,7 +91,7 @@ def test_a_safe_action_in_the_open_passes_unchanged():
 @pytest.mark.parametrize("kind", ["point", "body", "diff"])
 def test_no_shielded_step_collides_when_a_safe_candidate_exists(kind):
     # random states near the wall and three discs; random proposals
-    params, s0 = setup(ROBOTS[kind], discs=3)
+    params, s0 = setup(kind, discs=3)
     sp = shield.make(params)
     rng = np.random.default_rng(7)
     n = 400
