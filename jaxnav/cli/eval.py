@@ -67,8 +67,8 @@ MPPI_HELP = {"samples": "sampled control sequences per agent and step", "horizon
 def add_mppi_flags(g) -> None:
     """--mppi-<setting> for each `MppiSpec` field, its default the spec's."""
     for f in dataclasses.fields(mppi.MppiSpec):
-        g.add_argument("--mppi-" + f.name.replace("_", "-"), type=f.type if callable(f.type) else
-                       type(f.default), default=f.default, metavar=f.name.upper(),
+        g.add_argument("--mppi-" + f.name.replace("_", "-"), type=type(f.default), default=f.default,
+                       metavar=f.name.upper(),
                        help=f"--controller mppi: {MPPI_HELP[f.name]} (default: %(default)s)")
 
 
