@@ -86,6 +86,11 @@ class Policy:
             self._maps[key] = (m, nav.make_params(m, discs=Discs(radius=radius), robot=self.config.robot))
         return (key,) + self._maps[key]
 
+    def shield_params(self, blocked: np.ndarray, discs: int) -> shields.ShieldParams:
+        """The shield of this policy's robot on the map `blocked` among `discs` discs (its `shield` spec)."""
+        params = self._environment(np.asarray(blocked, bool))[2]
+        return shields.make(params.replace(discs=params.discs.replace(count=discs)), self.shield or shields.ShieldSpec())
+
     def _field_rows(self, key: bytes, m: MapData, cells: np.ndarray) -> tuple[jax.Array, np.ndarray]:
         """The map's geodesic field table and each goal cell's row in it ([n, 2] cells). The fields of the
         cells not seen before are built in one batched call; the table grows TABLE_BATCH rows at a time,

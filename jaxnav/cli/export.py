@@ -8,6 +8,9 @@ import tempfile
 
 from jaxnav.adapters import onnx_export, policy
 from jaxnav.config import Parser
+from jaxnav.control import shield
+from jaxnav.maps.errors import MapError
+from jaxnav.maps.files import read_blocked, resolve_map_path
 from jaxnav.train import checkpoint
 
 TOLERANCE = 1e-5  # the largest difference from JAX's actions the check accepts
@@ -21,7 +24,55 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="which seed of the run (default: %(default)s)")
     p.add_argument("--check", type=int, default=1000, help="observations from greedy episodes on the run's first map "
                    "on which the file's actions must equal JAX's within 1e-5 (0: no check; default: %(default)s)")
+    p.add_argument("--shield", default=None, metavar="FILE", help="also write the safety shield for one robot as this "
+                   ".onnx file (inputs position, drive, centres, previous, proposal; outputs action and changed), "
+                   "checked against JAX on --check states")
+    p.add_argument("--shield-map", default=None, metavar="MAP", help="--shield: the map it guards (default: the run's "
+                   "first map)")
+    p.add_argument("--shield-horizon", type=int, default=shield.ShieldSpec.horizon,
+                   help="--shield: steps checked (default: %(default)s)")
+    p.add_argument("--shield-margin", type=float, default=shield.ShieldSpec.margin,
+                   help="--shield: cells kept beyond contact (default: %(default)s)")
     return p
+
+
+def writable(path: str) -> str:
+    """The folder `path` will be written in (ValueError naming the file when it cannot be written)."""
+    if not path.endswith(".onnx"):
+        raise ValueError(f"{path}: the output file must end in .onnx")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise ValueError(f"{path}: no folder {folder}")
+    if os.path.isdir(path):
+        raise ValueError(f"{path}: is a folder; name the .onnx file")
+    try:  # before the conversion, which takes a while
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
+            pass
+    except OSError as e:
+        raise ValueError(f"{path}: cannot write in {folder} ({e.strerror})") from None
+    return folder
+
+
+def readable(tmp: str) -> None:
+    """A temporary file made readable as a plain new file would be (mkstemp makes it the owner's only)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(tmp, 0o666 & ~mask)
+
+
+def guard_of(ns: argparse.Namespace) -> shield.ShieldSpec | None:
+    """The shield the flags ask for (ValueError naming a setting out of range or given without --shield)."""
+    default = shield.ShieldSpec()
+    if ns.shield is None:
+        for name in ("horizon", "margin"):
+            if getattr(ns, "shield_" + name) != getattr(default, name):
+                raise ValueError(f"--shield-{name}: only with --shield")
+        if ns.shield_map is not None:
+            raise ValueError("--shield-map: only with --shield")
+        return None
+    spec = shield.ShieldSpec(horizon=ns.shield_horizon, margin=ns.shield_margin)
+    spec.check()
+    return spec
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,18 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not 0 <= ns.check <= 100_000:
             raise ValueError(f"--check must be in [0, 100,000], got {ns.check}")
-        if not ns.out.endswith(".onnx"):
-            raise ValueError(f"{ns.out}: the output file must end in .onnx")
-        folder = os.path.dirname(os.path.abspath(ns.out))
-        if not os.path.isdir(folder):
-            raise ValueError(f"{ns.out}: no folder {folder}")
-        if os.path.isdir(ns.out):
-            raise ValueError(f"{ns.out}: is a folder; name the .onnx file")
-        try:  # before the conversion, which takes a while
-            with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
-                pass
-        except OSError as e:
-            raise ValueError(f"{ns.out}: cannot write in {folder} ({e.strerror})") from None
+        guard = guard_of(ns)
+        folder = writable(ns.out)
+        shield_folder = writable(ns.shield) if guard is not None else None
         loaded = checkpoint.load(ns.run)
         pi = policy.Policy(loaded, ns.seed)
         fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".onnx", dir=folder)
@@ -54,15 +96,44 @@ def main(argv: list[str] | None = None) -> int:
                     raise ValueError(f"{ns.out}: the ONNX actions differ from JAX's by {worst:.2e} (> {TOLERANCE:g}); "
                                      "not written")
                 print(f"checked on {len(goal):,} recorded observations: largest difference from JAX {worst:.1e}")
+            if guard is not None:
+                write_shield(pi, loaded, ns, guard, shield_folder)
+            readable(tmp)
             os.replace(tmp, ns.out)
         finally:
             if os.path.exists(tmp):
                 os.remove(tmp)
-    except (checkpoint.CheckpointError, ImportError, ValueError, OSError) as e:
+    except (checkpoint.CheckpointError, ImportError, ValueError, OSError, MapError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"wrote {ns.out} (inputs sensor {list(pi_shape(pi))} and goal, output action)")
     return 0
+
+
+def write_shield(pi: policy.Policy, loaded: checkpoint.Loaded, ns: argparse.Namespace, guard: shield.ShieldSpec,
+                 folder: str) -> None:
+    """Convert and check the shield into --shield (through a temporary file: nothing half-written)."""
+    blocked = read_blocked(resolve_map_path(ns.shield_map)) if ns.shield_map else loaded.blocked
+    pi.shield = guard
+    discs = pi.config.discs_seen
+    sp = pi.shield_params(blocked, discs)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".onnx", dir=folder)
+    os.close(fd)
+    try:
+        onnx_export.export_shield(sp, discs, tmp)
+        if ns.check:
+            worst, changed = onnx_export.check_shield(sp, discs, tmp, onnx_export.shield_cases(sp, blocked, discs, ns.check))
+            if not worst <= TOLERANCE:
+                raise ValueError(f"{ns.shield}: the ONNX shield differs from JAX's by {worst:.2e} (> {TOLERANCE:g}); "
+                                 "not written")
+            print(f"shield checked on {ns.check:,} states ({changed:,} changed): largest difference from JAX {worst:.1e}")
+        readable(tmp)
+        os.replace(tmp, ns.shield)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    names = ", ".join(onnx_export.shield_inputs(sp, discs))
+    print(f"wrote {ns.shield} (the shield on {ns.shield_map or loaded.map_name}: inputs {names}; outputs action, changed)")
 
 
 def pi_shape(pi: policy.Policy) -> tuple:

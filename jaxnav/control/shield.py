@@ -7,8 +7,10 @@ walls as the environment's discs do; a fleet's other robots straight on). An act
 its first step keeps clear and, after it, the agent can keep clear for the rest of the horizon either by
 holding the action or by braking. The course is sampled `SUBSTEPS` times a step; `margin` covers what
 moves between two samples. A safe proposal passes unchanged; otherwise the shield takes the nearest safe
-action (in action space) from a fixed set of candidates under the same kinematics, braking last: when
-no candidate is safe it brakes.
+action (in action space) from a fixed set of candidates under the same kinematics, braking last. When
+no candidate is safe it takes the one that keeps clear longest: a disc still hits a robot that brakes,
+so braking then only gives up the last chance to evade (over the learned diff-drive robot among 8 discs
+on scatter-10, collisions 14.0% with braking, 3.3% with this: docs/safety.md).
 
 The walls are measured exactly: the distance from a sampled centre to the nearest blocked square around
 it (the cells of `body.window`), which must exceed the body's radius and the margin.
@@ -164,14 +166,39 @@ def disc_courses(p: ShieldParams, obs: obstacles.Obstacles, steps: int) -> jax.A
     return jnp.concatenate(out)
 
 
+def clear_samples(p: ShieldParams, pts: jax.Array, centres: jax.Array) -> jax.Array:
+    """bool[S T]: whether each sample of `pts` [S T, 2] keeps clear of the walls and of the discs at
+    `centres` [S T, K, 2]."""
+    ok = jax.vmap(lambda q: wall_clearance(p, q))(pts) > p.radius + p.margin
+    if centres.shape[1]:
+        ok &= jnp.all(jnp.sum((centres - pts[:, None]) ** 2, axis=-1) > (p.hit + p.margin) ** 2, axis=1)
+    return ok
+
+
 def clear(p: ShieldParams, pts: jax.Array, centres: jax.Array) -> jax.Array:
     """Whether the samples `pts` [S T, 2] keep clear of the walls and of the discs at `centres` [S T, K, 2]."""
-    walls = jax.vmap(lambda q: wall_clearance(p, q))(pts)
-    ok = jnp.all(walls > p.radius + p.margin)
-    if centres.shape[1]:
-        d2 = jnp.sum((centres - pts[:, None]) ** 2, axis=-1)
-        ok &= jnp.all(d2 > (p.hit + p.margin) ** 2)
-    return ok
+    return jnp.all(clear_samples(p, pts, centres))
+
+
+def clear_for(ok: jax.Array) -> jax.Array:
+    """int32: how many samples a course keeps clear before its first unclear one (all of them when none is)."""
+    return jnp.argmin(jnp.concatenate([ok, jnp.zeros(1, bool)])).astype(jnp.int32)
+
+
+def lasts(p: ShieldParams, state: nav.EnvState, action: jax.Array, centres: jax.Array) -> jax.Array:
+    """int32: how many of the horizon's samples the action keeps clear, holding it or braking after its
+    first step, whichever lasts longer (`centres`: the discs' courses, `disc_courses`). All of them
+    (`SUBSTEPS` x horizon) is safe."""
+    first, d1 = course(p, state.pos, state.drive, action[None])
+    ok = clear_samples(p, first, centres[:SUBSTEPS])
+    if p.horizon == 1:
+        return clear_for(ok)
+    rest = p.horizon - 1
+    hold, _ = course(p, first[-1], d1, jnp.broadcast_to(action, (rest, 2)))
+    stop, _ = course(p, first[-1], d1, jnp.broadcast_to(p.candidates[-1], (rest, 2)))
+    later = centres[SUBSTEPS:]
+    return jnp.maximum(clear_for(jnp.concatenate([ok, clear_samples(p, hold, later)])),
+                       clear_for(jnp.concatenate([ok, clear_samples(p, stop, later)])))
 
 
 def safe(p: ShieldParams, state: nav.EnvState, action: jax.Array, centres: jax.Array | None = None) -> jax.Array:
@@ -179,26 +206,21 @@ def safe(p: ShieldParams, state: nav.EnvState, action: jax.Array, centres: jax.A
     (`centres`: the discs' courses, `disc_courses`, computed when not given)."""
     if centres is None:
         centres = disc_courses(p, state.obstacles, p.horizon)
-    first, d1 = course(p, state.pos, state.drive, action[None])
-    ok = clear(p, first, centres[:SUBSTEPS])
-    if p.horizon == 1:
-        return ok
-    rest = p.horizon - 1
-    hold, _ = course(p, first[-1], d1, jnp.broadcast_to(action, (rest, 2)))
-    stop, _ = course(p, first[-1], d1, jnp.broadcast_to(p.candidates[-1], (rest, 2)))
-    later = centres[SUBSTEPS:]
-    return ok & (clear(p, hold, later) | clear(p, stop, later))
+    return lasts(p, state, action, centres) == SUBSTEPS * p.horizon
 
 
 def shield_one(p: ShieldParams, state: nav.EnvState, action: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """One agent's (shielded action, whether the shield changed it)."""
+    """One agent's (shielded action, whether the shield changed it). When no candidate is safe, the one
+    that keeps clear longest (the nearest of those): the last moment to evade is often past when braking
+    alone is checked, since a disc still hits a robot that stands."""
     action = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
     centres = disc_courses(p, state.obstacles, p.horizon)
-    ok = safe(p, state, action, centres)
-    cand_ok = jax.vmap(lambda a: safe(p, state, a, centres))(p.candidates)
-    dist = jnp.sum((p.candidates - action) ** 2, axis=1)
-    dist = jnp.where(cand_ok, dist, jnp.inf).at[-1].set(jnp.where(cand_ok[-1], 1e9, jnp.inf))  # braking last
-    pick = jnp.where(jnp.any(cand_ok), jnp.argmin(dist), p.candidates.shape[0] - 1)
+    full = SUBSTEPS * p.horizon
+    ok = lasts(p, state, action, centres) == full
+    last = jax.vmap(lambda a: lasts(p, state, a, centres))(p.candidates)
+    dist = jnp.sum((p.candidates - action) ** 2, axis=1).at[-1].set(1e9)  # braking last among equals
+    best = jnp.max(last)
+    pick = jnp.argmin(jnp.where(last == best, dist, jnp.inf))
     return jnp.where(ok, action, p.candidates[pick]), ~ok
 
 

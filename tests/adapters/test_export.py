@@ -1,5 +1,6 @@
 """ONNX export: the file's actions under onnxruntime equal JAX's on recorded observations, for the point
-agent and a diff-drive robot with lidar; and the robot's Policy builds the environment's observation."""
+agent and a diff-drive robot with lidar; the shield's file equals the JAX shield; and the robot's Policy
+builds the environment's observation."""
 import contextlib
 import io
 
@@ -11,6 +12,7 @@ from test_policy import saved
 from jaxnav.adapters import onnx_export, policy
 from jaxnav.cli import export as export_cli
 from jaxnav.env import nav
+from jaxnav.maps.files import read_blocked, resolve_map_path
 from jaxnav.train import checkpoint
 
 ROBOT = dict(robot_drive="diff", robot_sensor="lidar", robot_radius=0.5, disc_count=2)
@@ -40,6 +42,21 @@ def test_onnx_actions_equal_jax_on_recorded_observations(tmp_path, robot):
     np.testing.assert_allclose(onnx_export.run(out, sensor, goal), pi(sensor, goal), atol=1e-5)
 
 
+@pytest.mark.slow
+def test_the_shield_file_equals_the_jax_shield(tmp_path):
+    path = saved(tmp_path, robot_drive="diff", robot_radius=0.5, disc_count=2)
+    out, guard = str(tmp_path / "policy.onnx"), str(tmp_path / "shield.onnx")
+    code, stdout, stderr = export(path, out, "--shield", guard, "--shield-map", "maze2.png", "--check", "200")
+    assert code == 0, stderr
+    assert "shield checked on 200 states" in stdout and "wrote " + guard in stdout and stderr == ""
+    blocked = read_blocked(resolve_map_path("maze2.png"))
+    pi = policy.load(path)
+    sp = pi.shield_params(blocked, 2)
+    cases = onnx_export.shield_cases(sp, blocked, 2, 300, seed=11)  # other states than the CLI's check
+    worst, changed = onnx_export.check_shield(sp, 2, guard, cases)
+    assert worst <= 1e-5 and 30 < changed < 270  # it both passes and replaces actions
+
+
 def test_export_refuses_bad_input_with_one_line(tmp_path):
     path = saved(tmp_path)
     (tmp_path / "d.onnx").mkdir()
@@ -48,7 +65,12 @@ def test_export_refuses_bad_input_with_one_line(tmp_path):
                          ([path, str(tmp_path / "p.onnx"), "--check", "-1"], "--check"),
                          ([path, str(tmp_path / "d.onnx")], "is a folder"),
                          ([path, "/proc/p.onnx"], "cannot write in /proc"),
-                         ([path, "x.onnx", "--sed", "1"], "did you mean --seed?")]:
+                         ([path, "x.onnx", "--sed", "1"], "did you mean --seed?"),
+                         ([path, str(tmp_path / "p.onnx"), "--shield-horizon", "5"], "--shield-horizon: only with --shield"),
+                         ([path, str(tmp_path / "p.onnx"), "--shield-map", "maze2.png"], "--shield-map: only with"),
+                         ([path, str(tmp_path / "p.onnx"), "--shield", str(tmp_path / "s.txt")], "s.txt: the output file"),
+                         ([path, str(tmp_path / "p.onnx"), "--shield", str(tmp_path / "s.onnx"), "--shield-horizon", "0"],
+                          "--shield-horizon must be in [1, 64]")]:
         code, _, stderr = export(*args)
         assert code == 2 and stderr.count("\n") == 1 and stderr.startswith("error:") and needle in stderr
     assert [p.name for p in tmp_path.glob("*.onnx")] == ["d.onnx"] and not list(tmp_path.glob(".tmp-*"))

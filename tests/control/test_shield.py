@@ -77,6 +77,13 @@ def test_a_wall_ahead_at_full_speed_is_never_touched(kind):
     assert float(s.pos[1]) > 12.0  # it did drive on towards the wall before it stopped
 
 
+def test_a_course_is_clear_up_to_its_first_unclear_sample():
+    ok = lambda *b: shield.clear_for(jnp.asarray(b, bool))
+    assert int(ok(True, True, False, True)) == 2
+    assert int(ok(False, True)) == 0
+    assert int(ok(True, True, True)) == 3
+
+
 def test_a_safe_action_in_the_open_passes_unchanged():
     params, s0 = setup("diff")
     sp = shield.make(params)
@@ -109,12 +116,18 @@ def test_no_shielded_step_collides_when_a_safe_candidate_exists(kind):
         any_safe = jnp.any(jax.vmap(lambda x: shield.safe(sp, s, x))(sp.candidates))
         out, _ = shield.shield_one(sp, s, a)
         info = nav.step_env(s, out, params)[3]
-        return started_clear & any_safe, info["collision"] | info["contact"]
+        centres = shield.disc_courses(sp, s.obstacles, sp.horizon)
+        longest = jnp.max(jax.vmap(lambda x: shield.lasts(sp, s, x, centres))(sp.candidates))
+        trapped = started_clear & ~any_safe
+        kept_longest = shield.lasts(sp, s, out, centres) == longest
+        return started_clear & any_safe, info["collision"] | info["contact"], trapped, kept_longest
 
     f = jax.jit(jax.vmap(lambda p, c, v, h, a: one(p, c, v, h, a)))
-    checked, bad = f(jnp.asarray(pos, jnp.float32), jnp.asarray(centres, jnp.float32), jnp.asarray(vel, jnp.float32),
-                     jnp.asarray(heading, jnp.float32), jnp.asarray(proposal))
-    checked, bad = np.asarray(checked), np.asarray(bad)
+    out = f(jnp.asarray(pos, jnp.float32), jnp.asarray(centres, jnp.float32), jnp.asarray(vel, jnp.float32),
+            jnp.asarray(heading, jnp.float32), jnp.asarray(proposal))
+    checked, bad, trapped, longest = (np.asarray(x) for x in out)
     assert checked.sum() > 100  # most random states are ones the shield can act in
     assert not (checked & bad).any(), f"{int((checked & bad).sum())} shielded steps collided"
+    assert trapped.any()  # and some where no candidate is safe: there it keeps clear longest
+    assert longest[trapped].all(), f"{int((trapped & ~longest).sum())} trapped states did not get the longest-lasting action"
 
