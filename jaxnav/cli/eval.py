@@ -292,19 +292,32 @@ def fleet_table(ev: fleet_eval.FleetEvaluation) -> str:
     return "\n".join(lines)
 
 
+def fleet_paths_in_metres(positions: np.ndarray, frame) -> list[list[list[float]]]:
+    """The first fleet's paths (x, y) in the map's frame, in metres, one per robot until it left."""
+    return [np.round(frame.to_world(positions[~np.isnan(positions[:, r, 0]), r]), 3).tolist()
+            for r in range(positions.shape[1])]
+
+
 def fleet_main(ns: argparse.Namespace, loaded, path, cfg: TrainConfig, map_name: str, blocked, out: str,
-               stem: str) -> int:
-    """eval.py for fleets: the table, the JSON, the first fleet's picture and animation."""
+               stem: str, frame=None) -> int:
+    """eval.py for fleets: the table, the JSON, the first fleet's picture and animation (on a ROS map's
+    `frame`, its robots' paths in metres too)."""
     fleets = -(-ns.episodes // cfg.agents)
     ev = fleet_eval.on_map(loaded, cfg, map_name, blocked, fleets, ns.seed, ns.controller, mppi_spec(ns), guard_of(ns))
     result = {"map": map_name, "checkpoint": path, "controller": ev.controller, "agents": cfg.agents,
               "fleet": cfg.fleet, "horizon": cfg.horizon, "fleets": fleets, "max_steps": cfg.max_steps,
               "seed": ns.seed, **{robots.PREFIX + name: getattr(cfg.robot, name) for name in ROBOT_FIELDS},
               "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
+    if frame is not None:
+        result["frame"] = {"resolution": frame.resolution, "origin": list(frame.origin)}
+        result["paths_m"] = fleet_paths_in_metres(np.asarray(ev.recorded[0][0]), frame)
     buf = io.BytesIO()
     plot.side_by_side(ev.pictures).save(buf, format="PNG")
     animation = plot.gif_bytes(fleet_eval.frames(ev, cfg.robot_radius, GIF_STEPS)) if ns.gif else None
     print(fleet_table(ev), flush=True)
+    if frame is not None:
+        print(f"in metres: {rosmap.describe(frame)}; the JSON holds the paths of the first fleet's robots (paths_m)",
+              flush=True)
     json_path, png_path = os.path.join(out, f"{stem}.json"), os.path.join(out, f"{stem}.png")
     files = {json_path: json.dumps(evaluate.jsonable(result), indent=1).encode(), png_path: buf.getvalue(),
              **({ns.gif: animation} if animation is not None else {})}
@@ -348,10 +361,12 @@ def main(argv: list[str] | None = None) -> int:
         run_dir = None if path is None else path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
         out = ns.out or os.path.join(run_dir or "runs", "eval")
         agents = ns.agents if ns.agents is not None else cfg.agents
+        ros = ns.map is not None and map_name.lower().endswith(ROS_SUFFIXES)  # a ROS map named here: metres too
+        frame = rosmap.read_ros(resolve_map_path(map_name), ns.unknown_free, resolution)[1] if ros else None
         if agents > 1 or ns.controller == "prioritized":
             fleet_cfg = fleet_config(ns, cfg, agents, robot, loaded)
             check_outputs(out, ns.gif)
-            return fleet_main(ns, loaded, path, fleet_cfg, map_name, blocked, out, stem)
+            return fleet_main(ns, loaded, path, fleet_cfg, map_name, blocked, out, stem, frame)
         if ns.fleet is not None or ns.horizon is not None:
             raise ValueError(f"--{'fleet' if ns.fleet is not None else 'horizon'}: only with --agents > 1")
         check_outputs(out, ns.gif)
@@ -366,9 +381,7 @@ def main(argv: list[str] | None = None) -> int:
                   "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,
                   "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
                   "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
-        frame = None
-        if ns.map and map_name.lower().endswith(ROS_SUFFIXES):  # a ROS map named here: metres too
-            frame = rosmap.read_ros(resolve_map_path(map_name), ns.unknown_free, resolution)[1]
+        if frame is not None:
             ev = dataclasses.replace(ev, per_seed=[in_metres(r, frame.resolution) for r in ev.per_seed])
             result["per_seed"] = ev.per_seed
             result["frame"] = {"resolution": frame.resolution, "origin": list(frame.origin)}

@@ -141,7 +141,11 @@ def classify(arr: np.ndarray, mode: str, negate: bool, occ: float, free: float) 
 
 def frame_line(path: str, resolution: float = 0.0) -> str:
     """A ROS map's frame in words: its resolution and origin."""
-    f = read_ros(path, resolution=resolution)[1]
+    return describe(read_ros(path, resolution=resolution)[1])
+
+
+def describe(f: Frame) -> str:
+    """A frame in words: its resolution and origin."""
     return f"{f.resolution:g} m per cell, origin ({f.origin[0]:g}, {f.origin[1]:g}, yaw {f.origin[2]:g})"
 
 

@@ -60,6 +60,12 @@ def test_fleets_train_and_evaluate_in_both_modes_on_every_map_format(tmp_path):
         assert ("throughput" in row) == (mode == "lifelong") and ("makespan" in row) == (mode == "episodic")
         assert gif.stat().st_size > 1000 and (out / f"{stem}.png").exists()
         assert "fleets of 3 robots" in proc.stdout
+        if name == "office.yaml":  # a ROS map: the first fleet's paths in metres, in its frame
+            assert res["frame"]["resolution"] == 0.05 and len(res["paths_m"]) == 3
+            cells = np.array(res["paths_m"][0]) / 0.05  # origin (0, 0): x is the column, y counts rows up
+            assert cells.shape[1] == 2 and (cells >= 0).all() and (cells <= 30).all()
+        else:
+            assert "paths_m" not in res
 
 
 def test_fleet_baselines_need_no_checkpoint_and_bad_fleet_flags_are_one_line(tmp_path):
