@@ -31,6 +31,7 @@ from jaxnav.learn.ddpg import LearnerSpec
 # The defaults differ from it only here; a checkpoint from before they did, missing one of these, had it.
 PAPER = {"procedural": 0, "guidance": "euclidean", "action_reg": 0.0}
 DEFAULT_PROCEDURAL = 32  # generated maps in the default bank (the guidance study's)
+STUDY_STEPS = 2_048_000  # env steps per seed of the studies' runs: the default before it was halved (docs/speed.md)
 # flags (and stored configs' keys) renamed to the specs' names; the old ones still work, with a note, until the
 # next release
 RENAMED = {"obstacles": "disc_count", "obstacles_min": "disc_min_count", "obstacle_radius": "disc_radius",
@@ -64,7 +65,7 @@ class TrainConfig:
                                    "distance) or euclidean (the straight line, the paper's)")
     goals_per_map: int = _f(64, "distinct goal cells per map under geodesic guidance (one distance field each)")
     num_envs: int = _f(512, "environments stepped in parallel")
-    total_steps: int = _f(2_048_000, "environment steps in total (all envs together, per seed; rounded up to whole chunks)")
+    total_steps: int = _f(1_024_000, "environment steps in total (all envs together, per seed; rounded up to whole chunks)")
     seed: int = _f(0, "random seed (seed i of --num-seeds uses seed + i)")
     num_seeds: int = _f(1, "independent agents trained at once, vmapped in one program")
     devices: int = _f(0, "devices to use, 0 = all (1: the one-device program exactly); --num-seeds > 1 spreads the "

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxnav import compiler
-from jaxnav.config import PAPER, TrainConfig
+from jaxnav.config import PAPER, STUDY_STEPS, TrainConfig
 from jaxnav.control import rollout
 from jaxnav.env import nav
 from jaxnav.train import bank, loop
@@ -80,7 +80,7 @@ def rejax_run(seed: int, seconds: float, chunk_steps: int) -> list[dict]:
     have passed: greedy success after every `chunk_steps` env steps."""
     from rejax import TD3
 
-    cfg = TrainConfig(seed=seed, **PAPER)
+    cfg = TrainConfig(seed=seed, total_steps=STUDY_STEPS, **PAPER)
     maps = bank.bank_for(cfg)
     shim, shim_params = gymnax009_env(bank.env_params_for(maps, cfg))
     algo = TD3.create(env=shim, env_params=shim_params, num_envs=512, total_timesteps=chunk_steps,
@@ -110,7 +110,7 @@ def jaxnav_run(seed: int, out: str) -> list[dict]:
 
     from jaxnav.train import checkpoint
     os.makedirs(out, exist_ok=True)
-    loop.train(TrainConfig(seed=seed, out=out, **PAPER), out)
+    loop.train(TrainConfig(seed=seed, out=out, total_steps=STUDY_STEPS, **PAPER), out)
     ex = checkpoint.load(out).extra
     rows = [{"env_steps": r["env_steps"], "elapsed_s": t["elapsed_s"], "greedy_success": r["greedy_success"]}
             for r, t in zip(ex["rows"], ex["timing"])]

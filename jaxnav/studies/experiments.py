@@ -45,7 +45,7 @@ import numpy as np
 from PIL import Image
 
 from jaxnav import plot
-from jaxnav.config import PAPER, TrainConfig
+from jaxnav.config import PAPER, STUDY_STEPS, TrainConfig
 from jaxnav.env import nav
 from jaxnav.env.discs import MOTION
 from jaxnav.evaluation import evaluate
@@ -223,14 +223,14 @@ def animation(loaded, map_name: str, obstacles: int, episodes: int = 3, frames: 
 
 def training_baselines(seeds: int, docs: str) -> dict:
     """The follower and the replanner on the episodes of the final greedy evaluation of `python train.py
-    --seed S` (defaults otherwise) for S = 0 .. seeds - 1: the same start/goal table and key as the run's
+    --paper --total-steps 2048000 --seed S` for S = 0 .. seeds - 1: the same start/goal table and key as the run's
     last chunk. No training."""
     import jax
 
     from jaxnav.control import controllers, rollout
     out = {}
     for seed in range(seeds):
-        cfg = TrainConfig(seed=seed, **PAPER)
+        cfg = TrainConfig(seed=seed, total_steps=STUDY_STEPS, **PAPER)
         maps = bank.bank_for(cfg)
         params = bank.eval_params_for(maps, cfg)
         last = -(-cfg.iterations // cfg.chunk_iters) - 1
@@ -308,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m jaxnav.studies.experiments", description=__doc__.splitlines()[0])
     p.add_argument("--study", choices=sorted(STUDIES) + ["training"], default="paper", help="which comparison to run")
     p.add_argument("--seeds", type=int, default=3, help="seeds per variant (vmapped)")
-    p.add_argument("--total-steps", type=int, default=TrainConfig.total_steps, help="env steps per seed")
+    p.add_argument("--total-steps", type=int, default=STUDY_STEPS, help="env steps per seed (default: %(default)s)")
     p.add_argument("--episodes", type=int, default=1000, help="evaluation episodes per map and seed")
     p.add_argument("--out", default="runs/paper", help="folder for the training runs")
     p.add_argument("--docs", default="docs", help="folder for the table and pictures")

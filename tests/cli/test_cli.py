@@ -344,7 +344,15 @@ def test_a_warm_up_longer_than_the_run_is_named():
     from jaxnav.config import TrainConfig
     short = TrainConfig(num_envs=16, total_steps=4800, warmup_steps=25_600)
     assert "--warmup-steps 25,600 covers the whole run of 4,800 env steps" in warnings_for(short)[0]
-    assert warnings_for(TrainConfig()) == []  # the default run: 25,600 of 2,048,000 steps
+    assert warnings_for(TrainConfig()) == []  # the default run: 25,600 of 1,024,000 steps
+
+
+def test_a_robot_at_the_point_agents_default_length_is_told_to_train_longer():
+    from jaxnav.cli.train import warnings_for
+    from jaxnav.config import TrainConfig
+    for robot in ({"robot_drive": "diff"}, {"robot_radius": 0.5}, {"disc_count": 8}, {"agents": 4, "robot_radius": 0.5}):
+        assert "pass --total-steps 2048000" in warnings_for(TrainConfig(**robot))[0]
+        assert warnings_for(TrainConfig(total_steps=2_048_000, **robot)) == []
 
 
 @pytest.mark.slow
