@@ -82,15 +82,7 @@ def mppi_spec(ns: argparse.Namespace) -> mppi.MppiSpec:
 def guard_of(ns: argparse.Namespace) -> shield.ShieldSpec | None:
     """The shield the flags ask for (None without --shield; ValueError naming a setting out of range or
     given without --shield)."""
-    default = shield.ShieldSpec()
-    if not ns.shield:
-        for name in ("horizon", "margin"):
-            if getattr(ns, "shield_" + name) != getattr(default, name):
-                raise ValueError(f"--shield-{name}: only with --shield")
-        return None
-    spec = shield.ShieldSpec(horizon=ns.shield_horizon, margin=ns.shield_margin)
-    spec.check()
-    return spec
+    return shield.ShieldSpec.of_flags(ns.shield, ns.shield_horizon, ns.shield_margin)
 
 
 def parser() -> argparse.ArgumentParser:

@@ -62,17 +62,9 @@ def readable(tmp: str) -> None:
 
 def guard_of(ns: argparse.Namespace) -> shield.ShieldSpec | None:
     """The shield the flags ask for (ValueError naming a setting out of range or given without --shield)."""
-    default = shield.ShieldSpec()
-    if ns.shield is None:
-        for name in ("horizon", "margin"):
-            if getattr(ns, "shield_" + name) != getattr(default, name):
-                raise ValueError(f"--shield-{name}: only with --shield")
-        if ns.shield_map is not None:
-            raise ValueError("--shield-map: only with --shield")
-        return None
-    spec = shield.ShieldSpec(horizon=ns.shield_horizon, margin=ns.shield_margin)
-    spec.check()
-    return spec
+    if ns.shield is None and ns.shield_map is not None:
+        raise ValueError("--shield-map: only with --shield")
+    return shield.ShieldSpec.of_flags(ns.shield is not None, ns.shield_horizon, ns.shield_margin)
 
 
 def main(argv: list[str] | None = None) -> int:

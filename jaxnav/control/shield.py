@@ -40,6 +40,19 @@ class ShieldSpec:
     horizon: int = 3  # steps checked
     margin: float = 0.25  # cells kept beyond contact
 
+    @classmethod
+    def of_flags(cls, on: bool, horizon: int, margin: float) -> ShieldSpec | None:
+        """The shield a CLI's --shield, --shield-horizon and --shield-margin ask for (None when off; ValueError
+        naming a setting out of range, or given without --shield)."""
+        if not on:
+            for name, value in (("horizon", horizon), ("margin", margin)):
+                if value != getattr(cls, name):
+                    raise ValueError(f"--shield-{name}: only with --shield")
+            return None
+        spec = cls(horizon=horizon, margin=margin)
+        spec.check()
+        return spec
+
     def check(self) -> None:
         """ValueError naming the setting out of range."""
         if not 1 <= self.horizon <= 64:
