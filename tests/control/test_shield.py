@@ -128,6 +128,7 @@ def test_no_shielded_step_collides_when_a_safe_candidate_exists(kind):
     checked, bad, trapped, longest = (np.asarray(x) for x in out)
     assert checked.sum() > 100  # most random states are ones the shield can act in
     assert not (checked & bad).any(), f"{int((checked & bad).sum())} shielded steps collided"
-    assert trapped.any()  # and some where no candidate is safe: there it keeps clear longest
+    if kind == "diff":  # a forward-only robot is often trapped here; a holonomic one finds a way out in every state
+        assert trapped.any()  # and where no candidate is safe, it keeps clear longest
     assert longest[trapped].all(), f"{int((trapped & ~longest).sum())} trapped states did not get the longest-lasting action"
 
