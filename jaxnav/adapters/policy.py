@@ -86,10 +86,9 @@ class Policy:
             self._maps[key] = (m, nav.make_params(m, discs=Discs(radius=radius), robot=self.config.robot))
         return (key,) + self._maps[key]
 
-    def shield_params(self, blocked: np.ndarray, discs: int) -> shields.ShieldParams:
-        """The shield of this policy's robot on the map `blocked` among `discs` discs (its `shield` spec)."""
-        params = self._environment(np.asarray(blocked, bool))[2]
-        return shields.make(params.replace(discs=params.discs.replace(count=discs)), self.shield or shields.ShieldSpec())
+    def shield_params(self, blocked: np.ndarray, discs: int, spec: shields.ShieldSpec) -> shields.ShieldParams:
+        """The shield `spec` of this policy's robot on the map `blocked` among `discs` discs."""
+        return shield_for(self._environment(np.asarray(blocked, bool))[2], discs, spec)
 
     def _field_rows(self, key: bytes, m: MapData, cells: np.ndarray) -> tuple[jax.Array, np.ndarray]:
         """The map's geodesic field table and each goal cell's row in it ([n, 2] cells). The fields of the
@@ -145,7 +144,7 @@ class Policy:
         patch, goal_vector = observations(params, fields, jnp.asarray(slots, jnp.int32), pos, g, now, prev, d, stack)
         actions = self(patch, goal_vector)
         if self.shield is not None:
-            sp = shields.make(params.replace(discs=params.discs.replace(count=now.shape[1])), self.shield)
+            sp = shield_for(params, now.shape[1], self.shield)
             actions, changed = shielded(sp, jnp.asarray(actions), pos, g, now, prev, d)
             actions, self.last_interventions = np.asarray(actions), np.asarray(changed)
         return actions[0] if single else actions
@@ -170,6 +169,11 @@ def observations(params: nav.EnvParams, fields: jax.Array | None, slots, pos, go
         return patch, nav.goal_part(vec, d, params)
 
     return jax.vmap(one)(slots, pos, goal, now, prev, d)
+
+
+def shield_for(params: nav.EnvParams, discs: int, spec: shields.ShieldSpec) -> shields.ShieldParams:
+    """The shield on a policy's environment among `discs` discs (their count is the caller's)."""
+    return shields.make(params.replace(discs=params.discs.replace(count=discs)), spec)
 
 
 @jax.jit

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import tempfile
@@ -53,11 +54,21 @@ def writable(path: str) -> str:
     return folder
 
 
-def readable(tmp: str) -> None:
-    """A temporary file made readable as a plain new file would be (mkstemp makes it the owner's only)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(tmp, 0o666 & ~mask)
+@contextlib.contextmanager
+def written(folder: str, dest: str):
+    """A temporary file in `folder` to write; moved onto `dest` (readable as a plain new file would be:
+    mkstemp makes it the owner's only) when the block ends without an error, removed either way."""
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".onnx", dir=folder)
+    os.close(fd)
+    try:
+        yield tmp
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
+        os.replace(tmp, dest)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def guard_of(ns: argparse.Namespace) -> shield.ShieldSpec | None:
@@ -77,9 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         shield_folder = writable(ns.shield) if guard is not None else None
         loaded = checkpoint.load(ns.run)
         pi = policy.Policy(loaded, ns.seed)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".onnx", dir=folder)
-        os.close(fd)
-        try:
+        with written(folder, ns.out) as tmp:
             onnx_export.export(pi, tmp)
             if ns.check:
                 sensor, goal = onnx_export.recorded(pi, loaded.blocked, loaded.map_name, ns.check)
@@ -90,11 +99,6 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"checked on {len(goal):,} recorded observations: largest difference from JAX {worst:.1e}")
             if guard is not None:
                 write_shield(pi, loaded, ns, guard, shield_folder)
-            readable(tmp)
-            os.replace(tmp, ns.out)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
     except (checkpoint.CheckpointError, ImportError, ValueError, OSError, MapError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -106,12 +110,9 @@ def write_shield(pi: policy.Policy, loaded: checkpoint.Loaded, ns: argparse.Name
                  folder: str) -> None:
     """Convert and check the shield into --shield (through a temporary file: nothing half-written)."""
     blocked = read_blocked(resolve_map_path(ns.shield_map)) if ns.shield_map else loaded.blocked
-    pi.shield = guard
     discs = pi.config.discs_seen
-    sp = pi.shield_params(blocked, discs)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".onnx", dir=folder)
-    os.close(fd)
-    try:
+    sp = pi.shield_params(blocked, discs, guard)
+    with written(folder, ns.shield) as tmp:
         onnx_export.export_shield(sp, discs, tmp)
         if ns.check:
             worst, changed = onnx_export.check_shield(sp, discs, tmp, onnx_export.shield_cases(sp, blocked, discs, ns.check))
@@ -119,11 +120,6 @@ def write_shield(pi: policy.Policy, loaded: checkpoint.Loaded, ns: argparse.Name
                 raise ValueError(f"{ns.shield}: the ONNX shield differs from JAX's by {worst:.2e} (> {TOLERANCE:g}); "
                                  "not written")
             print(f"shield checked on {ns.check:,} states ({changed:,} changed): largest difference from JAX {worst:.1e}")
-        readable(tmp)
-        os.replace(tmp, ns.shield)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
     names = ", ".join(onnx_export.shield_inputs(sp, discs))
     print(f"wrote {ns.shield} (the shield on {ns.shield_map or loaded.map_name}: inputs {names}; outputs action, changed)")
 

@@ -9,6 +9,7 @@ import time
 
 from jaxnav import compiler, config
 from jaxnav.config import STUDY_STEPS, ConfigError, TrainConfig
+from jaxnav.env.robot import Robot
 from jaxnav.maps import rosmap
 from jaxnav.maps.errors import MapError
 from jaxnav.maps.files import ROS_SUFFIXES
@@ -174,7 +175,7 @@ def warnings_for(cfg: TrainConfig) -> list[str]:
     if cfg.warmup_steps >= total:
         return [f"--warmup-steps {cfg.warmup_steps:,} covers the whole run of {total:,} env steps: every action "
                 "is random and the greedy policy is never trained on its own; lower --warmup-steps"]
-    harder = cfg.robot_radius or cfg.robot_drive == "diff" or cfg.robot_sensor == "lidar" or cfg.disc_count or cfg.agents > 1
+    harder = cfg.robot != Robot() or cfg.disc_count or cfg.agents > 1
     if harder and cfg.total_steps == TrainConfig.total_steps:  # the default length is the static point agent's
         return [f"the default --total-steps {cfg.total_steps:,} is the static point agent's: a robot, discs or a "
                 f"fleet learn for longer (a diff-drive robot among 8 discs: 83.2% greedy success on its bank at "

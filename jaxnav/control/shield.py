@@ -228,8 +228,7 @@ def shield_one(p: ShieldParams, state: nav.EnvState, action: jax.Array) -> tuple
     alone is checked, since a disc still hits a robot that stands."""
     action = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
     centres = disc_courses(p, state.obstacles, p.horizon)
-    full = SUBSTEPS * p.horizon
-    ok = lasts(p, state, action, centres) == full
+    ok = safe(p, state, action, centres)
     last = jax.vmap(lambda a: lasts(p, state, a, centres))(p.candidates)
     dist = jnp.sum((p.candidates - action) ** 2, axis=1).at[-1].set(1e9)  # braking last among equals
     best = jnp.max(last)

@@ -11,6 +11,7 @@ from test_policy import saved
 
 from jaxnav.adapters import onnx_export, policy
 from jaxnav.cli import export as export_cli
+from jaxnav.control import shield
 from jaxnav.env import nav
 from jaxnav.maps.files import read_blocked, resolve_map_path
 from jaxnav.train import checkpoint
@@ -51,7 +52,7 @@ def test_the_shield_file_equals_the_jax_shield(tmp_path):
     assert "shield checked on 200 states" in stdout and "wrote " + guard in stdout and stderr == ""
     blocked = read_blocked(resolve_map_path("maze2.png"))
     pi = policy.load(path)
-    sp = pi.shield_params(blocked, 2)
+    sp = pi.shield_params(blocked, 2, shield.ShieldSpec())
     cases = onnx_export.shield_cases(sp, blocked, 2, 300, seed=11)  # other states than the CLI's check
     worst, changed = onnx_export.check_shield(sp, 2, guard, cases)
     assert worst <= 1e-5 and 30 < changed < 270  # it both passes and replaces actions
