@@ -53,9 +53,10 @@ class TrainConfig:
 
     map: str = _f("", "training map: a name in maps/ or a path (an image, a Moving AI .map or a ROS .yaml); repeat the "
                       "flag or use a glob for a bank of maps (default: train.png, or none with --procedural)")
-    resolution: float = _f(0.0, "resample every --map, a ROS .yaml, to cells of this many metres, a whole multiple of "
-                                "its own: a coarse cell is blocked if any of its cells is, unknown ones as "
-                                "--unknown-free says (0: the maps' own cells)")
+    resolution: float = _f(0.0, "resample every --map to coarser cells of this size, a whole multiple of its own: "
+                                "metres on a ROS .yaml, the file's cells (pixels) on an image or .map; a coarse cell is "
+                                "blocked if any of its cells is, unknown ones as --unknown-free says (0: the maps' own "
+                                "cells)")
     unknown_free: bool = _f(False, "ROS map_server maps (.yaml): treat unknown cells as free, not as untraversable")
     procedural: int = _f(-1, "generated maps added to the bank (scattered shapes, rooms, corridors, U-traps, mazes) "
                              "(default: -1, 32 without --map and none with it)")
@@ -94,6 +95,11 @@ class TrainConfig:
                                   "wall when the disc touches a blocked cell, with a moving obstacle at the sum of radii")
     robot_radius_m: float = _f(0.0, "the body's radius in metres, for ROS maps: sets --robot-radius from the maps' "
                                     "resolution (every --map a ROS .yaml, all of one resolution; 0: use --robot-radius)")
+    robot_control_period: float = _f(0.0, "seconds one environment step stands for on the real robot: with it "
+                                          "--robot-max-speed-m is in m/s, and eval.py gives episode times in seconds "
+                                          "(steps_s) (0: steps only)")
+    robot_max_speed_m: float = _f(0.0, "top speed in m/s, for ROS maps: sets --robot-max-speed from the maps' "
+                                       "resolution and --robot-control-period (0: use --robot-max-speed)")
     robot_drive: str = _f("holonomic", "holonomic (the action is the velocity on each axis) or diff (differential drive: "
                                        "the action is the linear and angular velocity, the robot has a heading)")
     robot_max_speed: float = _f(1.0, "top speed, cells per step (holonomic: on each axis)")
@@ -227,7 +233,8 @@ RANGES = {"num_envs": (1, 1 << 30), "total_steps": (1, 1 << 40), "num_seeds": (1
           "expl_noise": (0.0, 10.0), "target_noise": (0.0, 10.0), "noise_clip": (0.0, 10.0), "lr_decay": (0.0, 1.0),
           "action_reg": (0.0, 100.0), "warmup_steps": (0, 1 << 40), "collision_penalty": (0.0, 10_000.0),
           "procedural_size": (16, 1024),
-          "robot_radius_m": (0.0, 1000.0), "resolution": (0.0, 1000.0), "agents": (1, 65_536),
+          "robot_radius_m": (0.0, 1000.0), "robot_control_period": (0.0, 3600.0), "robot_max_speed_m": (0.0, 1000.0),
+          "resolution": (0.0, 1000.0), "agents": (1, 65_536),
           "horizon": (1, 1_000_000)}  # (learning rates and the gradient clip: any positive value; the NaN guard names
 # a run they make diverge)
 
@@ -261,7 +268,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     if cfg.fleet not in ("episodic", "lifelong"):
         raise ConfigError(f"--fleet must be episodic or lifelong, got {cfg.fleet!r}")
     if cfg.resolution and (cfg.procedural_maps or not cfg.map):
-        raise ConfigError("--resolution resamples ROS maps (--map office.yaml): generated maps have no cells in metres")
+        raise ConfigError("--resolution resamples map files (--map): generated maps are drawn at their --procedural-size")
     if cfg.agents == 1 and cfg.fleet != TrainConfig.fleet:
         raise ConfigError(f"--fleet {cfg.fleet} sets how a fleet's episodes run: add --agents N (N > 1)")
     if cfg.agents > 1 and not (cfg.robot_radius or cfg.robot_radius_m):

@@ -110,7 +110,12 @@ def parser() -> argparse.ArgumentParser:
     g_ep.add_argument("--guidance", default=None, choices=("euclidean", "geodesic"),
                    help="goal guidance (default: the checkpoint's, geodesic without one)")
     add_spec_flags(p.add_argument_group("discs"), disc_spec.PREFIX, DISC_FIELDS, Discs)
-    add_spec_flags(p.add_argument_group("robot"), robots.PREFIX, ROBOT_FIELDS, robots.Robot)
+    g_robot = p.add_argument_group("robot")
+    add_spec_flags(g_robot, robots.PREFIX, ROBOT_FIELDS, robots.Robot)
+    g_robot.add_argument("--robot-control-period", type=float, default=None, metavar="SECONDS",
+                         help="seconds one step stands for on the real robot: the JSON and the table give episode "
+                              "times in seconds too (steps_s; a fleet's makespan_s, sum_of_costs_s) (default: the "
+                              "checkpoint's, 0: steps only)")
     add_mppi_flags(g_ctl)
     g_ctl.add_argument("--shield", action="store_true", help="check every action over a short horizon against the "
                        "walls and the discs' courses and, if it would collide, take the nearest safe one of a fixed "
@@ -135,9 +140,10 @@ def parser() -> argparse.ArgumentParser:
                                                                f"(their first {GIF_STEPS} steps)")
     g_out.add_argument("--gif-episodes", type=int, default=3, help="episodes in the GIF (default: %(default)s)")
     g_map.add_argument("--unknown-free", action="store_true", help="ROS map_server maps: unknown cells are free")
-    g_map.add_argument("--resolution", type=float, default=None, metavar="METRES",
-                       help="resample the --map, a ROS .yaml, to cells of this many metres, a whole multiple of its "
-                            "own (default: the checkpoint's, the map's own cells without one)")
+    g_map.add_argument("--resolution", type=float, default=None, metavar="SIZE",
+                       help="resample the --map to coarser cells of this size, a whole multiple of its own: metres on "
+                            "a ROS .yaml, the file's cells (pixels) otherwise (default: the checkpoint's, the map's "
+                            "own cells without one)")
     g_ep.add_argument("--min-clearance", type=float, default=None, help="wall clearance of the start and goal cells drawn, "
                    "in cells (default: the checkpoint's, 3 without one)")
     g_ep.add_argument("--min-goal-dist", type=float, default=None, help="start-goal distance of the pairs drawn, in cells "
@@ -154,11 +160,26 @@ def latest_run(root: str = "runs") -> str:
 
 
 LENGTHS = ("min_clearance",)  # the metrics in cells, also reported in metres on a ROS map (`*_m`)
+TIMES = ("steps",)  # the metrics in steps, also reported in seconds with a control period (`*_s`)
+FLEET_TIMES = ("makespan", "sum_of_costs")
 
 
-def in_metres(res: dict, resolution: float) -> dict:
-    """A seed's metrics with each length's `*_m` twin, in metres."""
-    return {**res, **{f"{m}_m": {k: None if v is None else v * resolution for k, v in res[m].items()} for m in LENGTHS}}
+def scaled(v, by: float):
+    """A metric (a number, or a dict of statistics, whose count `n` stays) times `by`."""
+    if isinstance(v, dict):
+        return {k: x if x is None or k == "n" else x * by for k, x in v.items()}
+    return None if v is None else v * by
+
+
+def in_units(res: dict, resolution: float = 0.0, period: float = 0.0, times=TIMES) -> dict:
+    """A seed's metrics with their twins in real units: each length's `*_m` in metres (given the cells'
+    `resolution`), each time's `*_s` in seconds (given the control `period`)."""
+    out = dict(res)
+    if resolution:
+        out.update({f"{m}_m": scaled(res[m], resolution) for m in LENGTHS if m in res})
+    if period:
+        out.update({f"{m}_s": scaled(res[m], period) for m in times if m in res})
+    return out
 
 
 def paths_in_metres(recorded: tuple, frame, n: int) -> list[list[list[float]]]:
@@ -170,8 +191,8 @@ def paths_in_metres(recorded: tuple, frame, n: int) -> list[list[list[float]]]:
 def table(ev: evaluate.Evaluation) -> str:
     """A text table: one row per seed (mean +- std over episodes), then mean +- std over seeds; on a ROS
     map the lengths in metres too."""
-    metrics = METRICS + [f"{m}_m" for m in LENGTHS if f"{m}_m" in ev.per_seed[0]] + (
-        ["shield"] if "shield" in ev.per_seed[0] else [])
+    twins = [f"{m}_m" for m in LENGTHS] + [f"{m}_s" for m in TIMES]
+    metrics = METRICS + [m for m in twins if m in ev.per_seed[0]] + (["shield"] if "shield" in ev.per_seed[0] else [])
     learned = ev.controller.startswith("policy")
     head = f"{'seed' if learned else '':>6} " + " ".join(f"{m:>16}" for m in metrics)
     lines = [f"map {ev.map_name} ({ev.guidance} guidance), controller {ev.controller}: one decision for all "
@@ -200,7 +221,9 @@ def check(ns: argparse.Namespace) -> None:
         if v is not None and not lo <= v <= hi:
             raise ValueError(f"--{flag} must be in [{lo}, {hi}], got {v}")
     if ns.resolution is not None and not 0 <= ns.resolution <= 1000:
-        raise ValueError(f"--resolution must be in [0, 1000] metres (0: the map's own cells), got {ns.resolution}")
+        raise ValueError(f"--resolution must be in [0, 1000] (0: the map's own cells), got {ns.resolution}")
+    if ns.robot_control_period is not None and not 0 <= ns.robot_control_period <= 3600:
+        raise ValueError(f"--robot-control-period must be in [0, 3600] seconds, got {ns.robot_control_period}")
     if not 0 <= ns.replan_window <= MAX_WINDOW:
         raise ValueError(f"--replan-window must be in [0, {MAX_WINDOW}] (0: the whole map), got {ns.replan_window}")
     if not 0 <= ns.replan_horizon <= 64:
@@ -284,6 +307,11 @@ def fleet_table(ev: fleet_eval.FleetEvaluation) -> str:
     return "\n".join(lines)
 
 
+def period_of(ns: argparse.Namespace, cfg: TrainConfig) -> float:
+    """The control period: --robot-control-period, or the checkpoint's (0: none)."""
+    return ns.robot_control_period if ns.robot_control_period is not None else cfg.robot_control_period
+
+
 def fleet_paths_in_metres(positions: np.ndarray, frame) -> list[list[list[float]]]:
     """The first fleet's paths (x, y) in the map's frame, in metres, one per robot until it left."""
     return [np.round(frame.to_world(positions[~np.isnan(positions[:, r, 0]), r]), 3).tolist()
@@ -300,6 +328,10 @@ def fleet_main(ns: argparse.Namespace, loaded, path, cfg: TrainConfig, map_name:
               "fleet": cfg.fleet, "horizon": cfg.horizon, "fleets": fleets, "max_steps": cfg.max_steps,
               "seed": ns.seed, **{robots.PREFIX + name: getattr(cfg.robot, name) for name in ROBOT_FIELDS},
               "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
+    period = period_of(ns, cfg)
+    if period:
+        ev = dataclasses.replace(ev, per_seed=[in_units(r, period=period, times=FLEET_TIMES) for r in ev.per_seed])
+        result["per_seed"] = ev.per_seed
     if frame is not None:
         result["frame"] = {"resolution": frame.resolution, "origin": list(frame.origin)}
         result["paths_m"] = fleet_paths_in_metres(np.asarray(ev.recorded[0][0]), frame)
@@ -373,9 +405,12 @@ def main(argv: list[str] | None = None) -> int:
                   "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,
                   "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
                   "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
-        if frame is not None:
-            ev = dataclasses.replace(ev, per_seed=[in_metres(r, frame.resolution) for r in ev.per_seed])
+        period = period_of(ns, cfg)
+        if frame is not None or period:
+            ev = dataclasses.replace(ev, per_seed=[in_units(r, frame.resolution if frame else 0.0, period)
+                                                   for r in ev.per_seed])
             result["per_seed"] = ev.per_seed
+        if frame is not None:
             result["frame"] = {"resolution": frame.resolution, "origin": list(frame.origin)}
             result["paths_m"] = paths_in_metres(ev.recorded[0], frame, min(n, max(ns.paths, 1)))
         buf = io.BytesIO()

@@ -204,9 +204,9 @@ def resolve(ns: argparse.Namespace, argv: list[str]) -> tuple[TrainConfig, str, 
             cfg = dataclasses.replace(cfg, devices=0)
         return config.validate(cfg), ns.resume, loaded
     cfg = config.from_args(ns)
-    if cfg.robot_radius_m:  # metres on ROS maps: the maps' resolution gives the radius in cells
+    if cfg.robot_radius_m or cfg.robot_max_speed_m:  # metres on ROS maps: the maps' resolution gives cells
         from jaxnav.train import bank
-        cfg = bank.radius_in_cells(cfg)
+        cfg = bank.in_cells(cfg)
     cfg = config.validate(cfg)
     out = cfg.out or default_out(cfg)
     return dataclasses.replace(cfg, out=out), out, None

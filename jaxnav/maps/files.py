@@ -85,15 +85,15 @@ ROS_SUFFIXES = (".yaml", ".yml")
 
 def read_blocked(path: str, unknown_free: bool = False, resolution: float = 0.0) -> np.ndarray:
     """Read any supported map file: an image, a Moving AI `.map`, or a ROS map_server `.yaml` (whose unknown
-    cells are untraversable unless `unknown_free`; with `resolution` resampled to cells of that many
-    metres, which only a ROS map's cells have)."""
-    if resolution and not path.lower().endswith(ROS_SUFFIXES):
-        raise MapError(f"map {path}: --resolution needs a ROS map (.yaml): its cells have no size in metres")
-    if path.lower().endswith(".map"):
-        return load_movingai(path)
+    cells are untraversable unless `unknown_free`). With `resolution`, resampled to coarser cells of that
+    size: metres on a ROS map, the file's own cells (pixels) on the others."""
     if path.lower().endswith(ROS_SUFFIXES):
         return rosmap.read_ros(path, unknown_free, resolution)[0]
-    return load_image(path)
+    blocked = load_movingai(path) if path.lower().endswith(".map") else load_image(path)
+    if not resolution:
+        return blocked
+    own = rosmap.Frame(resolution=1.0, origin=(0.0, 0.0, 0.0), height=blocked.shape[0])
+    return rosmap.coarsen(blocked, own, resolution, path, unit="-pixel")[0]
 
 
 _PACKAGED_MAPS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data")  # maps/, linked or in a wheel

@@ -149,15 +149,15 @@ def describe(f: Frame) -> str:
     return f"{f.resolution:g} m per cell, origin ({f.origin[0]:g}, {f.origin[1]:g}, yaw {f.origin[2]:g})"
 
 
-def coarsen(blocked: np.ndarray, frame: Frame, resolution: float, path: str) -> tuple[np.ndarray, Frame]:
-    """The grid resampled to cells of `resolution` metres, a whole multiple of the map's: a coarse cell is
-    blocked if any of its fine cells is (the map's edge padded with blocked cells, as outside it is);
-    the origin, the lower-left corner, stays where it was."""
+def coarsen(blocked: np.ndarray, frame: Frame, resolution: float, path: str, unit: str = " m") -> tuple[np.ndarray, Frame]:
+    """The grid resampled to cells of `resolution` metres (of the map's `unit`), a whole multiple of the
+    map's: a coarse cell is blocked if any of its fine cells is (the map's edge padded with blocked cells,
+    as outside it is); the origin, the lower-left corner, stays where it was."""
     factor = resolution / frame.resolution
     k = int(round(factor))
     if k < 1 or abs(factor - k) > 1e-6 * factor:
         raise MapError(f"map {path}: --resolution {resolution:g} must be a whole multiple of its "
-                       f"{frame.resolution:g} m cells")
+                       f"{frame.resolution:g}{unit} cells")
     h, w = blocked.shape
     top, right = (-h) % k, (-w) % k  # the padding goes on top, so the lower-left corner keeps its place
     grid = np.pad(blocked, ((top, 0), (0, right)), constant_values=True)

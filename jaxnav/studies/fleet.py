@@ -22,6 +22,7 @@ import time
 import jax
 
 from jaxnav import compiler
+from jaxnav.control import shield
 from jaxnav.env import fleet, nav
 from jaxnav.evaluation import evaluate, fleet_eval
 from jaxnav.maps.errors import MapError
@@ -31,7 +32,8 @@ from jaxnav.studies.bench import consumed, env_throughput, timed, trainer_reads
 from jaxnav.train import bank, checkpoint
 
 CONTROLLERS = [("policy", "learned"), ("follow", "follow the guidance"), ("replan", "replan, foreseeing"),
-               ("prioritized", "prioritized replanning")]
+               ("prioritized", "prioritized replanning"), ("mppi", "MPPI"), ("policy", "learned + shield")]
+SHIELD = " + shield"  # a label ending so runs its controller under the safety shield
 WAREHOUSE = os.path.join("maps", "warehouse.png")
 
 
@@ -40,7 +42,8 @@ def run_on(loaded, cfg, path: str, fleets: int, seed: int, controllers=CONTROLLE
     out = {}
     blocked = read_blocked(path)
     for controller, label in controllers:
-        ev = fleet_eval.on_map(loaded, cfg, path, blocked, fleets, seed, controller)
+        guard = shield.ShieldSpec() if label.endswith(SHIELD) else None
+        ev = fleet_eval.on_map(loaded, cfg, path, blocked, fleets, seed, controller, guard=guard)
         mean = {k: sum(s[k] for s in ev.per_seed) / len(ev.per_seed) for k in ev.per_seed[0]}  # over a policy's seeds
         row = {**mean, "decision_ms": ev.decision_ms}
         out[label] = row
@@ -62,10 +65,10 @@ def held_out(loaded, agents: int, fleets: int, min_clearance: float, seed: int,
     return results, skipped
 
 
-def lifelong(loaded, robots: int, horizon: int, min_clearance: float, seed: int) -> dict:
+def lifelong(loaded, robots: int, horizon: int, min_clearance: float, seed: int, controllers=CONTROLLERS) -> dict:
     cfg = dataclasses.replace(loaded.config, min_clearance=min_clearance)
     cfg = fleet_eval.fleet_config(cfg, robots, "lifelong", horizon, loaded.config.max_steps, cfg.robot)
-    return run_on(loaded, cfg, WAREHOUSE, 1, seed)
+    return run_on(loaded, cfg, WAREHOUSE, 1, seed, controllers)
 
 
 def fleet_throughput(fp: fleet.FleetParams, n_envs: int, steps: int) -> float:
@@ -127,7 +130,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--parts", default="held_out,lifelong,speed")
     p.add_argument("--json", default=None, help="write the results here (parts not run are kept from it)")
     p.add_argument("--policy-only", default=None, metavar="LABEL", help="held out: evaluate only the run's policy, as "
-                   "LABEL, and add its rows to those in --json (the baselines' fleets are the same for every run)")
+                   "LABEL, and add its rows to those in --json (the baselines' fleets are the same for every run); a "
+                   f"LABEL ending in '{SHIELD}' runs it under the safety shield")
+    p.add_argument("--only", default=None, help="held out: evaluate only these controllers (comma-separated labels of "
+                   "CONTROLLERS) and add their rows to those in --json")
     ns = p.parse_args(argv)
     try:
         loaded = checkpoint.load(ns.run)
@@ -137,16 +143,20 @@ def main(argv: list[str] | None = None) -> int:
                 out = json.load(f)
         out.setdefault("run", ns.run)
         parts = ns.parts.split(",")
-        if "held_out" in parts and ns.policy_only:
-            rows, _ = held_out(loaded, 8, ns.fleets, ns.min_clearance, 0, [("policy", ns.policy_only)])
+        some = [("policy", ns.policy_only)] if ns.policy_only else [c for c in CONTROLLERS
+                                                                   if ns.only and c[1] in ns.only.split(",")]
+        if "held_out" in parts and some:
+            rows, _ = held_out(loaded, 8, ns.fleets, ns.min_clearance, 0, some)
             for name, by_ctrl in rows.items():
                 out.setdefault("held_out", {}).setdefault(name, {}).update(by_ctrl)
-            out.setdefault("runs", {})[ns.policy_only] = ns.run
+            if ns.policy_only:
+                out.setdefault("runs", {})[ns.policy_only] = ns.run
         elif "held_out" in parts:
             out["held_out"], out["skipped"] = held_out(loaded, 8, ns.fleets, ns.min_clearance, 0)
             out["held_out_settings"] = {"fleets": ns.fleets, "agents": 8, "min_clearance": ns.min_clearance}
         if "lifelong" in parts and ns.robots:
-            out["lifelong"] = lifelong(loaded, ns.robots, ns.horizon, ns.min_clearance, 0)
+            rows = lifelong(loaded, ns.robots, ns.horizon, ns.min_clearance, 0, some or CONTROLLERS)
+            out["lifelong"] = {**out.get("lifelong", {}), **rows} if some else rows
             out["lifelong_settings"] = {"robots": ns.robots, "horizon": ns.horizon}
         if "speed" in parts and ns.steps:
             out["speed"] = speed(loaded, ns.steps, ns.big, ns.min_clearance)

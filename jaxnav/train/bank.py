@@ -40,26 +40,44 @@ def bank_for(cfg: TrainConfig, stored: list[tuple[str, np.ndarray]] | None = Non
     return maps
 
 
-def radius_in_cells(cfg: TrainConfig) -> TrainConfig:
-    """The config with --robot-radius set from --robot-radius-m and its ROS maps' resolution (unchanged
-    when --robot-radius-m is 0). ConfigError naming the flag or the map that cannot give a resolution."""
-    if not cfg.robot_radius_m:
-        return cfg
-    if cfg.robot_radius:
-        raise ConfigError("--robot-radius-m sets --robot-radius from the maps' resolution: give one of them")
+def ros_resolution(cfg: TrainConfig, flag: str) -> float:
+    """The one resolution of the config's maps, all ROS maps (ConfigError naming `flag` or the map that
+    cannot give one)."""
     if cfg.procedural_maps or not cfg.map:
-        raise ConfigError("--robot-radius-m needs ROS maps (--map office.yaml): generated maps have no resolution")
+        raise ConfigError(f"{flag} needs ROS maps (--map office.yaml): generated maps have no resolution")
     resolutions = {}
     for name in cfg.map_names:
         path = resolve_map_path(name)
         if not path.lower().endswith(ROS_SUFFIXES):
-            raise ConfigError(f"--robot-radius-m needs ROS maps (.yaml): {name} is not one")
+            raise ConfigError(f"{flag} needs ROS maps (.yaml): {name} is not one")
         resolutions[name] = rosmap.read_ros(path, cfg.unknown_free, cfg.resolution)[1].resolution
     if len(set(resolutions.values())) > 1:
         listed = ", ".join(f"{n} {r:g} m" for n, r in resolutions.items())
-        raise ConfigError(f"--robot-radius-m: the maps' resolutions differ ({listed})")
-    res = next(iter(resolutions.values()))
-    return dataclasses.replace(cfg, robot_radius=cfg.robot_radius_m / res)
+        raise ConfigError(f"{flag}: the maps' resolutions differ ({listed})")
+    return next(iter(resolutions.values()))
+
+
+def in_cells(cfg: TrainConfig) -> TrainConfig:
+    """The config with --robot-radius and --robot-max-speed set from their metre twins (--robot-radius-m,
+    --robot-max-speed-m), its ROS maps' resolution and the control period; unchanged without the twins.
+    ConfigError naming the flag, or the map that cannot give a resolution."""
+    if cfg.robot_radius_m:
+        if cfg.robot_radius:
+            raise ConfigError("--robot-radius-m sets --robot-radius from the maps' resolution: give one of them")
+        cfg = dataclasses.replace(cfg, robot_radius=cfg.robot_radius_m / ros_resolution(cfg, "--robot-radius-m"))
+    if cfg.robot_max_speed_m:
+        if cfg.robot_max_speed != TrainConfig.robot_max_speed:
+            raise ConfigError("--robot-max-speed-m sets --robot-max-speed from the maps' resolution: give one of them")
+        if not cfg.robot_control_period:
+            raise ConfigError("--robot-max-speed-m needs --robot-control-period S, the seconds one step stands for")
+        res = ros_resolution(cfg, "--robot-max-speed-m")
+        cells = cfg.robot_max_speed_m * cfg.robot_control_period / res
+        if cells > 1:
+            raise ConfigError(f"--robot-max-speed-m {cfg.robot_max_speed_m:g} is {cells:.3g} cells a step at {res:g} m "
+                              f"cells and --robot-control-period {cfg.robot_control_period:g}; at most 1: use a shorter "
+                              f"period or coarser cells (--resolution)")
+        cfg = dataclasses.replace(cfg, robot_max_speed=cells)
+    return cfg
 
 
 def tables_for(maps: list[MapData], cfg: TrainConfig, seed: int, n_goals: int) -> list[np.ndarray]:

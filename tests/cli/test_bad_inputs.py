@@ -58,8 +58,8 @@ TRAIN = [  # (flags, what the error line must name)
     (["--robot-drve", "diff"], "--robot-drve: no such flag; did you mean --robot-drive?"),
     (["--zzz"], "--zzz: no such flag (--help lists them)"), (["--num-envs", "x"], "--num-envs"),
     (["--agents", "64", "--robot-radius", "0.5", "--min-clearance", "1.2"], "too few for --agents 64"),
-    (["--fleet", "lifelong"], "add --agents"), (["--resolution", "0.1"], "--resolution needs a ROS map"),
-    (["--resolution", "-1"], "--resolution"),
+    (["--fleet", "lifelong"], "add --agents"), (["--resolution", "0.1"], "whole multiple of its 1-pixel cells"),
+    (["--resolution", "-1"], "--resolution"), (["--robot-control-period", "nan"], "--robot-control-period"),
     (["--disc-radius", "2"], "--disc-radius changes the moving obstacles' settings"),
     (["--disc-speed", "0.2"], "add --disc-count"), (["--disc-min-count", "2"], "add --disc-count"),
 ]
@@ -90,8 +90,9 @@ EVAL = [
     (["--robot-reverse"], "add --robot-drive diff"),
     (["--robot-radius", "1.5", "--min-clearance", "1"], "needs --min-clearance"),
     (["--disc-radius", "2"], "--disc-radius changes the moving obstacles' settings"),
-    (["--disc-speed", "0.1"], "add --disc-count"), (["--resolution", "0.1"], "--resolution needs a ROS map"),
+    (["--disc-speed", "0.1"], "add --disc-count"), (["--resolution", "0.1"], "whole multiple of its 1-pixel cells"),
     (["--disc-cont", "2"], "did you mean --disc-count?"), (["--resolution", "-1"], "--resolution must be in"),
+    (["--robot-control-period", "-1"], "--robot-control-period must be in"),
     (["--checkpoint", "no-such-run"], "no-such-run"), (["--controller", "policy", "--checkpoint", "."], "checkpoint"),
 ]
 
@@ -178,9 +179,10 @@ def test_the_catalogue_is_long():
 
 
 @pytest.mark.slow
-def test_robot_radius_in_metres_on_a_ros_map(tmp_path):
-    """--robot-radius-m with a ROS map sets --robot-radius from its resolution; refused, one line each, with
-    an image map, with both flags and with maps of two resolutions."""
+def test_robot_radius_and_speed_in_metres_on_a_ros_map(tmp_path):
+    """--robot-radius-m and --robot-max-speed-m with a ROS map set --robot-radius and --robot-max-speed from
+    its resolution (and the control period); refused, one line each, with an image map, with both flags of a
+    pair, with maps of two resolutions, a speed without its period and one past a cell a step."""
     from jaxnav.config import TrainConfig
     from jaxnav.train import bank
     img = np.full((24, 24), 254, np.uint8)
@@ -190,13 +192,23 @@ def test_robot_radius_in_metres_on_a_ros_map(tmp_path):
         (tmp_path / f"{name}.yaml").write_text(f"image: office.pgm\nresolution: {res}\norigin: [0, 0, 0]\nnegate: 0\n"
                                                "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
     office, coarse = str(tmp_path / "office.yaml"), str(tmp_path / "coarse.yaml")
-    cfg = bank.radius_in_cells(TrainConfig(map=office, robot_radius_m=0.025))
-    assert cfg.robot_radius == pytest.approx(0.5) and bank.radius_in_cells(TrainConfig(map=office)).robot_radius == 0.0
+    cfg = bank.in_cells(TrainConfig(map=office, robot_radius_m=0.025))
+    assert cfg.robot_radius == pytest.approx(0.5) and bank.in_cells(TrainConfig(map=office)).robot_radius == 0.0
+    cfg = bank.in_cells(TrainConfig(map=office, robot_max_speed_m=0.26, robot_control_period=0.1))
+    assert cfg.robot_max_speed == pytest.approx(0.52) and cfg.robot_radius == 0.0
+    assert bank.in_cells(TrainConfig(map=office)) == TrainConfig(map=office)
     out = tmp_path / "o"
     flags = [f for f in TINY if f not in ("--map", "room16.png")]
     for extra, needle in [(["--map", "room16.png", "--robot-radius-m", "0.1"], "room16.png is not one"),
                           (["--map", office, "--robot-radius-m", "0.1", "--robot-radius", "1"], "give one of them"),
                           (["--map", office, "--map", coarse, "--robot-radius-m", "0.1"], "resolutions differ"),
-                          (["--robot-radius-m", "0.1", "--procedural", "2"], "generated maps")]:
+                          (["--robot-radius-m", "0.1", "--procedural", "2"], "generated maps"),
+                          (["--map", office, "--robot-max-speed-m", "0.2"], "needs --robot-control-period"),
+                          (["--map", office, "--robot-max-speed-m", "0.2", "--robot-control-period", "0.1",
+                            "--robot-max-speed", "0.5"], "give one of them"),
+                          (["--map", office, "--robot-max-speed-m", "1", "--robot-control-period", "0.1"],
+                           "is 2 cells a step at 0.05 m cells"),
+                          (["--map", "room16.png", "--robot-max-speed-m", "0.2", "--robot-control-period", "0.1"],
+                           "room16.png is not one")]:
         assert_clean_error(inproc("train.py", *flags, *extra, "--out", str(out)), needle)
         assert not out.exists()

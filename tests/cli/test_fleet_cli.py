@@ -49,9 +49,10 @@ def test_fleets_train_and_evaluate_in_both_modes_on_every_map_format(tmp_path):
         run = runs[trained]
         stem = os.path.splitext(name)[0] + ("" if controller == "policy" else f"-{controller}")
         gif, out = tmp_path / f"{stem}-{mode}.gif", tmp_path / f"ev-{mode}-{trained}"
+        period = ["--robot-control-period", "0.1"] if name == "arena.map" else []  # times in seconds too
         proc = inproc("eval.py", "--checkpoint", str(run), "--map", str(tmp_path / name), "--fleet", mode,
                       "--controller", controller, "--horizon", "60", "--episodes", "9", "--max-steps", "60",
-                      "--gif", str(gif), "--out", str(out), cwd=str(tmp_path))
+                      "--gif", str(gif), "--out", str(out), *period, cwd=str(tmp_path))
         assert proc.returncode == 0, proc.stderr[-3000:]
         res = json.load(open(out / f"{stem}.json"))
         assert res["agents"] == 3 and res["fleet"] == mode and res["fleets"] == 3
@@ -59,6 +60,10 @@ def test_fleets_train_and_evaluate_in_both_modes_on_every_map_format(tmp_path):
         assert row["robots"] == 9 and 0 <= row["success"] <= 1 and 0 <= row["collision"] <= 1
         assert ("throughput" in row) == (mode == "lifelong") and ("makespan" in row) == (mode == "episodic")
         assert gif.stat().st_size > 1000 and (out / f"{stem}.png").exists()
+        if period:
+            assert row["makespan_s"] == pytest.approx(0.1 * row["makespan"]) and "makespan_s" in proc.stdout
+        else:
+            assert "makespan_s" not in row
         assert "fleets of 3 robots" in proc.stdout
         if name == "office.yaml":  # a ROS map: the first fleet's paths in metres, in its frame
             assert res["frame"]["resolution"] == 0.05 and len(res["paths_m"]) == 3

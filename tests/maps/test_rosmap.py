@@ -138,6 +138,23 @@ def test_coarsen_blocks_a_cell_if_any_of_its_cells_is():
         coarsen(fine, Frame(0.05, (0, 0, 0), 5), 0.12, "m.yaml")
 
 
+def test_resolution_coarsens_an_image_and_a_movingai_map_by_their_cells(tmp_path):
+    """--resolution K on an image or a Moving AI map: cells of K pixels (or .map cells), blocked if any
+    of theirs is, as on a ROS map; a size that is not a whole number of them is one MapError."""
+    from PIL import Image
+    fine = np.zeros((6, 6), bool)
+    fine[0, 5] = fine[3, 2] = True
+    Image.fromarray(np.where(fine, 0, 255).astype(np.uint8)).save(tmp_path / "m.png")
+    (tmp_path / "m.map").write_text("type octile\nheight 6\nwidth 6\nmap\n"
+                                    + "\n".join("".join("@" if b else "." for b in row) for row in fine) + "\n")
+    want = [[False, False, True], [False, True, False], [False, False, False]]
+    for name in ("m.png", "m.map"):
+        np.testing.assert_array_equal(read_blocked(str(tmp_path / name), resolution=2), want)
+        np.testing.assert_array_equal(read_blocked(str(tmp_path / name), resolution=1), fine)
+        with pytest.raises(MapError, match="whole multiple of its 1-pixel cells"):
+            read_blocked(str(tmp_path / name), resolution=1.5)
+
+
 @pytest.mark.slow
 def test_eval_prints_a_path_in_metres(tmp_path):
     """eval.py on a ROS map (a baseline, no checkpoint): the JSON keeps the frame, every length metric in
@@ -174,9 +191,9 @@ def test_eval_prints_a_path_in_metres(tmp_path):
 
 @pytest.mark.slow
 def test_a_turtlebot_trains_and_evaluates_on_a_ros_map_at_its_size(tmp_path):
-    """A TurtleBot Waffle (radius 0.22 m) on a 0.05 m map is 4.4 cells: it trains and is evaluated there,
-    with its clearance in metres in the results; on the map resampled to 0.1 m cells it is 2.2 cells, where
-    a baseline drives it."""
+    """A TurtleBot Waffle (radius 0.22 m, 0.26 m/s) on a 0.05 m map is 4.4 cells, 0.52 cells a step at 10 Hz:
+    it trains and is evaluated there, with its clearance in metres and its episode times in seconds in the
+    results; on the map resampled to 0.1 m cells it is 2.2 cells, where a baseline drives it."""
     from helpers import TINY, inproc
 
     from jaxnav.train import checkpoint
@@ -185,14 +202,17 @@ def test_a_turtlebot_trains_and_evaluates_on_a_ros_map_at_its_size(tmp_path):
     path = write(tmp_path, room)
     flags = [f for f in TINY if f not in ("--map", "room16.png", "--min-goal-dist", "4")]
     run = tmp_path / "run"
-    proc = inproc("train.py", *flags, "--map", path, "--robot-radius-m", "0.22", "--min-clearance", "5.1",
+    proc = inproc("train.py", *flags, "--map", path, "--robot-radius-m", "0.22", "--robot-max-speed-m", "0.26",
+                  "--robot-control-period", "0.1", "--min-clearance", "5.1",
                   "--min-goal-dist", "6", "--total-steps", "320", "--warmup-steps", "16", "--eval-episodes", "4",
                   "--out", str(run), cwd=str(tmp_path))
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert checkpoint.load(str(run)).config.robot_radius == pytest.approx(4.4)
-    for extra, resolution, cells in ((["--checkpoint", str(run)], 0.05, 4.4),
-                                     (["--controller", "follow", "--resolution", "0.1", "--robot-radius", "2.2",
-                                       "--min-clearance", "2.9", "--min-goal-dist", "3"], 0.1, 2.2)):
+    stored = checkpoint.load(str(run)).config
+    assert stored.robot_radius == pytest.approx(4.4) and stored.robot_max_speed == pytest.approx(0.52)
+    for extra, resolution, cells, period in ((["--checkpoint", str(run)], 0.05, 4.4, 0.1),
+                                             (["--controller", "follow", "--resolution", "0.1", "--robot-radius", "2.2",
+                                               "--min-clearance", "2.9", "--min-goal-dist", "3",
+                                               "--robot-control-period", "0.2"], 0.1, 2.2, 0.2)):
         out = tmp_path / f"ev-{resolution}"
         proc = inproc("eval.py", *extra, "--map", path, "--episodes", "8", "--max-steps", "40", "--out", str(out),
                       cwd=str(tmp_path))
@@ -201,3 +221,7 @@ def test_a_turtlebot_trains_and_evaluates_on_a_ros_map_at_its_size(tmp_path):
         assert res["frame"]["resolution"] == resolution and res["robot_radius"] == pytest.approx(cells)
         row = res["per_seed"][0]
         assert row["min_clearance_m"]["mean"] == pytest.approx(row["min_clearance"]["mean"] * resolution)
+        assert row["min_clearance_m"]["n"] == row["min_clearance"]["n"]
+        steps, secs = row["steps"], row["steps_s"]  # (over the episodes that reach the goal: None if none does)
+        assert secs["n"] == steps["n"] and "steps_s" in proc.stdout
+        assert secs["mean"] == (None if steps["mean"] is None else pytest.approx(steps["mean"] * period))
