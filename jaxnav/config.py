@@ -9,16 +9,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import difflib
-import json
 import math
 import re
 import sys
 from typing import Any
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
 
 from jaxnav.env import discs as disc_spec
 from jaxnav.env import robot as robots
@@ -64,6 +58,10 @@ class TrainConfig:
     procedural_seed: int = _f(0, "generated map i uses seed procedural_seed + i")
     guidance: str = _f("geodesic", "goal guidance: geodesic (along the shortest path; d_goal is the shortest-path "
                                    "distance) or euclidean (the straight line, the paper's)")
+    guidance_descent: str = _f("central", "geodesic guidance: how the distance field is differenced for its "
+                                          "direction: central, or upwind (towards the lower reachable neighbour: "
+                                          "beside a wall central differences can point into it, where an agent "
+                                          "stalls)")
     goals_per_map: int = _f(64, "distinct goal cells per map under geodesic guidance (one distance field each)")
     num_envs: int = _f(512, "environments stepped in parallel")
     total_steps: int = _f(1_024_000, "environment steps in total (all envs together, per seed; rounded up to whole chunks)")
@@ -265,6 +263,10 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--procedural must be -1 (the default bank) or in [0, 100000], got {cfg.procedural}")
     if cfg.guidance not in ("euclidean", "geodesic"):
         raise ConfigError(f"--guidance must be euclidean or geodesic, got {cfg.guidance!r}")
+    if cfg.guidance_descent not in ("central", "upwind"):
+        raise ConfigError(f"--guidance-descent must be central or upwind, got {cfg.guidance_descent!r}")
+    if cfg.guidance_descent != TrainConfig.guidance_descent and cfg.guidance != "geodesic":
+        raise ConfigError("--guidance-descent differences the geodesic field: add --guidance geodesic")
     if cfg.fleet not in ("episodic", "lifelong"):
         raise ConfigError(f"--fleet must be episodic or lifelong, got {cfg.fleet!r}")
     if cfg.resolution and (cfg.procedural_maps or not cfg.map):
@@ -299,7 +301,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
 
 # --help's topics, in its order: each field of TrainConfig in one (the disc_* and robot_* fields by prefix)
 TOPICS = {"map": ("map", "resolution", "unknown_free", "procedural", "procedural_size", "procedural_seed", "guidance",
-                  "goals_per_map"),
+                  "guidance_descent", "goals_per_map"),
           "episodes": ("max_steps", "min_clearance", "min_goal_dist", "no_margin", "collision_penalty"),
           "discs": ("disc_",), "robot": ("robot_",), "fleet": ("agents", "fleet", "horizon"),
           "learner": ("batch_size", "updates_per_iter", "buffer_size", "warmup_steps", "actor_lr", "critic_lr", "gamma",
@@ -332,46 +334,6 @@ def typed(values: dict, where: str) -> dict:
             raise ConfigError(f"{where}: {key} = {value!r}; expected {want.__name__}")
         out[key] = float(value) if want is float else value
     return out
-
-
-def read_toml(path: str) -> dict:
-    """The settings of a `--config` file: the flags' names as keys (with - or _), checked for names and
-    types (ConfigError naming the file and the key)."""
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"--config {path}: file not found") from None
-    except IsADirectoryError:
-        raise ConfigError(f"--config {path}: is a folder") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"--config {path}: not a TOML file ({e})") from None
-    names = {f.name for f in dataclasses.fields(TrainConfig)}
-    values = {}
-    for key, value in raw.items():
-        field = RENAMED.get(key.replace("-", "_"), key.replace("-", "_"))
-        if field not in names:
-            near = difflib.get_close_matches(key.replace("_", "-"), [n.replace("_", "-") for n in names], n=1)
-            raise ConfigError(f"--config {path}: no setting {key}" + (f"; did you mean {near[0]}?" if near else ""))
-        if field == "map" and isinstance(value, list) and all(isinstance(v, str) for v in value):
-            value = ",".join(value)
-        values[field] = value
-    return typed(values, f"--config {path}")
-
-
-def to_toml(cfg: TrainConfig) -> str:
-    """A config as a `--config` file, by topic, each setting under its flag's name."""
-    lines = []
-    for name in TOPICS:
-        lines.append(f"# {name}")
-        for f in dataclasses.fields(cfg):
-            if topic(f.name) == name:
-                v = getattr(cfg, f.name)
-                text = ("true" if v else "false") if isinstance(v, bool) else json.dumps(v) if isinstance(v, str) \
-                    else repr(v)
-                lines.append(f"{f.name.replace('_', '-')} = {text}")
-        lines.append("")
-    return "\n".join(lines)
 
 
 def _int(text: str) -> int:

@@ -13,8 +13,8 @@ from helpers import ROOT
 PACKAGE = os.path.join(ROOT, "jaxnav")
 MAX_LINES = 450
 # lowest first; a module may import its own layer and those before it
-LAYERS = [{"errors", "extras", "compiler", "plot"}, {"maps"}, {"env"}, {"learn"}, {"config"}, {"control"}, {"train"},
-          {"evaluation"}, {"adapters"}, {"cli"}, {"studies"}]
+LAYERS = [{"errors", "extras", "compiler", "plot"}, {"maps"}, {"env"}, {"learn"}, {"config", "config_toml"}, {"control"},
+          {"train"}, {"evaluation"}, {"adapters"}, {"cli"}, {"studies"}]
 
 
 def modules() -> dict[str, str]:

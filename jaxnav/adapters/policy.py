@@ -83,7 +83,8 @@ class Policy:
             m = build_map(blocked, name="map", min_clearance=0.0, min_goal_dist=0.0, max_pairs=1)
             fleet = self.config.agents > 1  # a fleet's robot sees the others: discs of its own radius
             radius = self.config.robot_radius if fleet else self.config.disc_radius
-            self._maps[key] = (m, nav.make_params(m, discs=Discs(radius=radius), robot=self.config.robot))
+            self._maps[key] = (m, nav.make_params(m, discs=Discs(radius=radius), robot=self.config.robot,
+                                                  descent=self.config.guidance_descent))
         return (key,) + self._maps[key]
 
     def shield_params(self, blocked: np.ndarray, discs: int, spec: shields.ShieldSpec) -> shields.ShieldParams:
@@ -164,7 +165,7 @@ def observations(params: nav.EnvParams, fields: jax.Array | None, slots, pos, go
         if fields is None:
             vec = nav.goal_signal(p, g, jnp.int32(0), params)[0]
         else:
-            dist, grad = geodesic.sample(fields, i, p)
+            dist, grad = geodesic.sample(fields, i, p, params.descent)
             vec = geodesic.guidance_vector(dist, grad, p, g, params.goal_scale)
         return patch, nav.goal_part(vec, d, params)
 

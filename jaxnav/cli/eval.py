@@ -109,6 +109,9 @@ def parser() -> argparse.ArgumentParser:
                    "checkpoint's, 2000 without one)")
     g_ep.add_argument("--guidance", default=None, choices=("euclidean", "geodesic"),
                    help="goal guidance (default: the checkpoint's, geodesic without one)")
+    g_ep.add_argument("--guidance-descent", default=None, choices=("central", "upwind"),
+                   help="geodesic guidance: how the distance field is differenced for its direction (default: the "
+                        "checkpoint's, central without one; see train.py --help)")
     add_spec_flags(p.add_argument_group("discs"), disc_spec.PREFIX, DISC_FIELDS, Discs)
     g_robot = p.add_argument_group("robot")
     add_spec_flags(g_robot, robots.PREFIX, ROBOT_FIELDS, robots.Robot)
@@ -292,7 +295,8 @@ def fleet_config(ns: argparse.Namespace, cfg: TrainConfig, agents: int, robot: r
                          f"train it with --agents")
     mode = ns.fleet or cfg.fleet
     horizon = ns.horizon if ns.horizon is not None else cfg.horizon
-    rules = {k: getattr(ns, k) for k in ("min_clearance", "min_goal_dist") if getattr(ns, k) is not None}
+    rules = {k: getattr(ns, k) for k in ("min_clearance", "min_goal_dist", "guidance", "guidance_descent")
+             if getattr(ns, k) is not None}
     return fleet_eval.fleet_config(dataclasses.replace(cfg, **rules), agents, mode, horizon, ns.max_steps, robot)
 
 
@@ -375,7 +379,8 @@ def main(argv: list[str] | None = None) -> int:
                     raise ValueError(f"{robots.flag(name)}: the checkpoint's policy was trained with "
                                      f"{robots.flag(name)[2:]} {getattr(cfg.robot, name)}; it cannot drive another")
         robot.strict(ns.min_clearance if ns.min_clearance is not None else cfg.min_clearance)
-        scene = evaluate.Scene.of(cfg, guidance=ns.guidance, **changes)  # DiscError names a setting out of range
+        # DiscError names a setting out of range
+        scene = evaluate.Scene.of(cfg, guidance=ns.guidance, descent=ns.guidance_descent, **changes)
         scene = dataclasses.replace(scene, robot=robot)
         asked = {k: v for k, v in changes.items() if v is not None and k != "count"}
         Discs(count=scene.discs.count, **asked).strict()  # a setting asked of no disc
@@ -400,6 +405,7 @@ def main(argv: list[str] | None = None) -> int:
                              start_rules={"min_clearance": ns.min_clearance, "min_goal_dist": ns.min_goal_dist},
                              spec=spec, guard=guard)
         result = {"map": map_name, "checkpoint": path, "controller": ev.controller, "guidance": scene.guidance,
+                  "guidance_descent": scene.descent,
                   **{disc_spec.PREFIX + name: getattr(scene.discs, name) for name in DISC_FIELDS},
                   **{robots.PREFIX + name: getattr(scene.robot, name) for name in ROBOT_FIELDS},
                   "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,

@@ -7,7 +7,7 @@ import os
 import sys
 import time
 
-from jaxnav import compiler, config
+from jaxnav import compiler, config, config_toml
 from jaxnav.config import STUDY_STEPS, ConfigError, TrainConfig
 from jaxnav.env.robot import Robot
 from jaxnav.maps import rosmap
@@ -86,7 +86,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
     given override both (ConfigError naming the file's key that cannot work)."""
     p = parser()
     ns = p.parse_args(argv)
-    defaults = config.read_toml(ns.config) if ns.config else {}
+    defaults = config_toml.read_toml(ns.config) if ns.config else {}
     if "map" in defaults:  # a repeatable flag: given on the command line, it replaces the file's
         file_maps = defaults.pop("map")
         if not given(argv, "map"):
@@ -256,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
         ns = parse(argv)
         if ns.dump_config:
             cfg = checkpoint.load(ns.resume).config if ns.resume else config.validate(config.from_args(ns))
-            print(config.to_toml(cfg), end="")
+            print(config_toml.to_toml(cfg), end="")
             return 0
         compiler.use_cache()  # a later run of the same config loads its programs
         start_hosts(ns)

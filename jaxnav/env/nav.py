@@ -88,7 +88,7 @@ def goal_signal(pos: jax.Array, goal: jax.Array, slot: jax.Array, params: EnvPar
     """(observed goal vector, d_goal) at `pos` under the params' guidance."""
     if params.guidance == "geodesic":
         local = pos - jnp.stack([params.map.slot_row0[slot], 0.0])
-        dist, grad = geodesic.sample(params.map.fields, slot, local)
+        dist, grad = geodesic.sample(params.map.fields, slot, local, params.descent)
         return geodesic.guidance_vector(dist, grad, pos, goal, params.goal_scale), dist
     return physics.goal_vector(pos, goal, params.goal_scale), jnp.linalg.norm(goal - pos)
 

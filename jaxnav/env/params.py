@@ -76,6 +76,7 @@ class EnvParams:
     max_steps: jax.Array = 400  # episodes are truncated after this many steps
     patch_size: int = struct.field(pytree_node=False, default=PATCH_SIZE)
     guidance: str = struct.field(pytree_node=False, default="euclidean")
+    descent: str = struct.field(pytree_node=False, default="central")  # geodesic: the field's differences
 
 
 EPISODE = ("goal_radius", "goal_scale", "max_steps")  # EnvParams' own constants
@@ -83,10 +84,10 @@ CONSTS = EPISODE + tuple(f.name for f in dataclasses.fields(Reward))  # what a k
 
 
 def make_params(m: MapData, patch_size: int = PATCH_SIZE, guidance: str = "euclidean", discs: Discs | int = 0,
-                robot: Robot = Robot(), **consts) -> EnvParams:
+                robot: Robot = Robot(), descent: str = "central", **consts) -> EnvParams:
     """EnvParams for a precomputed map; `discs` its moving obstacles (a `Discs` spec, or how many with the
     spec's defaults), `robot` its robot; keywords set any of CONSTS (e.g. use_margin=0.0)."""
-    return make_bank_params([m], [m.pairs], patch_size, guidance, discs, robot, **consts)
+    return make_bank_params([m], [m.pairs], patch_size, guidance, discs, robot, descent, **consts)
 
 
 def _constants(consts: dict) -> tuple[dict, Reward]:
@@ -158,7 +159,7 @@ def _guidance_tables(maps: list[MapData], blocked: list[np.ndarray], tables: lis
 
 def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: int = PATCH_SIZE,
                      guidance: str = "euclidean", discs: Discs | int = 0, robot: Robot = Robot(),
-                     **consts) -> EnvParams:
+                     descent: str = "central", **consts) -> EnvParams:
     """EnvParams for a bank of maps, each with its start/goal table (local cells, int[P_m, 4]).
 
     Maps are padded with blocked cells to a common shape. Under geodesic guidance one distance field is
@@ -167,9 +168,12 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
     for one); a min_count below the count makes each episode draw how many take part, and turn, tumble
     and stop make them wander, tumble and stop and go (all 0: straight courses, the same program as before).
     A robot with a body plans its geodesic guidance on the cells its centre can occupy (`robot.fits`).
+    `descent` is how geodesic guidance differences its fields (`geodesic.sample`).
     """
     if guidance not in GUIDANCE:
         raise ValueError(f"guidance must be one of {GUIDANCE}, got {guidance!r}")
+    if descent not in geodesic.DESCENTS:
+        raise ValueError(f"descent must be one of {geodesic.DESCENTS}, got {descent!r}")
     d = as_discs(discs).checked().effective()
     robot = robot.checked()
     h = max(m.blocked.shape[0] for m in maps)
@@ -189,7 +193,7 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
                        disc_grid=jnp.asarray(grid), disc_cells=jnp.asarray(cells), disc_count=jnp.asarray(count),
                        hw=(h, w))
     return EnvParams(map=tables, reward=reward, discs=traced(d), robot=traced(robot), patch_size=patch_size,
-                     guidance=guidance, **episode)
+                     guidance=guidance, descent=descent, **episode)
 
 
 def num_maps(params: EnvParams) -> int:

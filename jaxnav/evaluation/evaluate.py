@@ -124,13 +124,14 @@ class Scene:
     guidance: str = "euclidean"
     discs: Discs = Discs()  # every disc in every episode (min_count -1)
     robot: Robot = Robot()  # the run's robot (a policy only drives the robot it was trained as)
+    descent: str = "central"  # how geodesic guidance differences its fields (`geodesic.sample`)
 
     @classmethod
-    def of(cls, cfg: TrainConfig, guidance: str | None = None, **changes) -> Scene:
-        """A config's scene, its discs' fields changed by `changes` (None keeps the config's; DiscError
-        names a setting out of range); without discs nothing wanders, tumbles or stops."""
+    def of(cls, cfg: TrainConfig, guidance: str | None = None, descent: str | None = None, **changes) -> Scene:
+        """A config's scene, its guidance, descent and discs' fields changed by `changes` (None keeps the
+        config's; DiscError names a setting out of range); without discs nothing wanders, tumbles or stops."""
         discs = dataclasses.replace(cfg.discs, min_count=-1, **{k: v for k, v in changes.items() if v is not None})
-        return cls(guidance or cfg.guidance, discs.checked().effective(), cfg.robot)
+        return cls(guidance or cfg.guidance, discs.checked().effective(), cfg.robot, descent or cfg.guidance_descent)
 
 
 @dataclasses.dataclass
@@ -164,7 +165,7 @@ def guided(m: MapData, starts: nav.EnvState, params: nav.EnvParams, guidance: st
         return params, starts
     cells = np.floor(np.concatenate([np.asarray(starts.pos), np.asarray(starts.goal)], axis=1)).astype(np.int32)
     geo = nav.make_bank_params([m], [cells], params.patch_size, guidance, params.discs.on_host(),
-                               params.robot.on_host(), **nav.constants(params))
+                               params.robot.on_host(), params.descent, **nav.constants(params))
     return geo, starts.replace(slot=geo.map.pair_slot)
 
 
@@ -178,7 +179,8 @@ def episodes_for(cfg: TrainConfig, scene: Scene, map_path: str, blocked: np.ndar
         blocked, name=map_path, min_clearance=0.0, min_goal_dist=0.0, max_pairs=1, body=body)
     try:
         params = nav.make_params(m, discs=scene.discs, robot=scene.robot, use_margin=0.0 if cfg.no_margin else 1.0,
-                                 max_steps=max_steps, collision_penalty=cfg.collision_penalty)
+                                 max_steps=max_steps, collision_penalty=cfg.collision_penalty,
+                                 descent=scene.descent)
     except ValueError as e:
         raise MapError(str(e)) from None
     starts = episode_starts(m, pairs, episodes, jax.random.PRNGKey(seed), params)

@@ -141,20 +141,33 @@ def _difference(lo, mid, hi, f_lo, f_hi):
     return jnp.where(f_lo & f_hi, (hi - lo) / 2, jnp.where(f_hi, hi - mid, jnp.where(f_lo, mid - lo, 0.0)))
 
 
-def sample(fields: jax.Array, slot: jax.Array, pos: jax.Array) -> tuple[jax.Array, jax.Array]:
+def _upwind(lo, mid, hi, f_lo, f_hi):
+    """The one-sided difference towards the lower reachable neighbour, 0 where neither is lower: the
+    eikonal scheme's own upwind gradient, which never points at a blocked neighbour."""
+    lo, hi = jnp.where(f_lo, lo, jnp.inf), jnp.where(f_hi, hi, jnp.inf)
+    return jnp.where(hi < lo, jnp.minimum(hi - mid, 0.0), jnp.where(f_lo, jnp.maximum(mid - lo, 0.0), 0.0))
+
+
+DESCENTS = ("central", "upwind")  # how `sample` differences the field
+
+
+def sample(fields: jax.Array, slot: jax.Array, pos: jax.Array, descent: str = "central") -> tuple[jax.Array, jax.Array]:
     """Geodesic distance and its gradient (float32[2]) at map position `pos` in field `slot` of a table.
 
     Bilinear over the four cell centres around `pos`, weighted over the reachable ones only; each centre's
-    gradient is a finite difference over its reachable neighbours.
+    gradient is a finite difference over its reachable neighbours: central (`_difference`), or upwind
+    (`_upwind`). Beside a wall the central one can cancel along the wall and point into it, a rest point
+    where an agent that follows it pushes against the wall until it times out.
     """
+    diff = _upwind if descent == "upwind" else _difference
     base = jnp.floor(pos - 0.5)
     fy, fx = (pos - 0.5) - base
     b = base.astype(jnp.int32) - 1 + FIELD_PAD
     win = jax.lax.dynamic_slice(fields, (slot, b[0], b[1]), (1, 4, 4))[0]
     free = win < BIG / 2
     mid, f_mid = win[1:3, 1:3], free[1:3, 1:3]
-    g_row = _difference(win[0:2, 1:3], mid, win[2:4, 1:3], free[0:2, 1:3], free[2:4, 1:3])
-    g_col = _difference(win[1:3, 0:2], mid, win[1:3, 2:4], free[1:3, 0:2], free[1:3, 2:4])
+    g_row = diff(win[0:2, 1:3], mid, win[2:4, 1:3], free[0:2, 1:3], free[2:4, 1:3])
+    g_col = diff(win[1:3, 0:2], mid, win[1:3, 2:4], free[1:3, 0:2], free[1:3, 2:4])
     w = jnp.array([[1 - fy, 1 - fy], [fy, fy]]) * jnp.array([[1 - fx, fx], [1 - fx, fx]]) * f_mid
     w = w / jnp.maximum(jnp.sum(w), 1e-6)
     dist = jnp.sum(w * jnp.where(f_mid, mid, 0.0))

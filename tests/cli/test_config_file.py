@@ -4,7 +4,7 @@ import pytest
 from helpers import assert_clean_error, inproc
 from test_bad_inputs import crafted
 
-from jaxnav import config
+from jaxnav import config, config_toml
 from jaxnav.config import TrainConfig
 
 
@@ -23,7 +23,8 @@ def test_a_dumped_config_runs_as_it_was_and_flags_override_it(tmp_path):
     over = dumped("--config", "run.toml", "--disc-count", "2", "--map", "train.png", cwd=str(tmp_path))
     assert "disc-count = 2" in over and 'map = "train.png"' in over and "td3 = true" in over
     (tmp_path / "some.toml").write_text('num_envs = 64\nactor-lr = 1\nmap = ["maze2.png", "train.png"]\nobstacles = 3\n')
-    cfg = config.read_toml(str(tmp_path / "some.toml"))  # _ or -, an int where a float is due, a list of maps, an old name
+    # _ or -, an int where a float is due, a list of maps, an old name
+    cfg = config_toml.read_toml(str(tmp_path / "some.toml"))
     assert cfg == {"num_envs": 64, "actor_lr": 1.0, "map": "maze2.png,train.png", "disc_count": 3}
     assert isinstance(cfg["actor_lr"], float)
 

@@ -101,12 +101,37 @@ def test_eikonal_open_grid_close_to_straight_line_distance():
     assert np.all(d >= e - 1e-4) and np.all(d <= 1.03 * e + 0.5)
 
 
-def test_guidance_direction_in_the_open_is_close_to_the_true_heading():
+@pytest.mark.parametrize("descent", geodesic.DESCENTS)
+def test_guidance_direction_in_the_open_is_close_to_the_true_heading(descent):
     fields = geodesic.field_table(np.zeros((60, 60), bool), np.array([[30, 30]]))
     pts = np.random.default_rng(0).uniform(2, 58, (1000, 2)).astype(np.float32)
-    _, g = jax.jit(jax.vmap(lambda p: geodesic.sample(fields, 0, p)))(jnp.asarray(pts))
+    _, g = jax.jit(jax.vmap(lambda p: geodesic.sample(fields, 0, p, descent)))(jnp.asarray(pts))
     true = np.array([30.5, 30.5]) - pts
     far = np.linalg.norm(true, axis=1) > 3
     cos = np.sum(-np.asarray(g) * true, 1) / np.linalg.norm(g, axis=1) / np.linalg.norm(true, axis=1)
     err = np.degrees(np.arccos(np.clip(cos[far], -1, 1)))
-    assert np.percentile(err, 95) < 8 and err.max() < 12  # the 8-connected field's gradient: 19 and 21 degrees
+    # measured: central 6.5 and 10.4 degrees, upwind 4.7 and 6.9; the 8-connected field's gradient: 19 and 21
+    assert np.percentile(err, 95) < 8 and err.max() < 12
+
+
+def test_upwind_descent_has_no_rest_point_against_a_wall():
+    """The rest point a follower of the central gradient stalls at on scatter-20 (measured: 18 of 500
+    episodes time out there): beside a blocked cell below it, the central differences of the four
+    centres around it cancel along the wall, so the direction points straight into the wall. The upwind
+    differences point along the wall, towards where the path goes round the blocked cell."""
+    from jaxnav.maps.files import read_blocked, resolve_map_path
+    blocked = read_blocked(resolve_map_path("families/scatter-20.png"))
+    assert blocked[28, 11] and not blocked[27, 11] and not blocked[27, 12] and not blocked[28, 12]
+    fields = geodesic.field_table(blocked, np.array([[53, 59]]))
+    pos = jnp.array([27.999, 11.907], jnp.float32)
+    central = np.asarray(geodesic.sample(fields, 0, pos, "central")[1])
+    upwind = np.asarray(geodesic.sample(fields, 0, pos, "upwind")[1])
+    assert -central[0] > 0.5 and abs(central[1]) < 0.05  # into the wall below, nothing along it
+    assert -upwind[1] > 0.3  # along the wall, to the right (measured: 0.42)
+
+
+def test_upwind_difference_only_steps_towards_a_lower_reachable_neighbour():
+    lo, mid, hi = jnp.array([5.0, 3.0, 9.0, 2.0]), jnp.array([4.0, 4.0, 4.0, 4.0]), jnp.array([3.0, 5.0, 9.0, 1.0])
+    free_lo, free_hi = jnp.array([True, True, True, True]), jnp.array([True, True, True, False])
+    # hi lower: hi - mid; lo lower: mid - lo; neither lower: 0; the lower one blocked: the free one, if lower
+    np.testing.assert_allclose(geodesic._upwind(lo, mid, hi, free_lo, free_hi), [-1.0, 1.0, 0.0, 2.0])
