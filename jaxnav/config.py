@@ -143,6 +143,8 @@ class TrainConfig:
     # run
     chunk_iters: int = _f(100, "iterations per compiled call (progress, evaluation, checkpoint between)")
     eval_episodes: int = _f(1000, "greedy episodes on fresh start/goal pairs after each chunk")
+    eval_every: int = _f(1, "the greedy evaluation after every this many chunks and after the last (the others' "
+                            "greedy columns are empty); training is the same, and the last figure too")
     out: str = _f("", "output folder (default: runs/<map>-<time>)")
 
     @property
@@ -224,7 +226,8 @@ class TrainConfig:
 # nothing
 RANGES = {"num_envs": (1, 1 << 30), "total_steps": (1, 1 << 40), "num_seeds": (1, 4096), "max_steps": (1, 1_000_000),
           "batch_size": (1, 1 << 20), "updates_per_iter": (1, 1024), "buffer_size": (1, 1 << 50),
-          "chunk_iters": (1, 1_000_000), "eval_episodes": (1, 1_000_000), "goal_features": (1, 65_536),
+          "chunk_iters": (1, 1_000_000), "eval_episodes": (1, 1_000_000),
+          "eval_every": (1, 1_000_000), "goal_features": (1, 65_536),
           "policy_delay": (1, 1000), "goals_per_map": (1, 65_536), "seed": (0, 2**31 - 1),
           "procedural_seed": (0, 2**31 - 1), "min_clearance": (0.0, 100.0), "min_goal_dist": (0.0, 1000.0),
           "tau": (1e-12, 1.0), "reward_scale": (1e-12, 1000.0),
@@ -307,7 +310,8 @@ TOPICS = {"map": ("map", "resolution", "unknown_free", "procedural", "procedural
           "learner": ("batch_size", "updates_per_iter", "buffer_size", "warmup_steps", "actor_lr", "critic_lr", "gamma",
                       "tau", "expl_noise", "reward_scale", "lr_decay", "action_reg", "max_grad_norm", "conv", "hidden",
                       "goal_features", "policy", "td3", "target_noise", "noise_clip", "policy_delay"),
-          "run": ("num_envs", "total_steps", "seed", "num_seeds", "devices", "chunk_iters", "eval_episodes", "out")}
+          "run": ("num_envs", "total_steps", "seed", "num_seeds", "devices", "chunk_iters", "eval_episodes", "eval_every",
+                  "out")}
 TYPES = {"int": int, "float": float, "str": str, "bool": bool}
 
 

@@ -112,6 +112,7 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
               + (f" of --agents {cfg.agents} robots" if cfg.agents > 1 else ""), file=log, flush=True)
     status = "finished"
     state = parallel.gather(ts)  # the state on the host, after every chunk: checks, rows, checkpoint
+    last_greedy = mean_finite([r["greedy_success"] for r in rows[-cfg.num_seeds:]]) if rows else float("nan")
     with Stop() as stop:
         for c in range(first, n_chunks):
             tc = time.time()
@@ -121,9 +122,13 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
             bad = nonfinite(m, state, cfg, start_steps)
             if bad:
                 raise RunError(f"{bad}; stopped, the last good checkpoint is kept in {ckpt_path}")
-            ep = parallel.gather(greedy(acting(ts), jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000 + c)))
-            success = np.asarray(ep.success).mean(axis=1)
-            new = metric_rows(m, success, c, steps_of(state), np.asarray(ep.collided).mean(axis=1))
+            if (c + 1) % cfg.eval_every == 0 or c + 1 == n_chunks or stop.requested:  # the last chunk run, always
+                ep = parallel.gather(greedy(acting(ts), jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000 + c)))
+                success, collided = np.asarray(ep.success).mean(axis=1), np.asarray(ep.collided).mean(axis=1)
+                last_greedy = mean_finite(list(success))
+            else:
+                success = collided = np.full(cfg.num_seeds, np.nan)
+            new = metric_rows(m, success, c, steps_of(state), collided)
             rows += new
             if board is not None:
                 log_rows(board, new, columns(cfg))
@@ -133,7 +138,8 @@ def train(cfg: TrainConfig, out_dir: str, resumed: checkpoint.Loaded | None = No
             if writer:
                 save_outputs(out_dir, cfg, setup.maps, state, rows, timing, c + 1)
             steps = int(steps_of(state).max())
-            mean_row = {k: mean_finite([r[k] for r in new]) for k in ("greedy_success", "success_rate", "ep_return")}
+            mean_row = {k: mean_finite([r[k] for r in new]) for k in ("success_rate", "ep_return")}
+            mean_row["greedy_success"] = last_greedy  # the latest evaluation's
             walls = [t["wall_s"] for t in timing[-(c + 1 - first):]]  # the chunks this process ran
             eta = (n_chunks - c - 1) * sum(walls) / len(walls)
             print(progress_line(steps, total, timing[-1]["env_steps_per_s"], mean_row, eta), file=log, flush=True)

@@ -123,5 +123,6 @@ def progress_line(steps: int, total: int, rate: float, row: dict, eta_s: float |
     done = min(1.0, steps / total)
     bar = "#" * int(done * width) + "." * (width - int(done * width))
     eta = "" if eta_s is None else f"  {clock(eta_s)} left" if steps < total else "  done"
-    return (f"[{bar}] {steps:>11,}/{total:,} steps  {rate / 1e3:6.1f}k steps/s  greedy {row['greedy_success']:6.1%}"
-            f"  train {figure(row['success_rate'], '6.1%')}  return {figure(row['ep_return'], '8.2f')}{eta}")
+    return (f"[{bar}] {steps:>11,}/{total:,} steps  {rate / 1e3:6.1f}k steps/s  "
+            f"greedy {figure(row['greedy_success'], '6.1%')}  train {figure(row['success_rate'], '6.1%')}  "
+            f"return {figure(row['ep_return'], '8.2f')}{eta}")

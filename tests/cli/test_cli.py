@@ -64,6 +64,25 @@ def test_sigkill_then_resume_equals_uninterrupted(tiny_run, tmp_path):
 
 
 @pytest.mark.slow
+def test_evaluating_every_few_chunks_trains_the_same_and_ends_with_the_same_figure(tiny_run, tmp_path):
+    """--eval-every 7 evaluates after chunks 7, 14, 21, 28 and the last (30): those rows equal the default
+    run's, the others have no greedy figure, and every training column of every row is the same."""
+    import csv
+    out, _ = tiny_run
+    run = str(tmp_path / "sparse")
+    proc = inproc("train.py", *TINY, "--eval-every", "7", "--out", run)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    every, sparse = (list(csv.DictReader(open(os.path.join(d, "metrics.csv")))) for d in (out, run))
+    assert len(every) == len(sparse) == 30
+    for a, b in zip(every, sparse):
+        evaluated = int(a["chunk"]) + 1 in (7, 14, 21, 28, 30)
+        assert {k: v for k, v in a.items() if not k.startswith("greedy")} == \
+               {k: v for k, v in b.items() if not k.startswith("greedy")}
+        assert (b["greedy_success"] == a["greedy_success"]) if evaluated else b["greedy_success"] == "nan"
+    assert proc.stdout.split(";")[1] == tiny_run[1].stdout.split(";")[1]  # the final greedy figure
+
+
+@pytest.mark.slow
 def test_refuses_existing_run_folder(tiny_run):
     out, _ = tiny_run
     assert_clean_error(inproc("train.py", *TINY, "--out", out), "--resume", "--overwrite")
