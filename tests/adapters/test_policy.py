@@ -66,13 +66,15 @@ def test_act_builds_the_environments_observation(run_dir):
     np.testing.assert_allclose(pi.act(m.blocked.tolist(), pos.tolist(), goal.tolist()), want, rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("changes", [{"guidance": "geodesic"}, {"disc_count": 2}])
+@pytest.mark.parametrize("changes", [{"guidance": "geodesic"}, {"disc_count": 2},
+                                     {"guidance": "geodesic", "guidance_descent": "upwind"}])
 def test_act_under_geodesic_guidance_and_with_obstacles(tmp_path, changes):
     pi = policy.load(saved(tmp_path, **changes))
     m = load_map(resolve_map_path("room16.png"), min_goal_dist=4.0)
     pos, goal = np.array([3.3, 4.6], np.float32), np.array([12.5, 11.2], np.float32)
     cells = np.floor(np.concatenate([pos, goal]))[None].astype(np.int32)
-    params = nav.make_bank_params([m], [cells], guidance=pi.config.guidance, discs=pi.config.disc_count)
+    params = nav.make_bank_params([m], [cells], guidance=pi.config.guidance, discs=pi.config.disc_count,
+                                  descent=pi.config.guidance_descent)
     centres = jnp.array([[7.5, 7.5], [10.0, 3.0]])
     o = nav.obstacles.Obstacles(pos=centres[: pi.config.disc_count], vel=jnp.zeros((pi.config.disc_count, 2)),
                                 prev=centres[: pi.config.disc_count] - 0.3)
@@ -81,6 +83,9 @@ def test_act_under_geodesic_guidance_and_with_obstacles(tmp_path, changes):
     want = pi(np.asarray(obs.patch), np.asarray(obs.goal))
     got = pi.act(m.blocked, pos, goal, *((o.pos, o.prev) if pi.config.disc_count else ()))
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    if pi.config.guidance_descent == "upwind":  # the two descents differ here: the policy used its own
+        central = nav.observe(state, params.replace(descent="central")).goal
+        assert np.abs(np.asarray(central) - np.asarray(obs.goal)).max() > 1e-3
     if pi.config.disc_count:
         with pytest.raises(ValueError, match="moving obstacles"):
             pi.act(m.blocked, pos, goal)
