@@ -35,21 +35,22 @@ DIRECTIONS = 16  # holonomic candidates: this many headings at full and half spe
 
 @dataclasses.dataclass(frozen=True)
 class ShieldSpec:
-    """The shield's settings (--shield-horizon, --shield-margin)."""
+    """The shield's settings (--shield-horizon, --shield-margin, --shield-escapes)."""
 
     horizon: int = 3  # steps checked
     margin: float = 0.25  # cells kept beyond contact
+    escapes: bool = False  # after the first step, also each escape action held, not only the same or braking
 
     @classmethod
-    def of_flags(cls, on: bool, horizon: int, margin: float) -> ShieldSpec | None:
-        """The shield a CLI's --shield, --shield-horizon and --shield-margin ask for (None when off; ValueError
-        naming a setting out of range, or given without --shield)."""
+    def of_flags(cls, on: bool, horizon: int, margin: float, escapes: bool = False) -> ShieldSpec | None:
+        """The shield a CLI's --shield, --shield-horizon, --shield-margin and --shield-escapes ask for (None
+        when off; ValueError naming a setting out of range, or given without --shield)."""
         if not on:
-            for name, value in (("horizon", horizon), ("margin", margin)):
+            for name, value in (("horizon", horizon), ("margin", margin), ("escapes", escapes)):
                 if value != getattr(cls, name):
                     raise ValueError(f"--shield-{name}: only with --shield")
             return None
-        spec = cls(horizon=horizon, margin=margin)
+        spec = cls(horizon=horizon, margin=margin, escapes=escapes)
         spec.check()
         return spec
 
@@ -73,6 +74,7 @@ class ShieldParams:
     max_turn: jax.Array
     margin: jax.Array  # cells kept beyond contact
     candidates: jax.Array  # float32[C, 2], the fixed set; the last brakes
+    escapes: jax.Array  # float32[E, 2], the continuations after a first step besides holding it (the last brakes)
     horizon: int = struct.field(pytree_node=False, default=3)  # steps checked
     window: int = struct.field(pytree_node=False, default=2)  # cells around a sample searched for walls
     diff: bool = struct.field(pytree_node=False, default=False)
@@ -102,6 +104,20 @@ def candidates(diff: bool, reverse: bool) -> np.ndarray:
     return np.concatenate([out, stop[None]])
 
 
+def escapes(diff: bool, reverse: bool) -> np.ndarray:
+    """float32[E, 2]: the escape continuations, braking last. Holonomic: 8 headings at full speed; diff drive:
+    full speed with a hard turn either way or straight, a hard turn on the spot either way."""
+    if diff:
+        out = np.array([(1, -1), (1, 0), (1, 1), (0, -1), (0, 1)], np.float32)
+        if not reverse:  # a forward-only robot's speed action maps [-1, 1] to [0, max]: 0 is half speed
+            out[3:, 0] = -1.0
+    else:
+        ang = 2 * np.pi * np.arange(8) / 8
+        unit = np.stack([np.sin(ang), np.cos(ang)], 1)
+        out = (unit / np.max(np.abs(unit), axis=1, keepdims=True)).astype(np.float32)
+    return np.concatenate([out, brake(diff, reverse)[None]])
+
+
 def make(env_params: nav.EnvParams, spec: ShieldSpec = ShieldSpec()) -> ShieldParams:
     """The shield for one environment's params (one map)."""
     if nav.num_maps(env_params) != 1:
@@ -116,7 +132,9 @@ def make(env_params: nav.EnvParams, spec: ShieldSpec = ShieldSpec()) -> ShieldPa
     return ShieldParams(occupancy=env_params.map.occupancy, disc_grid=grid, radius=f32(rb.radius),
                         hit=f32(nav.hit_radius(env_params)),
                         max_speed=f32(rb.max_speed), max_turn=f32(rb.max_turn), margin=f32(margin),
-                        candidates=jnp.asarray(candidates(diff, rb.reverse)), horizon=horizon,
+                        candidates=jnp.asarray(candidates(diff, rb.reverse)),
+                        escapes=jnp.asarray(escapes(diff, rb.reverse) if spec.escapes else brake(diff, rb.reverse)[None]),
+                        horizon=horizon,
                         window=int(math.ceil(rb.radius + margin)) + 1, diff=diff, reverse=rb.reverse,
                         max_accel=rb.max_accel, max_turn_accel=rb.max_turn_accel)
 
@@ -199,19 +217,22 @@ def clear_for(ok: jax.Array) -> jax.Array:
 
 
 def lasts(p: ShieldParams, state: nav.EnvState, action: jax.Array, centres: jax.Array) -> jax.Array:
-    """int32: how many of the horizon's samples the action keeps clear, holding it or braking after its
-    first step, whichever lasts longer (`centres`: the discs' courses, `disc_courses`). All of them
-    (`SUBSTEPS` x horizon) is safe."""
+    """int32: how many of the horizon's samples the action keeps clear, holding it or, after its first
+    step, braking (or, with escapes, holding any escape action), whichever lasts longest (`centres`: the
+    discs' courses, `disc_courses`). All of them (`SUBSTEPS` x horizon) is safe."""
     first, d1 = course(p, state.pos, state.drive, action[None])
     ok = clear_samples(p, first, centres[:SUBSTEPS])
     if p.horizon == 1:
         return clear_for(ok)
-    rest = p.horizon - 1
-    hold, _ = course(p, first[-1], d1, jnp.broadcast_to(action, (rest, 2)))
-    stop, _ = course(p, first[-1], d1, jnp.broadcast_to(p.candidates[-1], (rest, 2)))
-    later = centres[SUBSTEPS:]
-    return jnp.maximum(clear_for(jnp.concatenate([ok, clear_samples(p, hold, later)])),
-                       clear_for(jnp.concatenate([ok, clear_samples(p, stop, later)])))
+    rest, later = p.horizon - 1, centres[SUBSTEPS:]
+
+    def then(b):
+        pts, _ = course(p, first[-1], d1, jnp.broadcast_to(b, (rest, 2)))
+        return clear_for(jnp.concatenate([ok, clear_samples(p, pts, later)]))
+
+    if p.escapes.shape[0] == 1:  # braking only: written out, the graph the ONNX export has always had
+        return jnp.maximum(then(action), then(p.escapes[0]))
+    return jnp.maximum(then(action), jnp.max(jax.vmap(then)(p.escapes)))
 
 
 def safe(p: ShieldParams, state: nav.EnvState, action: jax.Array, centres: jax.Array | None = None) -> jax.Array:

@@ -34,6 +34,7 @@ from jaxnav.train import bank, checkpoint
 CONTROLLERS = [("policy", "learned"), ("follow", "follow the guidance"), ("replan", "replan, foreseeing"),
                ("prioritized", "prioritized replanning"), ("mppi", "MPPI"), ("policy", "learned + shield")]
 SHIELD = " + shield"  # a label ending so runs its controller under the safety shield
+ESCAPES = " + shield, escapes"  # and so under the shield with escape continuations
 WAREHOUSE = os.path.join("maps", "warehouse.png")
 
 
@@ -42,7 +43,7 @@ def run_on(loaded, cfg, path: str, fleets: int, seed: int, controllers=CONTROLLE
     out = {}
     blocked = read_blocked(path)
     for controller, label in controllers:
-        guard = shield.ShieldSpec() if label.endswith(SHIELD) else None
+        guard = shield.ShieldSpec(escapes=label.endswith(ESCAPES)) if label.endswith((SHIELD, ESCAPES)) else None
         ev = fleet_eval.on_map(loaded, cfg, path, blocked, fleets, seed, controller, guard=guard)
         mean = {k: sum(s[k] for s in ev.per_seed) / len(ev.per_seed) for k in ev.per_seed[0]}  # over a policy's seeds
         row = {**mean, "decision_ms": ev.decision_ms}
@@ -131,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", default=None, help="write the results here (parts not run are kept from it)")
     p.add_argument("--policy-only", default=None, metavar="LABEL", help="held out: evaluate only the run's policy, as "
                    "LABEL, and add its rows to those in --json (the baselines' fleets are the same for every run); a "
-                   f"LABEL ending in '{SHIELD}' runs it under the safety shield")
+                   f"LABEL ending in '{SHIELD}' runs it under the safety shield ('{ESCAPES}': with escapes)")
     p.add_argument("--only", default=None, help="held out: evaluate only these controllers (comma-separated labels of "
                    "CONTROLLERS) and add their rows to those in --json")
     ns = p.parse_args(argv)

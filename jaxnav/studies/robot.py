@@ -26,6 +26,7 @@ WINDOW = 12  # the replanners plan on the 25 x 25 cells around the robot (the wh
 CONTROLLERS = [("policy", 0, "learned"), ("follow", 0, "follow the guidance"), ("replan", 0, "replan every step"),
                ("replan", 16, "replan, foreseeing 16 steps"), ("mppi", 0, "MPPI")]  # (controller, horizon, label)
 SHIELD = " + shield"  # a label ending so runs its controller under the safety shield
+ESCAPES = " + shield, escapes"  # and so under the shield with escape continuations
 
 
 def row(ev: evaluate.Evaluation) -> dict:
@@ -50,7 +51,7 @@ def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float 
             scene = evaluate.Scene.of(cfg, count=k)
             for controller, horizon, label in controllers:
                 try:
-                    guard = shield.ShieldSpec() if label.endswith(SHIELD) else None
+                    guard = shield.ShieldSpec(escapes=label.endswith(ESCAPES)) if label.endswith((SHIELD, ESCAPES)) else None
                     ev = evaluate.on_map(loaded, path, episodes, cfg.max_steps, seed, n_pictures=0,
                                          controller=controller, scene=scene, window=WINDOW, horizon=horizon,
                                          start_rules={"min_clearance": clearance}, guard=guard)
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", default=None, help="write the results here")
     p.add_argument("--policy-only", default=None, metavar="LABEL", help="evaluate only the run's policy, as LABEL, and "
                    "add its rows to the results in --json (the baselines' episodes are the same for every run); a "
-                   f"LABEL ending in '{SHIELD}' runs it under the safety shield")
+                   f"LABEL ending in '{SHIELD}' runs it under the safety shield ('{ESCAPES}': with escapes)")
     p.add_argument("--only", default=None, help="evaluate only these controllers (comma-separated labels of "
                    "CONTROLLERS) and add their rows to the results in --json")
     ns = p.parse_args(argv)

@@ -95,11 +95,13 @@ def test_a_safe_action_in_the_open_passes_unchanged():
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("escapes", [False, True])
 @pytest.mark.parametrize("kind", ["point", "body", "diff"])
-def test_no_shielded_step_collides_when_a_safe_candidate_exists(kind):
-    # random states near the wall and three discs; random proposals
+def test_no_shielded_step_collides_when_a_safe_candidate_exists(kind, escapes):
+    # random states near the wall and three discs; random proposals. With escapes every state safe without
+    # them stays so
     params, s0 = setup(kind, discs=3)
-    sp = shield.make(params)
+    sp, plain = shield.make(params, shield.ShieldSpec(escapes=escapes)), shield.make(params)
     rng = np.random.default_rng(7)
     n = 400
     pos = np.stack([rng.uniform(2, 18, n), rng.uniform(9, 14.2, n)], 1)
@@ -114,20 +116,23 @@ def test_no_shielded_step_collides_when_a_safe_candidate_exists(kind):
                                                      prev=jnp.asarray(c - v, jnp.float32)))
         started_clear = shield.clear(sp, s.pos[None], s.obstacles.pos[None])
         any_safe = jnp.any(jax.vmap(lambda x: shield.safe(sp, s, x))(sp.candidates))
+        plain_safe = jnp.any(jax.vmap(lambda x: shield.safe(plain, s, x))(sp.candidates))
         out, _ = shield.shield_one(sp, s, a)
         info = nav.step_env(s, out, params)[3]
         centres = shield.disc_courses(sp, s.obstacles, sp.horizon)
         longest = jnp.max(jax.vmap(lambda x: shield.lasts(sp, s, x, centres))(sp.candidates))
         trapped = started_clear & ~any_safe
         kept_longest = shield.lasts(sp, s, out, centres) == longest
-        return started_clear & any_safe, info["collision"] | info["contact"], trapped, kept_longest
+        plain_safe &= started_clear
+        return started_clear & any_safe, info["collision"] | info["contact"], trapped, kept_longest, plain_safe
 
     f = jax.jit(jax.vmap(lambda p, c, v, h, a: one(p, c, v, h, a)))
     out = f(jnp.asarray(pos, jnp.float32), jnp.asarray(centres, jnp.float32), jnp.asarray(vel, jnp.float32),
             jnp.asarray(heading, jnp.float32), jnp.asarray(proposal))
-    checked, bad, trapped, longest = (np.asarray(x) for x in out)
+    checked, bad, trapped, longest, plain = (np.asarray(x) for x in out)
     assert checked.sum() > 100  # most random states are ones the shield can act in
     assert not (checked & bad).any(), f"{int((checked & bad).sum())} shielded steps collided"
+    assert not (plain & ~checked).any()  # escapes only add ways out
     if kind == "diff":  # a forward-only robot is often trapped here; a holonomic one finds a way out in every state
         assert trapped.any()  # and where no candidate is safe, it keeps clear longest
     assert longest[trapped].all(), f"{int((trapped & ~longest).sum())} trapped states did not get the longest-lasting action"
