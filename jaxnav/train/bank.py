@@ -61,16 +61,18 @@ def in_cells(cfg: TrainConfig) -> TrainConfig:
     """The config with --robot-radius and --robot-max-speed set from their metre twins (--robot-radius-m,
     --robot-max-speed-m), its ROS maps' resolution and the control period; unchanged without the twins.
     ConfigError naming the flag, or the map that cannot give a resolution."""
+    if cfg.robot_radius_m and cfg.robot_radius:
+        raise ConfigError("--robot-radius-m sets --robot-radius from the maps' resolution: give one of them")
+    if cfg.robot_max_speed_m and cfg.robot_max_speed != TrainConfig.robot_max_speed:
+        raise ConfigError("--robot-max-speed-m sets --robot-max-speed from the maps' resolution: give one of them")
+    if cfg.robot_max_speed_m and not cfg.robot_control_period:
+        raise ConfigError("--robot-max-speed-m needs --robot-control-period S, the seconds one step stands for")
+    if not (cfg.robot_radius_m or cfg.robot_max_speed_m):
+        return cfg
+    res = ros_resolution(cfg, "--robot-radius-m" if cfg.robot_radius_m else "--robot-max-speed-m")
     if cfg.robot_radius_m:
-        if cfg.robot_radius:
-            raise ConfigError("--robot-radius-m sets --robot-radius from the maps' resolution: give one of them")
-        cfg = dataclasses.replace(cfg, robot_radius=cfg.robot_radius_m / ros_resolution(cfg, "--robot-radius-m"))
+        cfg = dataclasses.replace(cfg, robot_radius=cfg.robot_radius_m / res)
     if cfg.robot_max_speed_m:
-        if cfg.robot_max_speed != TrainConfig.robot_max_speed:
-            raise ConfigError("--robot-max-speed-m sets --robot-max-speed from the maps' resolution: give one of them")
-        if not cfg.robot_control_period:
-            raise ConfigError("--robot-max-speed-m needs --robot-control-period S, the seconds one step stands for")
-        res = ros_resolution(cfg, "--robot-max-speed-m")
         cells = cfg.robot_max_speed_m * cfg.robot_control_period / res
         if cells > 1:
             raise ConfigError(f"--robot-max-speed-m {cfg.robot_max_speed_m:g} is {cells:.3g} cells a step at {res:g} m "
