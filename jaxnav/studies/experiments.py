@@ -108,6 +108,9 @@ LOCAL = f"classical: replan on the {2 * REPLAN_WINDOW + 1}x{2 * REPLAN_WINDOW + 
 REPLAN_HORIZON = {"obstacles": 16, "wandering": 16, "tumbling": 8, "stopping": 4}
 
 
+MPPI = "classical: MPPI, as Nav2's (128 samples, 16 steps)"
+
+
 def foresee_name(horizon: int) -> str:
     return f"{LOCAL}, foreseeing the discs' courses {horizon} steps ahead"
 
@@ -125,13 +128,14 @@ class Baseline(NamedTuple):
 
 def study_baselines(study: str) -> list[Baseline]:
     """The follower under each guidance of the study and the replanner; with moving obstacles also the
-    local replanner (it differs from the whole-map one only then), without and with foresight."""
+    local replanner (it differs from the whole-map one only then), without and with foresight, and MPPI."""
     rows = [Baseline(follow_name(g), f"follow-{g}", "follow", g) for g in FOLLOW_GUIDANCE[study]]
     rows.append(Baseline(REPLAN, "replan", "replan", "euclidean"))
     if study in DENSITIES:
         h = REPLAN_HORIZON[study]
         rows += [Baseline(LOCAL, "local", "replan", "euclidean", REPLAN_WINDOW),
-                 Baseline(foresee_name(h), "local-foresee", "replan", "euclidean", REPLAN_WINDOW, h)]
+                 Baseline(foresee_name(h), "local-foresee", "replan", "euclidean", REPLAN_WINDOW, h),
+                 Baseline(MPPI, "mppi", "mppi", "geodesic")]
     return rows
 
 

@@ -234,7 +234,8 @@ def test_a_study_run_for_some_variants_keeps_every_other_row(tmp_path, capsys):
         ex.chosen_variants("obstacles", "mixed,nope")
     assert ex.redone_rows(saved, "obstacles", [ex.MIXED]) == [ex.MIXED]
     assert ex.redone_rows(saved, "obstacles", None) == [ex.follow_name("geodesic"), ex.REPLAN]  # the baselines
-    assert [b.tag for b in ex.chosen_baselines("obstacles", "")] == ["follow-geodesic", "replan", "local", "local-foresee"]
+    assert [b.tag for b in ex.chosen_baselines("obstacles", "")] == ["follow-geodesic", "replan", "local", "local-foresee",
+                                                                   "mppi"]
     foresee = ex.chosen_baselines("obstacles", "local-foresee")
     h = ex.REPLAN_HORIZON["obstacles"]
     assert [(b.label, b.window, b.horizon) for b in foresee] == [(ex.foresee_name(h), ex.REPLAN_WINDOW, h)]
