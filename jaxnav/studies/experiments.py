@@ -134,8 +134,9 @@ def study_baselines(study: str) -> list[Baseline]:
     if study in DENSITIES:
         h = REPLAN_HORIZON[study]
         rows += [Baseline(LOCAL, "local", "replan", "euclidean", REPLAN_WINDOW),
-                 Baseline(foresee_name(h), "local-foresee", "replan", "euclidean", REPLAN_WINDOW, h),
-                 Baseline(MPPI, "mppi", "mppi", "geodesic")]
+                 Baseline(foresee_name(h), "local-foresee", "replan", "euclidean", REPLAN_WINDOW, h)]
+    if study != "paper":  # MPPI plans on the geodesic field, which the paper's setting does not have
+        rows.append(Baseline(MPPI, "mppi", "mppi", "geodesic"))
     return rows
 
 

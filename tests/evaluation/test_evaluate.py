@@ -241,7 +241,8 @@ def test_a_study_run_for_some_variants_keeps_every_other_row(tmp_path, capsys):
     assert [(b.label, b.window, b.horizon) for b in foresee] == [(ex.foresee_name(h), ex.REPLAN_WINDOW, h)]
     # --baselines-only --baselines local-foresee
     assert ex.redone_rows(saved, "obstacles", None, foresee) == [ex.foresee_name(h)]
-    assert [b.tag for b in ex.chosen_baselines("guidance", "")] == ["follow-euclidean", "follow-geodesic", "replan"]
+    assert [b.tag for b in ex.chosen_baselines("guidance", "")] == ["follow-euclidean", "follow-geodesic", "replan",
+                                                                    "mppi"]
     kept = ex.kept_cells(saved, ex.redone_rows(saved, "obstacles", [ex.MIXED]), ["a"])
     assert kept == {ex.follow_name("geodesic"): {"a": "f"}, ex.MOVING: {"a": "m"}, ex.REPLAN: {"a": "r"}}
     order = list(ex.ordered({**kept, ex.MIXED: {"a": "new"}}, "obstacles"))
