@@ -82,7 +82,7 @@ def mppi_spec(ns: argparse.Namespace) -> mppi.MppiSpec:
 def guard_of(ns: argparse.Namespace) -> shield.ShieldSpec | None:
     """The shield the flags ask for (None without --shield; ValueError naming a setting out of range or
     given without --shield)."""
-    return shield.ShieldSpec.of_flags(ns.shield, ns.shield_horizon, ns.shield_margin, ns.shield_escapes)
+    return shield.ShieldSpec.of_flags(ns.shield, ns)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -123,13 +123,7 @@ def parser() -> argparse.ArgumentParser:
     g_ctl.add_argument("--shield", action="store_true", help="check every action over a short horizon against the "
                        "walls and the discs' courses and, if it would collide, take the nearest safe one of a fixed "
                        "set (braking last); the table's `shield` is the share of steps it intervened")
-    g_ctl.add_argument("--shield-horizon", type=int, default=shield.ShieldSpec.horizon,
-                       help="--shield: steps checked (default: %(default)s)")
-    g_ctl.add_argument("--shield-margin", type=float, default=shield.ShieldSpec.margin,
-                       help="--shield: cells kept beyond contact (default: %(default)s)")
-    g_ctl.add_argument("--shield-escapes", action="store_true", help="--shield: after an action's first step, also "
-                       "try holding each of a few escape actions (hard turns, other headings), not only the same "
-                       "or braking (about 4x the shield's compute)")
+    shield.ShieldSpec.add_flags(g_ctl)
     g_ctl.add_argument("--replan-window", type=int, default=0, help="replan on the (2R+1)^2 cells around the agent, "
                    "leaving them at the static distance; 0 = the whole map (default: %(default)s)")
     g_ctl.add_argument("--replan-horizon", type=int, default=0, help="the replanner plans in time: it avoids the "

@@ -30,12 +30,7 @@ def parser() -> argparse.ArgumentParser:
                    "checked against JAX on --check states")
     p.add_argument("--shield-map", default=None, metavar="MAP", help="--shield: the map it guards (default: the run's "
                    "first map)")
-    p.add_argument("--shield-horizon", type=int, default=shield.ShieldSpec.horizon,
-                   help="--shield: steps checked (default: %(default)s)")
-    p.add_argument("--shield-margin", type=float, default=shield.ShieldSpec.margin,
-                   help="--shield: cells kept beyond contact (default: %(default)s)")
-    p.add_argument("--shield-escapes", action="store_true", help="--shield: also try escape actions after the "
-                   "first step (eval.py --help)")
+    shield.ShieldSpec.add_flags(p)
     return p
 
 
@@ -77,7 +72,7 @@ def guard_of(ns: argparse.Namespace) -> shield.ShieldSpec | None:
     """The shield the flags ask for (ValueError naming a setting out of range or given without --shield)."""
     if ns.shield is None and ns.shield_map is not None:
         raise ValueError("--shield-map: only with --shield")
-    return shield.ShieldSpec.of_flags(ns.shield is not None, ns.shield_horizon, ns.shield_margin, ns.shield_escapes)
+    return shield.ShieldSpec.of_flags(ns.shield is not None, ns)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -41,16 +41,29 @@ class ShieldSpec:
     margin: float = 0.25  # cells kept beyond contact
     escapes: bool = False  # after the first step, also each escape action held, not only the same or braking
 
+    @staticmethod
+    def add_flags(g) -> None:
+        """--shield-horizon, --shield-margin and --shield-escapes on an argparse parser or group (eval.py and
+        jaxnav-export, each with its own --shield)."""
+        g.add_argument("--shield-horizon", type=int, default=ShieldSpec.horizon,
+                       help="--shield: steps checked (default: %(default)s)")
+        g.add_argument("--shield-margin", type=float, default=ShieldSpec.margin,
+                       help="--shield: cells kept beyond contact (default: %(default)s)")
+        g.add_argument("--shield-escapes", action="store_true", help="--shield: after an action's first step, also "
+                       "try holding each of a few escape actions (hard turns, other headings), not only the same "
+                       "or braking (about 4x the shield's compute)")
+
     @classmethod
-    def of_flags(cls, on: bool, horizon: int, margin: float, escapes: bool = False) -> ShieldSpec | None:
-        """The shield a CLI's --shield, --shield-horizon, --shield-margin and --shield-escapes ask for (None
+    def of_flags(cls, on: bool, ns) -> ShieldSpec | None:
+        """The shield asked for by --shield (`on`) and the settings `add_flags` adds, parsed into `ns` (None
         when off; ValueError naming a setting out of range, or given without --shield)."""
+        asked = {name: getattr(ns, f"shield_{name}") for name in ("horizon", "margin", "escapes")}
         if not on:
-            for name, value in (("horizon", horizon), ("margin", margin), ("escapes", escapes)):
+            for name, value in asked.items():
                 if value != getattr(cls, name):
                     raise ValueError(f"--shield-{name}: only with --shield")
             return None
-        spec = cls(horizon=horizon, margin=margin, escapes=escapes)
+        spec = cls(**asked)
         spec.check()
         return spec
 
@@ -236,8 +249,8 @@ def lasts(p: ShieldParams, state: nav.EnvState, action: jax.Array, centres: jax.
 
 
 def safe(p: ShieldParams, state: nav.EnvState, action: jax.Array, centres: jax.Array | None = None) -> jax.Array:
-    """Whether one agent's action is safe: its first step clear, then holding it or braking clear
-    (`centres`: the discs' courses, `disc_courses`, computed when not given)."""
+    """Whether one agent's action is safe: its first step clear, then holding it, braking or (with escapes)
+    an escape action clear (`lasts`; `centres`: the discs' courses, `disc_courses`, computed when not given)."""
     if centres is None:
         centres = disc_courses(p, state.obstacles, p.horizon)
     return lasts(p, state, action, centres) == SUBSTEPS * p.horizon

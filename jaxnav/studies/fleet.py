@@ -22,19 +22,17 @@ import time
 import jax
 
 from jaxnav import compiler
-from jaxnav.control import shield
 from jaxnav.env import fleet, nav
 from jaxnav.evaluation import evaluate, fleet_eval
 from jaxnav.maps.errors import MapError
 from jaxnav.maps.families import FAMILIES
 from jaxnav.maps.files import read_blocked
 from jaxnav.studies.bench import consumed, env_throughput, timed, trainer_reads
+from jaxnav.studies.robot import ESCAPES, SHIELD, guard_of
 from jaxnav.train import bank, checkpoint
 
 CONTROLLERS = [("policy", "learned"), ("follow", "follow the guidance"), ("replan", "replan, foreseeing"),
                ("prioritized", "prioritized replanning"), ("mppi", "MPPI"), ("policy", "learned + shield")]
-SHIELD = " + shield"  # a label ending so runs its controller under the safety shield
-ESCAPES = " + shield, escapes"  # and so under the shield with escape continuations
 WAREHOUSE = os.path.join("maps", "warehouse.png")
 
 
@@ -43,8 +41,7 @@ def run_on(loaded, cfg, path: str, fleets: int, seed: int, controllers=CONTROLLE
     out = {}
     blocked = read_blocked(path)
     for controller, label in controllers:
-        guard = shield.ShieldSpec(escapes=label.endswith(ESCAPES)) if label.endswith((SHIELD, ESCAPES)) else None
-        ev = fleet_eval.on_map(loaded, cfg, path, blocked, fleets, seed, controller, guard=guard)
+        ev = fleet_eval.on_map(loaded, cfg, path, blocked, fleets, seed, controller, guard=guard_of(label))
         mean = {k: sum(s[k] for s in ev.per_seed) / len(ev.per_seed) for k in ev.per_seed[0]}  # over a policy's seeds
         row = {**mean, "decision_ms": ev.decision_ms}
         out[label] = row

@@ -29,6 +29,11 @@ SHIELD = " + shield"  # a label ending so runs its controller under the safety s
 ESCAPES = " + shield, escapes"  # and so under the shield with escape continuations
 
 
+def guard_of(label: str) -> shield.ShieldSpec | None:
+    """The shield a row's label asks for (its ending: `SHIELD`, `ESCAPES`), None for none."""
+    return shield.ShieldSpec(escapes=label.endswith(ESCAPES)) if label.endswith((SHIELD, ESCAPES)) else None
+
+
 def row(ev: evaluate.Evaluation) -> dict:
     """Success, collision, timeout (means over the episodes; over seeds for a policy) and decision cost."""
     mean = lambda k: sum(s[k]["mean"] for s in ev.per_seed) / len(ev.per_seed)
@@ -51,7 +56,7 @@ def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float 
             scene = evaluate.Scene.of(cfg, count=k)
             for controller, horizon, label in controllers:
                 try:
-                    guard = shield.ShieldSpec(escapes=label.endswith(ESCAPES)) if label.endswith((SHIELD, ESCAPES)) else None
+                    guard = guard_of(label)
                     ev = evaluate.on_map(loaded, path, episodes, cfg.max_steps, seed, n_pictures=0,
                                          controller=controller, scene=scene, window=WINDOW, horizon=horizon,
                                          start_rules={"min_clearance": clearance}, guard=guard)
