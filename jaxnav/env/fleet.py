@@ -253,8 +253,22 @@ def reset(key: jax.Array, fp: FleetParams) -> tuple[nav.Observation, FleetState]
 def moves(fs: FleetState, action: jax.Array, fp: FleetParams) -> tuple:
     """Every robot's motion over the step (`nav.agent_motion`): (new position, bend, contact, times [N, 4],
     points [N, 4, 2], drive); a finished robot stays where it is parked."""
+    return parked(fs, jax.vmap(nav.agent_motion, (0, 0, None))(fs.robots, action, fp.env))
+
+
+def vector_moves(fs: FleetState, action: jax.Array, fp: FleetParams) -> tuple:
+    """`moves` for n fleets (leaves [n, N, ...]), every robot of every fleet in one batch
+    (`nav.batch_agent_motion`: a body's swept test only near walls): the same results."""
+    n, agents = fs.active.shape
+    motion = nav.batch_agent_motion(flat(fs.robots, n, agents), action.reshape(n * agents, -1), fp.env)
+    unflat = lambda x: None if x is None else jax.tree_util.tree_map(lambda y: y.reshape((n, agents) + y.shape[1:]), x)
+    return jax.vmap(parked)(fs, tuple(unflat(x) for x in motion))
+
+
+def parked(fs: FleetState, motion: tuple) -> tuple:
+    """A fleet's motion with its finished robots parked where they are: no motion, no contact."""
+    new_pos, bend, contact, times, points, d = motion
     r, live = fs.robots, fs.active
-    new_pos, bend, contact, times, points, d = jax.vmap(nav.agent_motion, (0, 0, None))(r, action, fp.env)
     keep = lambda a, b: jnp.where(live.reshape(live.shape + (1,) * (a.ndim - 1)), a, b)
     points = keep(points, jnp.broadcast_to(r.pos[:, None], points.shape))
     d = None if d is None else jax.tree_util.tree_map(keep, d, r.drive)
@@ -375,7 +389,7 @@ def vector_step(key: jax.Array, fs: FleetState, action: jax.Array, fp: FleetPara
     episode ended reset (`sparse.update_where`): the same results."""
     n = fs.clock.shape[0]
     keys = jax.random.split(key, n)
-    mv = jax.vmap(moves, (0, 0, None))(fs, action.reshape(n, fp.agents, -1), fp)
+    mv = vector_moves(fs, action, fp)
     hit = vector_collisions(fs, mv[3], mv[4], nav.hit_radius(fp.env))
     stepped = jax.vmap(outcome, (0, 0, 0, None))(fs, mv, hit, fp)
     nxt, r, term, trunc, info, over = jax.vmap(_renewed, (0, 0, 0, None))(keys, fs, stepped, fp)

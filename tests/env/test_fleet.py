@@ -275,15 +275,16 @@ def test_prioritized_replanning_equals_robot_by_robot_and_avoids_the_others():
 
 @slow
 def test_the_batched_step_equals_stepping_each_fleet():
-    """`vector_step` (the exact collision test only for pairs that may meet, resets only where a fleet
-    ended) gives what `step` gives each fleet, over 40 random steps of crowded fleets with collisions:
-    every flag and count equal, every number to 1e-5 (two programs round their own ways)."""
+    """`vector_step` (the exact collision test only for pairs that may meet, a body's swept test only near
+    walls, resets only where a fleet ended) gives what `step` gives each fleet, over 40 random steps of
+    crowded fleets with collisions and wall contacts: every flag and count equal, every number to 1e-5
+    (two programs round their own ways)."""
     fp, _ = fleet_params(agents=8, size=20, max_steps=30)
     n = 16
     obs, fs = jax.jit(fleet.vector_reset, static_argnums=2)(jax.random.PRNGKey(0), fp, n)
     one = fs
     vec, each = jax.jit(fleet.vector_step), jax.jit(jax.vmap(fleet.step, (0, 0, 0, None)))
-    hits = resets = 0
+    hits = resets = contacts = 0
     for t in range(40):
         key = jax.random.PRNGKey(100 + t)
         a = jax.random.uniform(jax.random.fold_in(key, 7), (n * 8, 2), minval=-1.0, maxval=1.0)
@@ -298,5 +299,6 @@ def test_the_batched_step_equals_stepping_each_fleet():
                 np.testing.assert_array_equal(x, y)
         fs, one = out_v[1], out_e[1]
         hits += int(np.sum(out_v[5]["collision"]))
+        contacts += int(np.sum(out_v[5]["contact"]))
         resets += int(np.sum(np.asarray(fs.clock) == 0))
-    assert hits > 10 and resets > 0
+    assert hits > 10 and resets > 0 and contacts > 10
