@@ -1,18 +1,18 @@
-"""eval.py's logic: find the checkpoint, evaluate a controller on a map, print a table, write JSON and pictures."""
+"""eval.py's logic: find the checkpoint, evaluate a controller on a map, print a table, write JSON and pictures
+(fleets: `eval_fleet`; the files and the real units: `eval_files`)."""
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import glob
-import io
-import json
 import os
 import sys
-import tempfile
 
 import numpy as np
 
 from jaxnav import compiler, config, plot
+from jaxnav.cli.eval_files import GIF_STEPS, LENGTHS, TIMES, Setup, check_outputs, in_units, paths_in_metres, period_of, save
+from jaxnav.cli.eval_fleet import fleet_config, fleet_main
 from jaxnav.config import TrainConfig
 from jaxnav.control import mppi, shield
 from jaxnav.env import discs as disc_spec
@@ -25,7 +25,6 @@ from jaxnav.maps.files import ROS_SUFFIXES, read_blocked, resolve_map_path
 from jaxnav.train import checkpoint
 
 METRICS = ["success", "collision", "timeout", "contact", "length_ratio", "min_clearance", "smoothness", "steps"]
-GIF_STEPS = 200  # the animation shows at most this many steps
 EVAL_RANGES = {"episodes": (1, 100_000), "max_steps": (1, 100_000), "paths": (0, 1000), "gif_episodes": (1, 16),
                "seed": (0, 2**31 - 1)}
 FLEET_RANGES = {"agents": (1, 65_536), "horizon": (1, 1_000_000)}  # each None: the checkpoint's
@@ -159,35 +158,6 @@ def latest_run(root: str = "runs") -> str:
     return found[-1]
 
 
-LENGTHS = ("min_clearance",)  # the metrics in cells, also reported in metres on a ROS map (`*_m`)
-TIMES = ("steps",)  # the metrics in steps, also reported in seconds with a control period (`*_s`)
-FLEET_TIMES = ("makespan", "sum_of_costs")
-
-
-def scaled(v, by: float):
-    """A metric (a number, or a dict of statistics, whose count `n` stays) times `by`."""
-    if isinstance(v, dict):
-        return {k: x if x is None or k == "n" else x * by for k, x in v.items()}
-    return None if v is None else v * by
-
-
-def in_units(res: dict, resolution: float = 0.0, period: float = 0.0, times=TIMES) -> dict:
-    """A seed's metrics with their twins in real units: each length's `*_m` in metres (given the cells'
-    `resolution`), each time's `*_s` in seconds (given the control `period`)."""
-    out = dict(res)
-    if resolution:
-        out.update({f"{m}_m": scaled(res[m], resolution) for m in LENGTHS if m in res})
-    if period:
-        out.update({f"{m}_s": scaled(res[m], period) for m in times if m in res})
-    return out
-
-
-def paths_in_metres(recorded: tuple, frame, n: int) -> list[list[list[float]]]:
-    """The first `n` episodes' paths (x, y) in the map's frame, in metres, each to where it ended."""
-    ep, paths, _ = recorded
-    return [np.round(frame.to_world(paths[: int(ep.length[k]) + 1, k]), 3).tolist() for k in range(n)]
-
-
 def table(ev: evaluate.Evaluation) -> str:
     """A text table: one row per seed (mean +- std over episodes), then mean +- std over seeds; on a ROS
     map the lengths in metres too."""
@@ -244,110 +214,76 @@ def find_checkpoint(ns: argparse.Namespace) -> tuple[str | None, checkpoint.Load
     return path, checkpoint.load(path)
 
 
-def writable_folder(folder: str, flag: str) -> None:
-    """Check that `folder` can be made (or is there) and written, leaving nothing behind: a file is made
-    and removed in it or in its nearest existing parent (ValueError naming the flag)."""
-    there = os.path.abspath(folder)
-    while not os.path.exists(there):
-        there = os.path.dirname(there)
-    if not os.path.isdir(there):
-        raise ValueError(f"{flag} {folder}: {there} is not a folder")
-    try:
-        with tempfile.NamedTemporaryFile(dir=there, prefix=".write-test-"):
-            pass
-    except OSError as e:
-        raise ValueError(f"{flag} {folder}: cannot write there ({e.strerror})") from None
+def setup(ns: argparse.Namespace) -> Setup:
+    """The evaluation's `Setup` (ValueError, MapError and the like naming a flag that cannot work)."""
+    check(ns)
+    path, loaded = find_checkpoint(ns)
+    if loaded is not None and ns.map is None and len(loaded.bank) > 1:
+        raise ValueError(f"--map: the checkpoint was trained on a bank of {len(loaded.bank)} maps; name the map")
+    if loaded is None and ns.map is None:
+        raise ValueError("--map: name the map (there is no checkpoint to take it from)")
+    map_name = ns.map or loaded.map_name
+    cfg = loaded.config if loaded is not None else TrainConfig()
+    resolution = ns.resolution if ns.resolution is not None else cfg.resolution if ns.map else 0.0
+    blocked = read_blocked(resolve_map_path(map_name), ns.unknown_free, resolution) if ns.map else loaded.blocked
+    pairs = scenarios.load(ns.scenarios, blocked) if ns.scenarios else None
+    changes = {name: getattr(ns, disc_spec.PREFIX + name) for name in DISC_FIELDS}
+    asked = {name: getattr(ns, robots.PREFIX + name) for name in ROBOT_FIELDS}
+    robot = dataclasses.replace(cfg.robot, **{name: v for name, v in asked.items() if v is not None})
+    if loaded is not None and ns.controller == "policy":
+        for name in TRAINED_AS:
+            if getattr(robot, name) != getattr(cfg.robot, name):
+                raise ValueError(f"{robots.flag(name)}: the checkpoint's policy was trained with "
+                                 f"{robots.flag(name)[2:]} {getattr(cfg.robot, name)}; it cannot drive another")
+    robot.strict(ns.min_clearance if ns.min_clearance is not None else cfg.min_clearance)
+    # DiscError names a setting out of range
+    scene = evaluate.Scene.of(cfg, guidance=ns.guidance, descent=ns.guidance_descent, **changes)
+    scene = dataclasses.replace(scene, robot=robot)
+    asked = {k: v for k, v in changes.items() if v is not None and k != "count"}
+    Discs(count=scene.discs.count, **asked).strict()  # a setting asked of no disc
+    guard, spec = guard_of(ns), mppi_spec(ns)
+    stem = (os.path.splitext(os.path.basename(map_name))[0] + ("" if ns.controller == "policy" else f"-{ns.controller}")
+            + ("-shield" if guard is not None else ""))
+    run_dir = None if path is None else path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
+    ros = ns.map is not None and map_name.lower().endswith(ROS_SUFFIXES)  # a ROS map named here: metres too
+    frame = rosmap.read_ros(resolve_map_path(map_name), ns.unknown_free, resolution)[1] if ros else None
+    return Setup(path, loaded, cfg, map_name, blocked, pairs, len(pairs) if pairs is not None else ns.episodes, robot,
+                 scene, ns.out or os.path.join(run_dir or "runs", "eval"), stem, frame, resolution, spec, guard)
 
 
-def check_outputs(out: str, gif: str | None) -> None:
-    """Every file the evaluation will write can be written, before any episode is run."""
-    writable_folder(out, "--out")
-    if gif is not None:
-        if os.path.isdir(gif):
-            raise ValueError(f"--gif {gif}: is a folder; name the .gif file")
-        writable_folder(os.path.dirname(os.path.abspath(gif)), "--gif")
-
-
-def write_outputs(files: dict[str, bytes], flags: dict[str, str]) -> None:
-    """Write each file atomically; a failure names its flag (the results are printed already)."""
-    for path, data in files.items():
-        try:
-            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-            checkpoint.atomic_write(path, data)
-        except OSError as e:
-            raise ValueError(f"{flags[path]} {path}: cannot write it ({e.strerror}); the results above stand") from None
-
-
-def fleet_config(ns: argparse.Namespace, cfg: TrainConfig, agents: int, robot: robots.Robot,
-                 loaded: checkpoint.Loaded | None) -> TrainConfig:
-    """The evaluation's fleet config (ValueError naming a flag that cannot work)."""
-    if agents < 2:
-        raise ValueError(f"--controller {ns.controller}: a fleet's controller; pass --agents > 1")
-    if ns.scenarios:
-        raise ValueError("--scenarios: fleets draw their own starts and goals")
-    if ns.disc_count:
-        raise ValueError("--disc-count: a fleet's robots are its moving obstacles")
-    if loaded is not None and ns.controller == "policy" and loaded.config.agents < 2:
-        raise ValueError(f"--agents {agents}: the checkpoint's policy was trained alone and cannot see other robots; "
-                         f"train it with --agents")
-    mode = ns.fleet or cfg.fleet
-    horizon = ns.horizon if ns.horizon is not None else cfg.horizon
-    rules = {k: getattr(ns, k) for k in ("min_clearance", "min_goal_dist", "guidance", "guidance_descent")
-             if getattr(ns, k) is not None}
-    return fleet_eval.fleet_config(dataclasses.replace(cfg, **rules), agents, mode, horizon, ns.max_steps, robot)
-
-
-def fleet_table(ev: fleet_eval.FleetEvaluation) -> str:
-    """A text table of the fleet metrics, one row per seed of a policy."""
-    keys = [k for k in ev.per_seed[0] if k != "robots"]
-    lines = [f"map {ev.map_name}, {ev.mode} fleets of {ev.agents} robots, controller {ev.controller}: one decision "
-             f"for all robots takes {ev.decision_ms:.3g} ms", f"{'':>6} " + " ".join(f"{k:>20}" for k in keys)]
-    for s, res in enumerate(ev.per_seed):
-        name = str(s) if ev.controller.startswith("policy") else ev.controller
-        lines.append(f"{name:>6} " + " ".join(f"{res[k]:>20.4g}" for k in keys))
-    return "\n".join(lines)
-
-
-def period_of(ns: argparse.Namespace, cfg: TrainConfig) -> float:
-    """The control period: --robot-control-period, or the checkpoint's (0: none)."""
-    return ns.robot_control_period if ns.robot_control_period is not None else cfg.robot_control_period
-
-
-def fleet_paths_in_metres(positions: np.ndarray, frame) -> list[list[list[float]]]:
-    """The first fleet's paths (x, y) in the map's frame, in metres, one per robot until it left."""
-    return [np.round(frame.to_world(positions[~np.isnan(positions[:, r, 0]), r]), 3).tolist()
-            for r in range(positions.shape[1])]
-
-
-def fleet_main(ns: argparse.Namespace, loaded, path, cfg: TrainConfig, map_name: str, blocked, out: str,
-               stem: str, frame=None) -> int:
-    """eval.py for fleets: the table, the JSON, the first fleet's picture and animation (on a ROS map's
-    `frame`, its robots' paths in metres too)."""
-    fleets = -(-ns.episodes // cfg.agents)
-    ev = fleet_eval.on_map(loaded, cfg, map_name, blocked, fleets, ns.seed, ns.controller, mppi_spec(ns), guard_of(ns))
-    result = {"map": map_name, "checkpoint": path, "controller": ev.controller, "agents": cfg.agents,
-              "fleet": cfg.fleet, "horizon": cfg.horizon, "fleets": fleets, "max_steps": cfg.max_steps,
-              "seed": ns.seed, **{robots.PREFIX + name: getattr(cfg.robot, name) for name in ROBOT_FIELDS},
+def single_main(ns: argparse.Namespace, s: Setup) -> int:
+    """eval.py for one agent an episode: the table, the JSON, the paths' picture and the animation (on a
+    ROS map's frame, the lengths and the first paths in metres too)."""
+    n, scene, frame = s.episodes, s.scene, s.frame
+    ev = evaluate.on_map(s.loaded, s.map_name, n, ns.max_steps, ns.seed, pairs=s.pairs, blocked=s.blocked,
+                         n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window,
+                         horizon=ns.replan_horizon,
+                         start_rules={"min_clearance": ns.min_clearance, "min_goal_dist": ns.min_goal_dist},
+                         spec=s.spec, guard=s.guard)
+    result = {"map": s.map_name, "checkpoint": s.path, "controller": ev.controller, "guidance": scene.guidance,
+              "guidance_descent": scene.descent,
+              **{disc_spec.PREFIX + name: getattr(scene.discs, name) for name in DISC_FIELDS},
+              **{robots.PREFIX + name: getattr(scene.robot, name) for name in ROBOT_FIELDS},
+              "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,
+              "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
               "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
-    period = period_of(ns, cfg)
-    if period:
-        ev = dataclasses.replace(ev, per_seed=[in_units(r, period=period, times=FLEET_TIMES) for r in ev.per_seed])
+    period = period_of(ns, s.cfg)
+    if frame is not None or period:
+        ev = dataclasses.replace(ev, per_seed=[in_units(r, frame.resolution if frame else 0.0, period)
+                                               for r in ev.per_seed])
         result["per_seed"] = ev.per_seed
     if frame is not None:
         result["frame"] = {"resolution": frame.resolution, "origin": list(frame.origin)}
-        result["paths_m"] = fleet_paths_in_metres(np.asarray(ev.recorded[0][0]), frame)
-    buf = io.BytesIO()
-    plot.side_by_side(ev.pictures).save(buf, format="PNG")
-    animation = plot.gif_bytes(fleet_eval.frames(ev, cfg.robot_radius, GIF_STEPS)) if ns.gif else None
-    print(fleet_table(ev), flush=True)
+        result["paths_m"] = paths_in_metres(ev.recorded[0], frame, min(n, max(ns.paths, 1)))
+    animation = None
+    if ns.gif:
+        frames = evaluate.episode_frames(ev, ev.recorded[0], ns.gif_episodes, scene.discs.radius, GIF_STEPS)
+        animation = plot.gif_bytes(frames)
+    print(table(ev), flush=True)  # before any file: a failed write loses no result
     if frame is not None:
-        print(f"in metres: {rosmap.describe(frame)}; the JSON holds the paths of the first fleet's robots (paths_m)",
-              flush=True)
-    json_path, png_path = os.path.join(out, f"{stem}.json"), os.path.join(out, f"{stem}.png")
-    files = {json_path: json.dumps(evaluate.jsonable(result), indent=1).encode(), png_path: buf.getvalue(),
-             **({ns.gif: animation} if animation is not None else {})}
-    write_outputs(files, {json_path: "--out", png_path: "--out", ns.gif: "--gif"})
-    print(f"wrote {json_path} and {png_path}" + (f" and {ns.gif}" if ns.gif else ""))
+        print(f"in metres: {rosmap.frame_line(resolve_map_path(s.map_name), s.resolution)}; the JSON holds the "
+              f"*_m metrics and the paths of the first {len(result['paths_m'])} episodes (paths_m)", flush=True)
+    save(s.out, s.stem, result, ev.pictures, ns.gif, animation)
     return 0
 
 
@@ -355,84 +291,16 @@ def main(argv: list[str] | None = None) -> int:
     ns = parser().parse_args(argv)
     try:
         compiler.use_cache()
-        check(ns)
-        path, loaded = find_checkpoint(ns)
-        if loaded is not None and ns.map is None and len(loaded.bank) > 1:
-            raise ValueError(f"--map: the checkpoint was trained on a bank of {len(loaded.bank)} maps; name the map")
-        if loaded is None and ns.map is None:
-            raise ValueError("--map: name the map (there is no checkpoint to take it from)")
-        map_name = ns.map or loaded.map_name
-        cfg = loaded.config if loaded is not None else TrainConfig()
-        resolution = ns.resolution if ns.resolution is not None else cfg.resolution if ns.map else 0.0
-        blocked = read_blocked(resolve_map_path(map_name), ns.unknown_free, resolution) if ns.map else loaded.blocked
-        pairs = scenarios.load(ns.scenarios, blocked) if ns.scenarios else None
-        n = len(pairs) if pairs is not None else ns.episodes
-        changes = {name: getattr(ns, disc_spec.PREFIX + name) for name in DISC_FIELDS}
-        asked = {name: getattr(ns, robots.PREFIX + name) for name in ROBOT_FIELDS}
-        robot = dataclasses.replace(cfg.robot, **{name: v for name, v in asked.items() if v is not None})
-        if loaded is not None and ns.controller == "policy":
-            for name in TRAINED_AS:
-                if getattr(robot, name) != getattr(cfg.robot, name):
-                    raise ValueError(f"{robots.flag(name)}: the checkpoint's policy was trained with "
-                                     f"{robots.flag(name)[2:]} {getattr(cfg.robot, name)}; it cannot drive another")
-        robot.strict(ns.min_clearance if ns.min_clearance is not None else cfg.min_clearance)
-        # DiscError names a setting out of range
-        scene = evaluate.Scene.of(cfg, guidance=ns.guidance, descent=ns.guidance_descent, **changes)
-        scene = dataclasses.replace(scene, robot=robot)
-        asked = {k: v for k, v in changes.items() if v is not None and k != "count"}
-        Discs(count=scene.discs.count, **asked).strict()  # a setting asked of no disc
-        guard, spec = guard_of(ns), mppi_spec(ns)
-        stem = (os.path.splitext(os.path.basename(map_name))[0] + ("" if ns.controller == "policy" else f"-{ns.controller}")
-                + ("-shield" if guard is not None else ""))
-        run_dir = None if path is None else path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
-        out = ns.out or os.path.join(run_dir or "runs", "eval")
-        agents = ns.agents if ns.agents is not None else cfg.agents
-        ros = ns.map is not None and map_name.lower().endswith(ROS_SUFFIXES)  # a ROS map named here: metres too
-        frame = rosmap.read_ros(resolve_map_path(map_name), ns.unknown_free, resolution)[1] if ros else None
+        s = setup(ns)
+        agents = ns.agents if ns.agents is not None else s.cfg.agents
         if agents > 1 or ns.controller == "prioritized":
-            fleet_cfg = fleet_config(ns, cfg, agents, robot, loaded)
-            check_outputs(out, ns.gif)
-            return fleet_main(ns, loaded, path, fleet_cfg, map_name, blocked, out, stem, frame)
+            fleet_cfg = fleet_config(ns, s.cfg, agents, s.robot, s.loaded)
+            check_outputs(s.out, ns.gif)
+            return fleet_main(ns, s, fleet_cfg)
         if ns.fleet is not None or ns.horizon is not None:
             raise ValueError(f"--{'fleet' if ns.fleet is not None else 'horizon'}: only with --agents > 1")
-        check_outputs(out, ns.gif)
-        ev = evaluate.on_map(loaded, map_name, n, ns.max_steps, ns.seed, pairs=pairs, blocked=blocked,
-                             n_pictures=ns.paths, controller=ns.controller, scene=scene, window=ns.replan_window,
-                             horizon=ns.replan_horizon,
-                             start_rules={"min_clearance": ns.min_clearance, "min_goal_dist": ns.min_goal_dist},
-                             spec=spec, guard=guard)
-        result = {"map": map_name, "checkpoint": path, "controller": ev.controller, "guidance": scene.guidance,
-                  "guidance_descent": scene.descent,
-                  **{disc_spec.PREFIX + name: getattr(scene.discs, name) for name in DISC_FIELDS},
-                  **{robots.PREFIX + name: getattr(scene.robot, name) for name in ROBOT_FIELDS},
-                  "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,
-                  "max_steps": ns.max_steps, "seed": ns.seed, "scenarios": ns.scenarios,
-                  "decision_ms": ev.decision_ms, "per_seed": ev.per_seed}
-        period = period_of(ns, cfg)
-        if frame is not None or period:
-            ev = dataclasses.replace(ev, per_seed=[in_units(r, frame.resolution if frame else 0.0, period)
-                                                   for r in ev.per_seed])
-            result["per_seed"] = ev.per_seed
-        if frame is not None:
-            result["frame"] = {"resolution": frame.resolution, "origin": list(frame.origin)}
-            result["paths_m"] = paths_in_metres(ev.recorded[0], frame, min(n, max(ns.paths, 1)))
-        buf = io.BytesIO()
-        plot.side_by_side(ev.pictures).save(buf, format="PNG")
-        animation = None
-        if ns.gif:
-            frames = evaluate.episode_frames(ev, ev.recorded[0], ns.gif_episodes, scene.discs.radius, GIF_STEPS)
-            animation = plot.gif_bytes(frames)
-        print(table(ev), flush=True)  # before any file: a failed write loses no result
-        if frame is not None:
-            print(f"in metres: {rosmap.frame_line(resolve_map_path(map_name), resolution)}; the JSON holds the "
-                  f"*_m metrics and the paths of the first {len(result['paths_m'])} episodes (paths_m)", flush=True)
-        json_path, png_path = os.path.join(out, f"{stem}.json"), os.path.join(out, f"{stem}.png")
-        files = {json_path: json.dumps(evaluate.jsonable(result), indent=1).encode(), png_path: buf.getvalue(),
-                 **({ns.gif: animation} if animation is not None else {})}
-        write_outputs(files, {json_path: "--out", png_path: "--out", ns.gif: "--gif"})
+        check_outputs(s.out, ns.gif)
+        return single_main(ns, s)
     except (MapError, scenarios.ScenarioError, checkpoint.CheckpointError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(f"wrote {os.path.join(out, stem + '.json')} and {os.path.join(out, stem + '.png')}"
-          + (f" and {ns.gif}" if ns.gif else ""))
-    return 0
