@@ -109,6 +109,7 @@ def test_use_cache_leaves_jaxs_own_setting_alone(tmp_path):
     assert jax.config.jax_compilation_cache_dir == session and not (tmp_path / "elsewhere").exists()
 
 
+@pytest.mark.slow
 def test_use_cache_keeps_a_fresh_process_programs(tmp_path):
     """In a process without JAX's own cache setting, `use_cache` (as train.py and eval.py call it) sends
     what it compiles to JAXNAV_CACHE_DIR."""

@@ -93,6 +93,7 @@ def test_gymnasium_vector_env_steps_every_env_at_once():
     envs.close()
 
 
+@pytest.mark.slow
 def test_gymnasium_renders_the_episode_as_eval_draws_it(capfd):
     """render_mode="rgb_array" through gymnasium.make, and "rgb_array_list" through its wrapper: frames of
     the map, the agent's path and the discs; the picture changes as the agent moves."""

@@ -66,6 +66,7 @@ def test_act_builds_the_environments_observation(run_dir):
     np.testing.assert_allclose(pi.act(m.blocked.tolist(), pos.tolist(), goal.tolist()), want, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("changes", [{"guidance": "geodesic"}, {"disc_count": 2},
                                      {"guidance": "geodesic", "guidance_descent": "upwind"}])
 def test_act_under_geodesic_guidance_and_with_obstacles(tmp_path, changes):
@@ -91,6 +92,7 @@ def test_act_under_geodesic_guidance_and_with_obstacles(tmp_path, changes):
             pi.act(m.blocked, pos, goal)
 
 
+@pytest.mark.slow
 def test_new_goals_are_built_at_once_and_compile_nothing_new(tmp_path):
     """Under geodesic guidance the fields of a call's new goal cells are built in one batched call and kept;
     a call with another number of distinct goals reuses the compiled observation, and gives each agent the
@@ -117,6 +119,7 @@ def test_load_refuses_what_it_cannot_use(run_dir, tmp_path):
         policy.load(run_dir, seed=3)
 
 
+@pytest.mark.slow
 def test_act_takes_a_batch_of_agents_and_names_a_wrong_shape(run_dir, tmp_path):
     """n agents at once give the n single answers; geodesic guidance gives each agent its own goal's field."""
     for pi in (policy.load(run_dir), policy.load(saved(tmp_path, guidance="geodesic"))):

@@ -84,6 +84,7 @@ def test_a_course_is_clear_up_to_its_first_unclear_sample():
     assert int(ok(True, True, True)) == 3
 
 
+@pytest.mark.slow
 def test_a_safe_action_in_the_open_passes_unchanged():
     params, s0 = setup("diff")
     sp = shield.make(params)

@@ -284,6 +284,7 @@ def test_no_tunnelling_when_both_are_fast():
     assert not bool(hit)
 
 
+@pytest.mark.slow
 def test_batched_step_bounces_and_tests_only_the_discs_that_need_it():
     """`batch_step` runs `bounce` and the exact collision test only for the discs that `glide` cannot
     vouch for or that `may_touch` the agent, 4 at a time: the same obstacles, knots and collisions as

@@ -183,6 +183,7 @@ def test_patch_near_border_reads_blocked(sampler):
     assert p[5, 5] == pytest.approx(0.25)
 
 
+@pytest.mark.slow
 def test_samplers_agree_on_random_positions():
     rng = np.random.default_rng(0)
     o = jnp.asarray(physics.pad_occupancy(rng.random((20, 30)) < 0.3))

@@ -34,6 +34,7 @@ def test_bank_of_one_map_is_make_params(room_map):
     assert nav.num_maps(one) == 1 and nav.map_shape(one) == room_map.blocked.shape
 
 
+@pytest.mark.slow
 def test_bank_resets_and_steps_stay_in_their_map(map_bank):
     maps, params = map_bank
     n = 512
