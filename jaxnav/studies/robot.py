@@ -73,11 +73,12 @@ def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float 
 
 def table(out: dict) -> str:
     """A markdown table: one row per map and disc count, success / collision per controller."""
-    labels = list(next(iter(next(iter(out["results"].values())).values())))  # the controllers, as the results hold them
+    # every controller any row holds, in first-seen order: a run added at one disc count leaves the others blank
+    labels = list(dict.fromkeys(lb for by_k in out["results"].values() for rows in by_k.values() for lb in rows))
     lines = ["| map | discs | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
     for name, by_k in out["results"].items():
         for k, rows in by_k.items():
-            cells = [f"{rows[lb]['success']:.1%} / {rows[lb]['collision']:.1%}" for lb in labels]
+            cells = [f"{rows[lb]['success']:.1%} / {rows[lb]['collision']:.1%}" if lb in rows else "—" for lb in labels]
             lines.append(f"| {name} | {k} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -112,12 +113,15 @@ def main(argv: list[str] | None = None) -> int:
     except (checkpoint.CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if ns.json:
+        try:
+            checkpoint.atomic_write(ns.json, json.dumps(evaluate.jsonable(out), indent=1).encode())
+        except OSError as e:
+            print(f"error: --json: cannot write {e.filename}: {e.strerror}", file=sys.stderr)
+            return 2
     print(table(out))
     for name, why in out["skipped"].items():
         print(f"skipped {name}: {why}")
-    if ns.json:
-        with open(ns.json, "w") as f:
-            json.dump(evaluate.jsonable(out), f, indent=1)
     return 0
 
 

@@ -1,0 +1,41 @@
+"""The robot study's table and its --json merge, without evaluating anything."""
+import json
+
+from jaxnav.studies import robot
+
+
+def _row(success, collision):
+    return {"success": success, "collision": collision}
+
+
+def test_table_shows_a_run_added_at_one_disc_count_and_leaves_the_others_blank():
+    out = {"results": {"scatter-10.png": {"8": {"follow": _row(0.5, 0.4), "new": _row(0.8, 0.1)},
+                                          "24": {"follow": _row(0.25, 0.7)}}}}
+    lines = robot.table(out).splitlines()
+    assert lines[0] == "| map | discs | follow | new |"
+    assert lines[2] == "| scatter-10.png | 8 | 50.0% / 40.0% | 80.0% / 10.0% |"
+    assert lines[3] == "| scatter-10.png | 24 | 25.0% / 70.0% | — |"
+
+
+def test_policy_only_at_one_disc_count_merges_into_the_json(tmp_path, monkeypatch, capsys):
+    path = tmp_path / "robot.json"
+    old = {"run": "r", "episodes": 1, "min_clearance": 1.2, "skipped": {},
+           "results": {"a.png": {"8": {"follow": _row(0.5, 0.4)}, "24": {"follow": _row(0.25, 0.7)}}}}
+    path.write_text(json.dumps(old))
+    new = {"run": "s", "episodes": 1, "min_clearance": 1.2, "skipped": {},
+           "results": {"a.png": {"8": {"mine": _row(0.9, 0.05)}}}}
+    monkeypatch.setattr(robot, "study", lambda *a, **k: new)
+    assert robot.main(["s", "--discs", "8", "--policy-only", "mine", "--json", str(path)]) == 0
+    saved = json.loads(path.read_text())
+    assert saved["results"]["a.png"]["8"] == {"follow": _row(0.5, 0.4), "mine": _row(0.9, 0.05)}
+    assert saved["results"]["a.png"]["24"] == {"follow": _row(0.25, 0.7)}
+    assert saved["runs"] == {"mine": "s"}
+    assert "| a.png | 24 | 25.0% / 70.0% | — |" in capsys.readouterr().out
+
+
+def test_an_unwritable_json_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(robot, "study", lambda *a, **k: {"results": {}, "skipped": {}})
+    bad = tmp_path / "no-such-folder" / "robot.json"
+    assert robot.main(["s", "--json", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --json:") and str(bad) in err[0]
