@@ -35,16 +35,17 @@ DIRECTIONS = 16  # holonomic candidates: this many headings at full and half spe
 
 @dataclasses.dataclass(frozen=True)
 class ShieldSpec:
-    """The shield's settings (--shield-horizon, --shield-margin, --shield-escapes)."""
+    """The shield's settings (--shield-horizon, --shield-margin, --shield-escapes, --shield-prioritized)."""
 
     horizon: int = 3  # steps checked
     margin: float = 0.25  # cells kept beyond contact
     escapes: bool = False  # after the first step, also each escape action held, not only the same or braking
+    prioritized: bool = False  # in a fleet, each robot checks against the actions those before it have chosen
 
     @staticmethod
-    def add_flags(g) -> None:
-        """--shield-horizon, --shield-margin and --shield-escapes on an argparse parser or group (eval.py and
-        jaxnav-export, each with its own --shield)."""
+    def add_flags(g, fleets: bool = True) -> None:
+        """--shield-horizon, --shield-margin, --shield-escapes and (`fleets`) --shield-prioritized on an
+        argparse parser or group (eval.py and jaxnav-export, each with its own --shield)."""
         g.add_argument("--shield-horizon", type=int, default=ShieldSpec.horizon,
                        help="--shield: steps checked (default: %(default)s)")
         g.add_argument("--shield-margin", type=float, default=ShieldSpec.margin,
@@ -52,12 +53,18 @@ class ShieldSpec:
         g.add_argument("--shield-escapes", action="store_true", help="--shield: after an action's first step, also "
                        "try holding each of a few escape actions (hard turns, other headings), not only the same "
                        "or braking (about 4x the shield's compute)")
+        if not fleets:
+            return
+        g.add_argument("--shield-prioritized", action="store_true", help="--shield, in a fleet: robot 0 first, each "
+                       "robot checks its action against the shielded actions the robots before it have just chosen "
+                       "(the others at their last velocity)")
 
     @classmethod
     def of_flags(cls, on: bool, ns) -> ShieldSpec | None:
         """The shield asked for by --shield (`on`) and the settings `add_flags` adds, parsed into `ns` (None
         when off; ValueError naming a setting out of range, or given without --shield)."""
-        asked = {name: getattr(ns, f"shield_{name}") for name in ("horizon", "margin", "escapes")}
+        asked = {name: getattr(ns, f"shield_{name}", getattr(cls, name))  # a flag not added: its default
+                 for name in ("horizon", "margin", "escapes", "prioritized")}
         if not on:
             for name, value in asked.items():
                 if value != getattr(cls, name):
@@ -94,6 +101,7 @@ class ShieldParams:
     reverse: bool = struct.field(pytree_node=False, default=False)
     max_accel: float = struct.field(pytree_node=False, default=0.0)
     max_turn_accel: float = struct.field(pytree_node=False, default=0.0)
+    agents: int = struct.field(pytree_node=False, default=0)  # > 0: prioritized over fleets of this many robots
 
 
 def brake(diff: bool, reverse: bool) -> np.ndarray:
@@ -131,11 +139,14 @@ def escapes(diff: bool, reverse: bool) -> np.ndarray:
     return np.concatenate([out, brake(diff, reverse)[None]])
 
 
-def make(env_params: nav.EnvParams, spec: ShieldSpec = ShieldSpec()) -> ShieldParams:
-    """The shield for one environment's params (one map)."""
+def make(env_params: nav.EnvParams, spec: ShieldSpec = ShieldSpec(), agents: int = 0) -> ShieldParams:
+    """The shield for one environment's params (one map); `agents`: a fleet's robots (its batches are whole
+    fleets, robot 0 first), which `spec.prioritized` needs."""
     if nav.num_maps(env_params) != 1:
         raise ValueError("the shield checks one map, not a bank")
     spec.check()
+    if spec.prioritized and agents < 2:
+        raise ValueError("--shield-prioritized: only for a fleet (--agents)")
     horizon, margin = spec.horizon, spec.margin
     rb = env_params.robot
     diff = rb.drive == "diff"
@@ -149,7 +160,8 @@ def make(env_params: nav.EnvParams, spec: ShieldSpec = ShieldSpec()) -> ShieldPa
                         escapes=jnp.asarray(escapes(diff, rb.reverse) if spec.escapes else brake(diff, rb.reverse)[None]),
                         horizon=horizon,
                         window=int(math.ceil(rb.radius + margin)) + 1, diff=diff, reverse=rb.reverse,
-                        max_accel=rb.max_accel, max_turn_accel=rb.max_turn_accel)
+                        max_accel=rb.max_accel, max_turn_accel=rb.max_turn_accel,
+                        agents=agents if spec.prioritized else 0)
 
 
 def course(p: ShieldParams, pos: jax.Array, d: drive.Drive | None, actions: jax.Array):
@@ -270,9 +282,35 @@ def shield_one(p: ShieldParams, state: nav.EnvState, action: jax.Array) -> tuple
     return jnp.where(ok, action, p.candidates[pick]), ~ok
 
 
+def shield_fleet(p: ShieldParams, robots: nav.EnvState, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """One fleet's shielded actions [N, 2] and changes, bool[N], robot 0 first: each robot sees the robots
+    before it at the velocity of the action they have just been given (its first step, wall contact
+    aside), the rest at their last step's, as prioritized replanning does."""
+    n = robots.pos.shape[0]
+    seen = robots.obstacles  # [N, M, 2]: each robot's nearest others; which robots they are, from their centres
+    who = jnp.argmin(jnp.sum((seen.pos[:, :, None] - robots.pos[None, None]) ** 2, axis=-1), axis=-1)  # [N, M]
+
+    def one(i, carry):
+        out, changed, vel = carry
+        me = jax.tree_util.tree_map(lambda x: x[i], robots)
+        known = jnp.where((who[i] < i)[:, None], vel[who[i]], seen.vel[i])
+        a, c = shield_one(p, me.replace(obstacles=me.obstacles.replace(vel=known)), action[i])
+        first, _ = course(p, me.pos, me.drive, a[None])
+        return out.at[i].set(a), changed.at[i].set(c), vel.at[i].set(first[-1] - me.pos)
+
+    start = (jnp.zeros((n, 2), jnp.float32), jnp.zeros(n, bool), jnp.zeros((n, 2), jnp.float32))
+    out, changed, _ = jax.lax.fori_loop(0, n, one, start)
+    return out, changed
+
+
 def apply(p: ShieldParams, state: nav.EnvState, action: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """A batch's shielded actions [B, 2] and where the shield intervened, bool[B]."""
-    return jax.vmap(lambda s, a: shield_one(p, s, a))(state, action)
+    """A batch's shielded actions [B, 2] and where the shield intervened, bool[B] (prioritized: the batch is
+    whole fleets of `p.agents`, each in order)."""
+    if not p.agents:
+        return jax.vmap(lambda s, a: shield_one(p, s, a))(state, action)
+    fleets = jax.tree_util.tree_map(lambda x: x.reshape((-1, p.agents) + x.shape[1:]), (state, action))
+    out, changed = jax.vmap(lambda r, a: shield_fleet(p, r, a))(*fleets)
+    return out.reshape(-1, 2), changed.reshape(-1)
 
 
 @struct.dataclass

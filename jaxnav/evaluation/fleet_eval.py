@@ -75,7 +75,7 @@ def on_map(loaded: checkpoint.Loaded | None, cfg: TrainConfig, map_path: str, bl
     m, fp, starts = fleets_for(cfg, map_path, blocked, seed, fleets)
     ctrls = make_controllers(controller, loaded, cfg, fp, m, spec)
     if guard is not None:
-        ctrls = [shield.wrap(c, shield.make(fp.env, guard)) for c in ctrls]
+        ctrls = [shield.wrap(c, shield.make(fp.env, guard, fp.agents)) for c in ctrls]
     act, init = ctrls[0].act, ctrls[0].init
     record = min(RECORD, cfg.horizon if cfg.fleet == "lifelong" else cfg.max_steps)
     run = compiler.jit(lambda p, s: fleet_rollout.run(act, p, fp, s, jax.random.PRNGKey(seed), record, init))
@@ -91,7 +91,7 @@ def on_map(loaded: checkpoint.Loaded | None, cfg: TrainConfig, map_path: str, bl
         pictures.append(plot.fleet_picture(blocked, path, goal, scale, f"{map_path} - {label}, fleet 0 of {fleets}"))
         recorded.append((path, goal))
     decision_ms = 1e3 * controllers.timing(ctrls[0], fp.env, fleet.robots_of(starts))
-    name = controller + (" + shield" if guard is not None else "")
+    name = controller + ("" if guard is None else " + shield, prioritized" if guard.prioritized else " + shield")
     return FleetEvaluation(map_name=map_path, mode=fp.mode, agents=fp.agents, controller=name, per_seed=per_seed,
                            decision_ms=decision_ms, pictures=pictures, recorded=recorded, blocked=blocked)
 

@@ -28,7 +28,7 @@ from jaxnav.maps.errors import MapError
 from jaxnav.maps.families import FAMILIES
 from jaxnav.maps.files import read_blocked
 from jaxnav.studies.bench import consumed, env_throughput, timed, trainer_reads
-from jaxnav.studies.robot import ESCAPES, SHIELD, guard_of
+from jaxnav.studies.robot import ESCAPES, PRIORITIZED, SHIELD, guard_of
 from jaxnav.train import bank, checkpoint
 
 CONTROLLERS = [("policy", "learned"), ("follow", "follow the guidance"), ("replan", "replan, foreseeing"),
@@ -129,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", default=None, help="write the results here (parts not run are kept from it)")
     p.add_argument("--policy-only", default=None, metavar="LABEL", help="held out: evaluate only the run's policy, as "
                    "LABEL, and add its rows to those in --json (the baselines' fleets are the same for every run); a "
-                   f"LABEL ending in '{SHIELD}' runs it under the safety shield ('{ESCAPES}': with escapes)")
+                   f"LABEL ending in '{SHIELD}' runs it under the safety shield ('{ESCAPES}': with escapes; "
+                   f"'{PRIORITIZED}': robot 0 first, each against the actions chosen before it)")
     p.add_argument("--only", default=None, help="held out: evaluate only these controllers (comma-separated labels of "
                    "CONTROLLERS) and add their rows to those in --json")
     ns = p.parse_args(argv)

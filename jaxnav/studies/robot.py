@@ -27,11 +27,14 @@ CONTROLLERS = [("policy", 0, "learned"), ("follow", 0, "follow the guidance"), (
                ("replan", 16, "replan, foreseeing 16 steps"), ("mppi", 0, "MPPI")]  # (controller, horizon, label)
 SHIELD = " + shield"  # a label ending so runs its controller under the safety shield
 ESCAPES = " + shield, escapes"  # and so under the shield with escape continuations
+PRIORITIZED = " + shield, prioritized"  # and so a fleet under the prioritized shield
 
 
 def guard_of(label: str) -> shield.ShieldSpec | None:
-    """The shield a row's label asks for (its ending: `SHIELD`, `ESCAPES`), None for none."""
-    return shield.ShieldSpec(escapes=label.endswith(ESCAPES)) if label.endswith((SHIELD, ESCAPES)) else None
+    """The shield a row's label asks for (its ending: `SHIELD`, `ESCAPES`, `PRIORITIZED`), None for none."""
+    if not label.endswith((SHIELD, ESCAPES, PRIORITIZED)):
+        return None
+    return shield.ShieldSpec(escapes=label.endswith(ESCAPES), prioritized=label.endswith(PRIORITIZED))
 
 
 def row(ev: evaluate.Evaluation) -> dict:

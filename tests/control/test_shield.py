@@ -138,3 +138,32 @@ def test_no_shielded_step_collides_when_a_safe_candidate_exists(kind, escapes):
         assert trapped.any()  # and where no candidate is safe, it keeps clear longest
     assert longest[trapped].all(), f"{int((trapped & ~longest).sum())} trapped states did not get the longest-lasting action"
 
+
+
+def test_a_prioritized_fleet_shield_sees_the_robot_before_it_move():
+    """Two standing robots 3 cells apart each step towards the other. Each alone sees the other stand and
+    passes its step (braking after it keeps clear), so together they collide; prioritized, robot 1 checks
+    against robot 0's chosen step and turns away, and the pair keeps clear."""
+    params, s0 = setup("body")
+    sp = shield.make(params).replace(disc_grid=jnp.zeros((1, 1), jnp.float32))  # a fleet's others: no bounce
+    a, b = (10.5, 3.0), (10.5, 6.0)
+    fleet = jax.tree_util.tree_map(lambda *x: jnp.stack(x), placed(s0, a, centres=[b], vel=[(0.0, 0.0)]),
+                                   placed(s0, b, centres=[a], vel=[(0.0, 0.0)]))
+    towards = jnp.asarray([[0.0, 1.0], [0.0, -1.0]])
+
+    def gap(p):
+        out, changed = jax.jit(lambda s, x: shield.apply(p, s, x))(fleet, towards)
+        ends = jnp.stack([shield.course(p, fleet.pos[i], None, out[i][None])[0][-1] for i in range(2)])
+        return float(jnp.linalg.norm(ends[0] - ends[1])), np.asarray(changed)
+
+    alone, changed_alone = gap(sp)
+    assert alone < float(sp.hit) and not changed_alone.any()  # each passes, and they meet
+    ordered, changed = gap(sp.replace(agents=2))
+    assert ordered > float(sp.hit + sp.margin)
+    assert list(changed) == [False, True]  # robot 0 as alone; robot 1 gives way
+
+
+def test_prioritized_is_refused_outside_a_fleet():
+    params, _ = setup("body")
+    with pytest.raises(ValueError, match="--shield-prioritized"):
+        shield.make(params, shield.ShieldSpec(prioritized=True))
