@@ -82,6 +82,12 @@ def test_fleet_baselines_need_no_checkpoint_and_bad_fleet_flags_are_one_line(tmp
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.load(open(tmp_path / "ev" / "hall-replan.json"))
     assert res["checkpoint"] is None and res["per_seed"][0]["robots"] == 8
+    proc = inproc("eval.py", "--controller", "follow", "--map", hall, "--agents", "4", "--robot-radius", "0.4",
+                  "--episodes", "8", "--max-steps", "80", "--min-clearance", "1.5", "--shield", "--shield-prioritized",
+                  "--out", str(tmp_path / "evs"), cwd=str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.load(open(tmp_path / "evs" / "hall-follow-shield.json"))
+    assert res["controller"] == "follow + shield, prioritized" and 0 <= res["per_seed"][0]["shield"] <= 1
     base = ["--controller", "follow", "--map", hall, "--min-clearance", "1.5"]
     for flags, needle in ((["--agents", "4"], "--robot-radius"), (["--fleet", "lifelong"], "--fleet: only with --agents"),
                           (["--agents", "0"], "--agents must be in"),
