@@ -121,6 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("run", help="the fleet's run folder")
     p.add_argument("--fleets", type=int, default=25, help="fleets of 8 per held-out map (default: %(default)s)")
     p.add_argument("--min-clearance", type=float, default=1.5)
+    p.add_argument("--seed", type=int, default=0, help="the draw of the held-out fleets and the warehouse's "
+                   "start (default: %(default)s; --json's rows are of one draw: give another --json for another)")
     p.add_argument("--robots", type=int, default=256, help="robots of the lifelong warehouse fleet (0: skip it)")
     p.add_argument("--horizon", type=int, default=2000)
     p.add_argument("--steps", type=int, default=100, help="steps timed per throughput figure (0: skip speed)")
@@ -144,17 +146,23 @@ def main(argv: list[str] | None = None) -> int:
         parts = ns.parts.split(",")
         some = [("policy", ns.policy_only)] if ns.policy_only else [c for c in CONTROLLERS
                                                                    if ns.only and c[1] in ns.only.split(",")]
+        settings = {"fleets": ns.fleets, "agents": 8, "min_clearance": ns.min_clearance,
+                    **({"seed": ns.seed} if ns.seed else {})}  # seed 0's files as before
+        drawn = out.get("held_out_settings", {}).get("seed", 0)
+        if "held_out" in parts and some and "held_out" in out and drawn != ns.seed:
+            raise ValueError(f"--seed {ns.seed}: {ns.json} holds the fleets drawn with seed {drawn}; give another --json")
         if "held_out" in parts and some:
-            rows, _ = held_out(loaded, 8, ns.fleets, ns.min_clearance, 0, some)
+            out.setdefault("held_out_settings", settings)
+            rows, _ = held_out(loaded, 8, ns.fleets, ns.min_clearance, ns.seed, some)
             for name, by_ctrl in rows.items():
                 out.setdefault("held_out", {}).setdefault(name, {}).update(by_ctrl)
             if ns.policy_only:
                 out.setdefault("runs", {})[ns.policy_only] = ns.run
         elif "held_out" in parts:
-            out["held_out"], out["skipped"] = held_out(loaded, 8, ns.fleets, ns.min_clearance, 0)
-            out["held_out_settings"] = {"fleets": ns.fleets, "agents": 8, "min_clearance": ns.min_clearance}
+            out["held_out"], out["skipped"] = held_out(loaded, 8, ns.fleets, ns.min_clearance, ns.seed)
+            out["held_out_settings"] = settings
         if "lifelong" in parts and ns.robots:
-            rows = lifelong(loaded, ns.robots, ns.horizon, ns.min_clearance, 0, some or CONTROLLERS)
+            rows = lifelong(loaded, ns.robots, ns.horizon, ns.min_clearance, ns.seed, some or CONTROLLERS)
             out["lifelong"] = {**out.get("lifelong", {}), **rows} if some else rows
             out["lifelong_settings"] = {"robots": ns.robots, "horizon": ns.horizon}
         if "speed" in parts and ns.steps:
@@ -162,13 +170,16 @@ def main(argv: list[str] | None = None) -> int:
     except (checkpoint.CheckpointError, MapError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if ns.json:
+        try:
+            checkpoint.atomic_write(ns.json, json.dumps(evaluate.jsonable(out), indent=1).encode())
+        except OSError as e:
+            print(f"error: --json: cannot write {e.filename}: {e.strerror}", file=sys.stderr)
+            return 2
     if "held_out" in out:
         print(table(out["held_out"], ["success", "collision", "deadlock", "makespan", "sum_of_costs", "decision_ms"]))
     if "lifelong" in out:
         print(table({"warehouse": out["lifelong"]}, ["throughput", "collisions_per_1000", "deadlock", "decision_ms"]))
-    if ns.json:
-        with open(ns.json, "w") as f:
-            json.dump(evaluate.jsonable(out), f, indent=1)
     return 0
 
 
