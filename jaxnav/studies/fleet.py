@@ -132,11 +132,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--policy-only", default=None, metavar="LABEL", help="held out: evaluate only the run's policy, as "
                    "LABEL, and add its rows to those in --json (the baselines' fleets are the same for every run); a "
                    f"LABEL ending in '{SHIELD}' runs it under the safety shield ('{ESCAPES}': with escapes; "
-                   f"'{PRIORITIZED}': robot 0 first, each against the actions chosen before it)")
+                   f"'{PRIORITIZED}': robot 0 first, each against the actions chosen before it; "
+                   "' + shield, prioritized, escapes': both)")
     p.add_argument("--only", default=None, help="held out: evaluate only these controllers (comma-separated labels of "
                    "CONTROLLERS) and add their rows to those in --json")
     ns = p.parse_args(argv)
     try:
+        guard_of(ns.policy_only or "")  # a bad label fails here, not as every map skipped
         loaded = checkpoint.load(ns.run)
         out = {}
         if ns.json and os.path.exists(ns.json):

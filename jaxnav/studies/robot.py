@@ -31,10 +31,15 @@ PRIORITIZED = " + shield, prioritized"  # and so a fleet under the prioritized s
 
 
 def guard_of(label: str) -> shield.ShieldSpec | None:
-    """The shield a row's label asks for (its ending: `SHIELD`, `ESCAPES`, `PRIORITIZED`), None for none."""
-    if not label.endswith((SHIELD, ESCAPES, PRIORITIZED)):
+    """The shield a row's label asks for, None for none: `SHIELD` and any of its options after it
+    (`ESCAPES`, `PRIORITIZED`, or both as " + shield, prioritized, escapes")."""
+    _, sep, tail = label.rpartition(SHIELD)
+    options = tail.split(", ")[1:]
+    if not sep or (tail and tail[:2] != ", "):
         return None
-    return shield.ShieldSpec(escapes=label.endswith(ESCAPES), prioritized=label.endswith(PRIORITIZED))
+    if not set(options) <= {"escapes", "prioritized"}:
+        raise ValueError(f"label {label!r}: the shield's options are 'escapes' and 'prioritized'")
+    return shield.ShieldSpec(escapes="escapes" in options, prioritized="prioritized" in options)
 
 
 def row(ev: evaluate.Evaluation) -> dict:
@@ -101,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     ns = p.parse_args(argv)
     try:
         ctrls = [("policy", 0, ns.policy_only)] if ns.policy_only else CONTROLLERS
+        guard_of(ns.policy_only or "")  # a bad label fails here, not as every map skipped
         if ns.only:
             ctrls = [c for c in CONTROLLERS if c[2] in ns.only.split(",")]
         out = study(ns.run, ns.episodes, tuple(int(k) for k in ns.discs.split(",")), ns.min_clearance, controllers=ctrls)

@@ -39,3 +39,13 @@ def test_an_unwritable_json_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys
     assert robot.main(["s", "--json", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: --json:") and str(bad) in err[0]
+
+
+def test_a_rows_label_names_its_shield_and_an_unknown_option_is_refused(capsys):
+    assert robot.guard_of("learned") is None and robot.guard_of("learned + shieldy") is None
+    plain, both = robot.guard_of("learned + shield"), robot.guard_of("learned + shield, prioritized, escapes")
+    assert (plain.escapes, plain.prioritized) == (False, False) and (both.escapes, both.prioritized) == (True, True)
+    assert robot.guard_of("learned + shield, escapes").escapes
+    assert robot.main(["no-such-run", "--policy-only", "learned + shield, sideways"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'escapes' and 'prioritized'" in err[0]
