@@ -31,15 +31,24 @@ PRIORITIZED = " + shield, prioritized"  # and so a fleet under the prioritized s
 
 
 def guard_of(label: str) -> shield.ShieldSpec | None:
-    """The shield a row's label asks for, None for none: `SHIELD` and any of its options after it
-    (`ESCAPES`, `PRIORITIZED`, or both as " + shield, prioritized, escapes")."""
+    """The shield a row's label asks for, None for none: `SHIELD` and any of its options after it, comma
+    separated (`escapes`, `prioritized`, `horizon N`, `margin M`: " + shield, horizon 6, margin 0.1")."""
     _, sep, tail = label.rpartition(SHIELD)
-    options = tail.split(", ")[1:]
     if not sep or (tail and tail[:2] != ", "):
         return None
-    if not set(options) <= {"escapes", "prioritized"}:
-        raise ValueError(f"label {label!r}: the shield's options are 'escapes' and 'prioritized'")
-    return shield.ShieldSpec(escapes="escapes" in options, prioritized="prioritized" in options)
+    kinds, asked = {"escapes": None, "prioritized": None, "horizon": int, "margin": float}, {}
+    for option in tail.split(", ")[1:]:
+        name, _, value = option.partition(" ")
+        try:
+            if name not in kinds or (kinds[name] is None) != (value == ""):
+                raise ValueError
+            asked[name] = True if kinds[name] is None else kinds[name](value)
+        except ValueError:
+            raise ValueError(f"label {label!r}: the shield's options are 'escapes', 'prioritized', 'horizon N' "
+                             f"and 'margin M'") from None
+    spec = shield.ShieldSpec(**asked)
+    spec.check()
+    return spec
 
 
 def row(ev: evaluate.Evaluation) -> dict:
@@ -51,15 +60,19 @@ def row(ev: evaluate.Evaluation) -> dict:
 
 
 def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float | None, seed: int = 0,
-          controllers: list = CONTROLLERS) -> dict:
-    """{map: {discs: {controller label: row}}} and the maps skipped, with why."""
+          controllers: list = CONTROLLERS, bank: int = 0) -> dict:
+    """{map: {discs: {controller label: row}}} and the maps skipped, with why: on the held-out families, or
+    with `bank` on the run's first `bank` training maps (where settings are chosen)."""
+    if bank < 0:
+        raise ValueError(f"--bank must be >= 0, got {bank}")
     loaded = checkpoint.load(run)
     cfg = loaded.config
     clearance = min_clearance or math.ceil(10 * (cfg.robot_radius + START_JITTER)) / 10
-    folder = os.path.join("maps", "families")
+    maps = ([(name, None) for name in FAMILIES] if not bank else
+            [(f"bank-{i} ({name})", blocked) for i, (name, blocked) in enumerate(loaded.bank[:bank])])
     results, skipped = {}, {}
-    for name in FAMILIES:
-        path = os.path.join(folder, name)
+    for name, blocked in maps:
+        path = os.path.join("maps", "families", name) if blocked is None else name
         for k in discs:
             scene = evaluate.Scene.of(cfg, count=k)
             for controller, horizon, label in controllers:
@@ -67,7 +80,7 @@ def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float 
                     guard = guard_of(label)
                     ev = evaluate.on_map(loaded, path, episodes, cfg.max_steps, seed, n_pictures=0,
                                          controller=controller, scene=scene, window=WINDOW, horizon=horizon,
-                                         start_rules={"min_clearance": clearance}, guard=guard)
+                                         start_rules={"min_clearance": clearance}, guard=guard, blocked=blocked)
                 except (MapError, ValueError) as e:
                     skipped[name] = str(e)
                     break
@@ -98,9 +111,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--discs", default="8,24", help="disc counts, comma-separated (default: %(default)s)")
     p.add_argument("--min-clearance", type=float, default=None)
     p.add_argument("--json", default=None, help="write the results here")
+    p.add_argument("--bank", type=int, default=0, metavar="N", help="evaluate on the run's first N training maps "
+                   "instead of the held-out families: where settings are chosen (default: the families)")
     p.add_argument("--policy-only", default=None, metavar="LABEL", help="evaluate only the run's policy, as LABEL, and "
                    "add its rows to the results in --json (the baselines' episodes are the same for every run); a "
-                   f"LABEL ending in '{SHIELD}' runs it under the safety shield ('{ESCAPES}': with escapes)")
+                   f"LABEL ending in '{SHIELD}' runs it under the safety shield, options after it comma-separated "
+                   f"('{ESCAPES}': with escapes; ' + shield, horizon 6, margin 0.1')")
     p.add_argument("--only", default=None, help="evaluate only these controllers (comma-separated labels of "
                    "CONTROLLERS) and add their rows to the results in --json")
     ns = p.parse_args(argv)
@@ -109,7 +125,8 @@ def main(argv: list[str] | None = None) -> int:
         guard_of(ns.policy_only or "")  # a bad label fails here, not as every map skipped
         if ns.only:
             ctrls = [c for c in CONTROLLERS if c[2] in ns.only.split(",")]
-        out = study(ns.run, ns.episodes, tuple(int(k) for k in ns.discs.split(",")), ns.min_clearance, controllers=ctrls)
+        out = study(ns.run, ns.episodes, tuple(int(k) for k in ns.discs.split(",")), ns.min_clearance, controllers=ctrls,
+                    bank=ns.bank)
         if (ns.policy_only or ns.only) and ns.json and os.path.exists(ns.json):
             with open(ns.json) as f:
                 old = json.load(f)

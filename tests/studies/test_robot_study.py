@@ -48,4 +48,34 @@ def test_a_rows_label_names_its_shield_and_an_unknown_option_is_refused(capsys):
     assert robot.guard_of("learned + shield, escapes").escapes
     assert robot.main(["no-such-run", "--policy-only", "learned + shield, sideways"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "'escapes' and 'prioritized'" in err[0]
+    assert len(err) == 1 and "the shield's options are" in err[0] and "sideways" in err[0]
+
+
+def test_a_label_sets_the_shields_horizon_and_margin():
+    spec = robot.guard_of("learned + shield, horizon 6, margin 0.1")
+    assert (spec.horizon, spec.margin, spec.escapes) == (6, 0.1, False)
+    for bad in ("learned + shield, horizon", "learned + shield, escapes 0", "learned + shield, horizon 99"):
+        try:
+            robot.guard_of(bad)
+        except ValueError:
+            continue
+        raise AssertionError(f"{bad!r} was accepted")
+
+
+def test_bank_evaluates_the_runs_own_training_maps(monkeypatch):
+    import numpy as np
+    from jaxnav.config import TrainConfig
+    maps = [("procedural-0-scattered", np.zeros((8, 8), bool)), ("procedural-1-rooms", np.ones((8, 8), bool))]
+    loaded = type("L", (), {"config": TrainConfig(robot_radius=0.5), "bank": maps})()
+    monkeypatch.setattr(robot.checkpoint, "load", lambda run: loaded)
+    seen = []
+
+    def on_map(loaded, path, *a, blocked=None, guard=None, **k):
+        seen.append((path, blocked, guard.horizon if guard else None))
+        met = {m: {"mean": 0.5} for m in ("success", "collision", "timeout", "shield")}
+        return type("E", (), {"per_seed": [met], "decision_ms": 1.0})()
+    monkeypatch.setattr(robot.evaluate, "on_map", on_map)
+    out = robot.study("r", 10, (24,), None, controllers=[("policy", 0, "learned + shield, horizon 6")], bank=1)
+    assert [(p, b is maps[0][1], h) for p, b, h in seen] == [("bank-0 (procedural-0-scattered)", True, 6)]
+    assert list(out["results"]) == ["bank-0 (procedural-0-scattered)"]
+    assert robot.main(["r", "--bank", "-1"]) == 2
