@@ -64,6 +64,7 @@ def test_a_label_sets_the_shields_horizon_and_margin():
 
 def test_bank_evaluates_the_runs_own_training_maps(monkeypatch):
     import numpy as np
+
     from jaxnav.config import TrainConfig
     maps = [("procedural-0-scattered", np.zeros((8, 8), bool)), ("procedural-1-rooms", np.ones((8, 8), bool))]
     loaded = type("L", (), {"config": TrainConfig(robot_radius=0.5), "bank": maps})()
