@@ -5,7 +5,8 @@ families (`jaxnav.maps.families`), with 8 and 24 moving discs, every controller 
     python -m jaxnav.studies.robot runs/robot --episodes 500 --json docs/robot.json
 
 Starts and goals need the clearance a jittered start of the body needs (`--min-clearance`, default
-radius + 0.64 rounded up to a tenth); a map with no such cell is skipped and named.
+radius + 0.64 rounded up to a tenth); a map with no such cell is skipped and named. With `--bank N` the
+run's first N training maps stand in for the families: settings (the shield's) are chosen there.
 """
 from __future__ import annotations
 
