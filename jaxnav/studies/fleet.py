@@ -23,12 +23,12 @@ import jax
 
 from jaxnav import compiler
 from jaxnav.env import fleet, nav
-from jaxnav.evaluation import evaluate, fleet_eval
+from jaxnav.evaluation import fleet_eval
 from jaxnav.maps.errors import MapError
 from jaxnav.maps.families import FAMILIES
 from jaxnav.maps.files import read_blocked
 from jaxnav.studies.bench import consumed, env_throughput, timed, trainer_reads
-from jaxnav.studies.robot import ESCAPES, PRIORITIZED, SHIELD, guard_of
+from jaxnav.studies.robot import ESCAPES, PRIORITIZED, SHIELD, guard_of, write_json
 from jaxnav.train import bank, checkpoint
 
 CONTROLLERS = [("policy", "learned"), ("follow", "follow the guidance"), ("replan", "replan, foreseeing"),
@@ -172,12 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     except (checkpoint.CheckpointError, MapError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if ns.json:
-        try:
-            checkpoint.atomic_write(ns.json, json.dumps(evaluate.jsonable(out), indent=1).encode())
-        except OSError as e:
-            print(f"error: --json: cannot write {e.filename}: {e.strerror}", file=sys.stderr)
-            return 2
+    if ns.json and not write_json(ns.json, out):
+        return 2
     if "held_out" in out:
         print(table(out["held_out"], ["success", "collision", "deadlock", "makespan", "sum_of_costs", "decision_ms"]))
     if "lifelong" in out:

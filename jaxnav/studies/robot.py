@@ -37,19 +37,27 @@ def guard_of(label: str) -> shield.ShieldSpec | None:
     _, sep, tail = label.rpartition(SHIELD)
     if not sep or (tail and tail[:2] != ", "):
         return None
-    kinds, asked = {"escapes": None, "prioritized": None, "horizon": int, "margin": float}, {}
+    numbers, asked = {"horizon": int, "margin": float}, {}
     for option in tail.split(", ")[1:]:
         name, _, value = option.partition(" ")
-        try:
-            if name not in kinds or (kinds[name] is None) != (value == ""):
-                raise ValueError
-            asked[name] = True if kinds[name] is None else kinds[name](value)
-        except ValueError:
+        try:  # a flag alone, a number with its value: anything else raises
+            asked[name] = True if name in ("escapes", "prioritized") and not value else numbers[name](value)
+        except (KeyError, ValueError):
             raise ValueError(f"label {label!r}: the shield's options are 'escapes', 'prioritized', 'horizon N' "
                              f"and 'margin M'") from None
     spec = shield.ShieldSpec(**asked)
     spec.check()
     return spec
+
+
+def write_json(path: str, out: dict) -> bool:
+    """Write a study's results to `path` atomically; False, after one line on stderr, where it cannot."""
+    try:
+        checkpoint.atomic_write(path, json.dumps(evaluate.jsonable(out), indent=1).encode())
+    except OSError as e:
+        print(f"error: --json: cannot write {e.filename}: {e.strerror}", file=sys.stderr)
+        return False
+    return True
 
 
 def row(ev: evaluate.Evaluation) -> dict:
@@ -140,12 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     except (checkpoint.CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if ns.json:
-        try:
-            checkpoint.atomic_write(ns.json, json.dumps(evaluate.jsonable(out), indent=1).encode())
-        except OSError as e:
-            print(f"error: --json: cannot write {e.filename}: {e.strerror}", file=sys.stderr)
-            return 2
+    if ns.json and not write_json(ns.json, out):
+        return 2
     print(table(out))
     for name, why in out["skipped"].items():
         print(f"skipped {name}: {why}")
