@@ -28,7 +28,7 @@ from jaxnav.maps.errors import MapError
 from jaxnav.maps.families import FAMILIES
 from jaxnav.maps.files import read_blocked
 from jaxnav.studies.bench import consumed, env_throughput, timed, trainer_reads
-from jaxnav.studies.robot import ESCAPES, PRIORITIZED, SHIELD, guard_of, write_json
+from jaxnav.studies.robot import ESCAPES, PRIORITIZED, SHIELD, guard_of, named, write_json
 from jaxnav.train import bank, checkpoint
 
 CONTROLLERS = [("policy", "learned"), ("follow", "follow the guidance"), ("replan", "replan, foreseeing"),
@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         out.setdefault("run", ns.run)
         parts = ns.parts.split(",")
         some = [("policy", ns.policy_only)] if ns.policy_only else [c for c in CONTROLLERS
-                                                                   if ns.only and c[1] in ns.only.split(",")]
+                                                                   if ns.only and named(ns.only, c[1])]
         settings = {"fleets": ns.fleets, "agents": 8, "min_clearance": ns.min_clearance,
                     **({"seed": ns.seed} if ns.seed else {})}  # seed 0's files as before
         drawn = out.get("held_out_settings", {}).get("seed", 0)

@@ -50,6 +50,12 @@ def guard_of(label: str) -> shield.ShieldSpec | None:
     return spec
 
 
+def named(only: str, label: str) -> bool:
+    """Whether `label` is one of the comma-separated labels in `only` (a label may hold a comma itself:
+    "replan, foreseeing 16 steps")."""
+    return f",{label}," in f",{only},"
+
+
 def write_json(path: str, out: dict) -> bool:
     """Write a study's results to `path` atomically; False, after one line on stderr, where it cannot."""
     try:
@@ -133,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         ctrls = [("policy", 0, ns.policy_only)] if ns.policy_only else CONTROLLERS
         guard_of(ns.policy_only or "")  # a bad label fails here, not as every map skipped
         if ns.only:
-            ctrls = [c for c in CONTROLLERS if c[2] in ns.only.split(",")]
+            ctrls = [c for c in CONTROLLERS if named(ns.only, c[2])]
         out = study(ns.run, ns.episodes, tuple(int(k) for k in ns.discs.split(",")), ns.min_clearance, controllers=ctrls,
                     bank=ns.bank)
         if (ns.policy_only or ns.only) and ns.json and os.path.exists(ns.json):

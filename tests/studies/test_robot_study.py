@@ -80,3 +80,10 @@ def test_bank_evaluates_the_runs_own_training_maps(monkeypatch):
     assert [(p, b is maps[0][1], h) for p, b, h in seen] == [("bank-0 (procedural-0-scattered)", True, 6)]
     assert list(out["results"]) == ["bank-0 (procedural-0-scattered)"]
     assert robot.main(["r", "--bank", "-1"]) == 2
+
+
+def test_only_picks_labels_that_hold_a_comma():
+    assert robot.named("follow the guidance,replan, foreseeing 16 steps", "replan, foreseeing 16 steps")
+    assert robot.named("follow the guidance,replan, foreseeing 16 steps", "follow the guidance")
+    assert not robot.named("replan, foreseeing 16 steps", "replan every step")
+    assert not robot.named("MPPI", "learned")
