@@ -5,12 +5,14 @@ holonomic agent moves by its velocity, a diff-drive one on its arcs within its s
 acceleration limits), against the walls and the discs' courses at their current velocity (bouncing off
 walls as the environment's discs do; a fleet's other robots straight on). An action is safe when
 its first step keeps clear and, after it, the agent can keep clear for the rest of the horizon either by
-holding the action or by braking. The course is sampled `SUBSTEPS` times a step; `margin` covers what
-moves between two samples. A safe proposal passes unchanged; otherwise the shield takes the nearest safe
-action (in action space) from a fixed set of candidates under the same kinematics, braking last. When
-no candidate is safe it takes the one that keeps clear longest: a disc still hits a robot that brakes,
-so braking then only gives up the last chance to evade (over the learned diff-drive robot among 8 discs
-on scatter-10, collisions 14.0% with braking, 3.3% with this: docs/safety.md).
+holding the action or by braking (with the options, also by an escape action held, or by a retreat: turning
+on the spot, then straight on at full speed, as a forward-only robot backs out of a corridor). The course
+is sampled `SUBSTEPS` times a step; `margin` covers what moves between two samples. A safe proposal
+passes unchanged; otherwise the shield takes the nearest safe action (in action space) from a fixed set
+of candidates under the same kinematics, braking last. When no candidate is safe it takes the one that
+keeps clear longest: a disc still hits a robot that brakes, so braking then only gives up the last chance
+to evade (over the learned diff-drive robot among 8 discs on scatter-10, collisions 14.0% with braking,
+3.3% with this: docs/safety.md).
 
 The walls are measured exactly: the distance from a sampled centre to the nearest blocked square around
 it (the cells of `body.window`), which must exceed the body's radius and the margin.
@@ -35,17 +37,20 @@ DIRECTIONS = 16  # holonomic candidates: this many headings at full and half spe
 
 @dataclasses.dataclass(frozen=True)
 class ShieldSpec:
-    """The shield's settings (--shield-horizon, --shield-margin, --shield-escapes, --shield-prioritized)."""
+    """The shield's settings (--shield-horizon, --shield-margin, --shield-escapes, --shield-retreats,
+    --shield-prioritized)."""
 
     horizon: int = 3  # steps checked
     margin: float = 0.25  # cells kept beyond contact
     escapes: bool = False  # after the first step, also each escape action held, not only the same or braking
+    retreats: bool = False  # after the first step, also turning on the spot and then driving straight away
     prioritized: bool = False  # in a fleet, each robot checks against the actions those before it have chosen
 
     @staticmethod
     def add_flags(g, fleets: bool = True) -> None:
-        """--shield-horizon, --shield-margin, --shield-escapes and (`fleets`) --shield-prioritized on an
-        argparse parser or group (eval.py and jaxnav-export, each with its own --shield)."""
+        """--shield-horizon, --shield-margin, --shield-escapes, --shield-retreats and (`fleets`)
+        --shield-prioritized on an argparse parser or group (eval.py and jaxnav-export, each with its own
+        --shield)."""
         g.add_argument("--shield-horizon", type=int, default=ShieldSpec.horizon,
                        help="--shield: steps checked (default: %(default)s)")
         g.add_argument("--shield-margin", type=float, default=ShieldSpec.margin,
@@ -53,6 +58,10 @@ class ShieldSpec:
         g.add_argument("--shield-escapes", action="store_true", help="--shield: after an action's first step, also "
                        "try holding each of a few escape actions (hard turns, other headings), not only the same "
                        "or braking (about 4x the shield's compute)")
+        g.add_argument("--shield-retreats", action="store_true", help="--shield: after an action's first step, also "
+                       "try turning on the spot for 1 to a half turn's steps and then driving straight on at full "
+                       "speed: how a forward-only robot backs out of a corridor a disc comes down (diff drive; a "
+                       "holonomic agent drives away in 8 directions)")
         if not fleets:
             return
         g.add_argument("--shield-prioritized", action="store_true", help="--shield, in a fleet: robot 0 first, each "
@@ -64,7 +73,7 @@ class ShieldSpec:
         """The shield asked for by --shield (`on`) and the settings `add_flags` adds, parsed into `ns` (None
         when off; ValueError naming a setting out of range, or given without --shield)."""
         asked = {name: getattr(ns, f"shield_{name}", getattr(cls, name))  # a flag not added: its default
-                 for name in ("horizon", "margin", "escapes", "prioritized")}
+                 for name in ("horizon", "margin", "escapes", "retreats", "prioritized")}
         if not on:
             for name, value in asked.items():
                 if value != getattr(cls, name):
@@ -95,6 +104,7 @@ class ShieldParams:
     margin: jax.Array  # cells kept beyond contact
     candidates: jax.Array  # float32[C, 2], the fixed set; the last brakes
     escapes: jax.Array  # float32[E, 2], the continuations after a first step besides holding it (the last brakes)
+    retreats: jax.Array  # float32[R, horizon - 1, 2], more continuations, step by step (R = 0: none)
     horizon: int = struct.field(pytree_node=False, default=3)  # steps checked
     window: int = struct.field(pytree_node=False, default=2)  # cells around a sample searched for walls
     diff: bool = struct.field(pytree_node=False, default=False)
@@ -139,6 +149,20 @@ def escapes(diff: bool, reverse: bool) -> np.ndarray:
     return np.concatenate([out, brake(diff, reverse)[None]])
 
 
+def retreats(diff: bool, reverse: bool, max_turn: float, steps: int) -> np.ndarray:
+    """float32[R, steps, 2]: the retreat continuations. Diff drive: a hard turn on the spot either way for
+    k = 1 .. (a half turn's steps, at most `steps`) steps, then straight on at full speed; holonomic: the 8
+    headings of `escapes` at full speed."""
+    if not diff:
+        return np.repeat(escapes(False, reverse)[:-1, None], steps, axis=1)
+    spin = brake(True, reverse)[0]  # the speed action that stands
+    out = []
+    for k in range(1, min(int(math.ceil(math.pi / max_turn - 1e-6)), steps) + 1):
+        for way in (-1.0, 1.0):
+            out.append([(spin, way)] * k + [(1.0, 0.0)] * (steps - k))
+    return np.asarray(out, np.float32).reshape(-1, steps, 2)
+
+
 def make(env_params: nav.EnvParams, spec: ShieldSpec = ShieldSpec(), agents: int = 0) -> ShieldParams:
     """The shield for one environment's params (one map); `agents`: a fleet's robots (its batches are whole
     fleets, robot 0 first), which `spec.prioritized` needs."""
@@ -158,6 +182,8 @@ def make(env_params: nav.EnvParams, spec: ShieldSpec = ShieldSpec(), agents: int
                         max_speed=f32(rb.max_speed), max_turn=f32(rb.max_turn), margin=f32(margin),
                         candidates=jnp.asarray(candidates(diff, rb.reverse)),
                         escapes=jnp.asarray(escapes(diff, rb.reverse) if spec.escapes else brake(diff, rb.reverse)[None]),
+                        retreats=jnp.asarray(retreats(diff, rb.reverse, float(rb.max_turn), horizon - 1) if spec.retreats
+                                             else np.zeros((0, max(horizon - 1, 0), 2), np.float32)),
                         horizon=horizon,
                         window=int(math.ceil(rb.radius + margin)) + 1, diff=diff, reverse=rb.reverse,
                         max_accel=rb.max_accel, max_turn_accel=rb.max_turn_accel,
@@ -243,21 +269,25 @@ def clear_for(ok: jax.Array) -> jax.Array:
 
 def lasts(p: ShieldParams, state: nav.EnvState, action: jax.Array, centres: jax.Array) -> jax.Array:
     """int32: how many of the horizon's samples the action keeps clear, holding it or, after its first
-    step, braking (or, with escapes, holding any escape action), whichever lasts longest (`centres`: the
-    discs' courses, `disc_courses`). All of them (`SUBSTEPS` x horizon) is safe."""
+    step, braking (or, with escapes, holding any escape action; with retreats, any retreat), whichever lasts
+    longest (`centres`: the discs' courses, `disc_courses`). All of them (`SUBSTEPS` x horizon) is safe."""
     first, d1 = course(p, state.pos, state.drive, action[None])
     ok = clear_samples(p, first, centres[:SUBSTEPS])
     if p.horizon == 1:
         return clear_for(ok)
     rest, later = p.horizon - 1, centres[SUBSTEPS:]
 
-    def then(b):
+    def then(b):  # b: an action held, or one for each step
         pts, _ = course(p, first[-1], d1, jnp.broadcast_to(b, (rest, 2)))
         return clear_for(jnp.concatenate([ok, clear_samples(p, pts, later)]))
 
     if p.escapes.shape[0] == 1:  # braking only: written out, the graph the ONNX export has always had
-        return jnp.maximum(then(action), then(p.escapes[0]))
-    return jnp.maximum(then(action), jnp.max(jax.vmap(then)(p.escapes)))
+        best = jnp.maximum(then(action), then(p.escapes[0]))
+    else:
+        best = jnp.maximum(then(action), jnp.max(jax.vmap(then)(p.escapes)))
+    if p.retreats.shape[0]:
+        best = jnp.maximum(best, jnp.max(jax.vmap(then)(p.retreats)))
+    return best
 
 
 def safe(p: ShieldParams, state: nav.EnvState, action: jax.Array, centres: jax.Array | None = None) -> jax.Array:

@@ -29,11 +29,13 @@ CONTROLLERS = [("policy", 0, "learned"), ("follow", 0, "follow the guidance"), (
 SHIELD = " + shield"  # a label ending so runs its controller under the safety shield
 ESCAPES = " + shield, escapes"  # and so under the shield with escape continuations
 PRIORITIZED = " + shield, prioritized"  # and so a fleet under the prioritized shield
+FLAGS = ("escapes", "retreats", "prioritized")  # the shield's options a label names without a value
 
 
 def guard_of(label: str) -> shield.ShieldSpec | None:
     """The shield a row's label asks for, None for none: `SHIELD` and any of its options after it, comma
-    separated (`escapes`, `prioritized`, `horizon N`, `margin M`: " + shield, horizon 6, margin 0.1")."""
+    separated (`escapes`, `retreats`, `prioritized`, `horizon N`, `margin M`: " + shield, horizon 6, margin
+    0.1")."""
     _, sep, tail = label.rpartition(SHIELD)
     if not sep or (tail and tail[:2] != ", "):
         return None
@@ -41,10 +43,10 @@ def guard_of(label: str) -> shield.ShieldSpec | None:
     for option in tail.split(", ")[1:]:
         name, _, value = option.partition(" ")
         try:  # a flag alone, a number with its value: anything else raises
-            asked[name] = True if name in ("escapes", "prioritized") and not value else numbers[name](value)
+            asked[name] = True if name in FLAGS and not value else numbers[name](value)
         except (KeyError, ValueError):
-            raise ValueError(f"label {label!r}: the shield's options are 'escapes', 'prioritized', 'horizon N' "
-                             f"and 'margin M'") from None
+            raise ValueError(f"label {label!r}: the shield's options are 'escapes', 'retreats', 'prioritized', "
+                             f"'horizon N' and 'margin M'") from None
     spec = shield.ShieldSpec(**asked)
     spec.check()
     return spec

@@ -44,17 +44,17 @@ def test_onnx_actions_equal_jax_on_recorded_observations(tmp_path, robot):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("escapes", [False, True])
+@pytest.mark.parametrize("escapes", [False, True])  # True: with retreats as well
 def test_the_shield_file_equals_the_jax_shield(tmp_path, escapes):
     path = saved(tmp_path, robot_drive="diff", robot_radius=0.5, disc_count=2)
     out, guard = str(tmp_path / "policy.onnx"), str(tmp_path / "shield.onnx")
     code, stdout, stderr = export(path, out, "--shield", guard, "--shield-map", "maze2.png", "--check", "200",
-                                  *(["--shield-escapes"] if escapes else []))
+                                  *(["--shield-escapes", "--shield-retreats"] if escapes else []))
     assert code == 0, stderr
     assert "shield checked on 200 states" in stdout and "wrote " + guard in stdout and stderr == ""
     blocked = read_blocked(resolve_map_path("maze2.png"))
     pi = policy.load(path)
-    sp = pi.shield_params(blocked, 2, shield.ShieldSpec(escapes=escapes))
+    sp = pi.shield_params(blocked, 2, shield.ShieldSpec(escapes=escapes, retreats=escapes))
     cases = onnx_export.shield_cases(sp, blocked, 2, 300, seed=11)  # other states than the CLI's check
     worst, changed = onnx_export.check_shield(sp, 2, guard, cases)
     assert worst <= 1e-5 and 30 < changed < 270  # it both passes and replaces actions
@@ -72,6 +72,7 @@ def test_export_refuses_bad_input_with_one_line(tmp_path):
                          ([path, str(tmp_path / "p.onnx"), "--shield-horizon", "5"], "--shield-horizon: only with --shield"),
                          ([path, str(tmp_path / "p.onnx"), "--shield-map", "maze2.png"], "--shield-map: only with"),
                          ([path, str(tmp_path / "p.onnx"), "--shield-escapes"], "--shield-escapes: only with"),
+                         ([path, str(tmp_path / "p.onnx"), "--shield-retreats"], "--shield-retreats: only with"),
                          ([path, str(tmp_path / "p.onnx"), "--shield", str(tmp_path / "s.txt")], "s.txt: the output file"),
                          ([path, str(tmp_path / "p.onnx"), "--shield", str(tmp_path / "s.onnx"), "--shield-horizon", "0"],
                           "--shield-horizon must be in [1, 64]")]:

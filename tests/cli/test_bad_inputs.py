@@ -74,6 +74,7 @@ EVAL = [
     (["--mppi-temperature", "0"], "--mppi-temperature"), (["--mppi-noise", "nan"], "--mppi-noise"),
     (["--mppi-w-disc", "-1"], "--mppi-w-disc"), (["--shield-horizon", "5"], "only with --shield"),
     (["--shield-escapes"], "--shield-escapes: only with --shield"),
+    (["--shield-retreats"], "--shield-retreats: only with --shield"),
     (["--shield-prioritized"], "--shield-prioritized: only with --shield"),
     (["--shield", "--shield-prioritized"], "--shield-prioritized: only for a fleet (--agents)"),
     (["--shield", "--shield-horizon", "0"], "--shield-horizon"), (["--shield", "--shield-margin", "-1"], "--shield-margin"),

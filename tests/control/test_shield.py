@@ -1,5 +1,6 @@
 """The safety shield on adversarial cases: a disc aimed at the robot, a wall ahead at full speed, and
 random states near walls and discs, each checked step run through the environment's exact step."""
+import dataclasses
 import functools
 
 import jax
@@ -96,13 +97,14 @@ def test_a_safe_action_in_the_open_passes_unchanged():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("escapes", [False, True])
-@pytest.mark.parametrize("kind", ["point", "body", "diff"])
-def test_no_shielded_step_collides_when_a_safe_candidate_exists(kind, escapes):
-    # random states near the wall and three discs; random proposals. With escapes every state safe without
-    # them stays so
+@pytest.mark.parametrize("kind, extra", [(k, e) for k in ("point", "body", "diff") for e in ((), ("escapes",))]
+                         + [("diff", ("escapes", "retreats"))])
+def test_no_shielded_step_collides_when_a_safe_candidate_exists(kind, extra):
+    # random states near the wall and three discs; random proposals. With escapes (and retreats) every state
+    # safe without them stays so
     params, s0 = setup(kind, discs=3)
-    sp, plain = shield.make(params, shield.ShieldSpec(escapes=escapes)), shield.make(params)
+    spec = shield.ShieldSpec(**{name: True for name in extra})
+    sp, plain = shield.make(params, spec), shield.make(params)
     rng = np.random.default_rng(7)
     n = 400
     pos = np.stack([rng.uniform(2, 18, n), rng.uniform(9, 14.2, n)], 1)
@@ -133,11 +135,54 @@ def test_no_shielded_step_collides_when_a_safe_candidate_exists(kind, escapes):
     checked, bad, trapped, longest, plain = (np.asarray(x) for x in out)
     assert checked.sum() > 100  # most random states are ones the shield can act in
     assert not (checked & bad).any(), f"{int((checked & bad).sum())} shielded steps collided"
-    assert not (plain & ~checked).any()  # escapes only add ways out
+    assert not (plain & ~checked).any()  # escapes and retreats only add ways out
     if kind == "diff":  # a forward-only robot is often trapped here; a holonomic one finds a way out in every state
         assert trapped.any()  # and where no candidate is safe, it keeps clear longest
     assert longest[trapped].all(), f"{int((trapped & ~longest).sum())} trapped states did not get the longest-lasting action"
 
+
+
+def test_retreats_turn_on_the_spot_then_drive_straight_on():
+    r = shield.retreats(True, False, np.pi / 4, 7)  # forward-only: speed action -1 stands
+    assert r.shape == (8, 7, 2)  # a half turn is 4 steps of pi/4, either way
+    for seq in r:
+        k = int(np.sum(seq[:, 0] == -1.0))
+        assert 1 <= k <= 4 and np.all(seq[:k, 0] == -1.0) and np.all(np.abs(seq[:k, 1]) == 1.0)
+        assert np.all(seq[:k, 1] == seq[0, 1]) and np.all(seq[k:] == (1.0, 0.0))
+    assert shield.retreats(True, True, np.pi / 4, 2).shape == (4, 2, 2)  # no more turning steps than steps
+    assert np.all(shield.retreats(True, True, np.pi / 2, 7)[:, 0, 0] == 0.0)  # a reversing robot stands at 0
+    assert shield.retreats(False, False, 1.0, 5).shape == (8, 5, 2)  # holonomic: straight away, 8 ways
+
+
+@functools.lru_cache
+def corridor():
+    """A forward-only diff-drive robot in a corridor 5 cells wide, facing a disc that comes down its middle."""
+    blocked = np.ones((13, 60), bool)
+    blocked[4:9, 1:59] = False
+    m = build_map(blocked, name="corridor", min_goal_dist=2.0, min_clearance=1.0)
+    params = nav.make_params(m, discs=Discs(count=1, radius=1.0), robot=ROBOTS["diff"], max_steps=100)
+    s0 = jax.jit(lambda k: nav.reset(k, params)[1])(jax.random.PRNGKey(0))
+    return params, placed(s0, (6.5, 30.5), 0.0, [(6.5, 34.5)], [(0.0, -0.5)])  # heading 0: along +col
+
+
+@pytest.mark.slow
+def test_a_retreat_is_the_safe_way_out_of_a_corridor_a_disc_comes_down():
+    # holding an action or braking after the first step, every candidate is run over within 8 steps; turning
+    # on the spot and then driving away is not, and the shielded robot never touches the disc or a wall
+    params, state = corridor()
+    spec = shield.ShieldSpec(horizon=8, margin=0.1)
+    plain, sp = shield.make(params, spec), shield.make(params, dataclasses.replace(spec, retreats=True))
+    safe = jax.jit(lambda p, a: jax.vmap(lambda x: shield.safe(p, state, x))(a))
+    assert not np.asarray(safe(plain, plain.candidates)).any()
+    assert np.asarray(safe(sp, sp.candidates)).any()
+    step = jax.jit(lambda s, a: nav.step_env(s, a, params))
+    guard = jax.jit(lambda s, a: shield.shield_one(sp, s, a))
+    s = state
+    for _ in range(30):
+        a, _ = guard(s, jnp.array([1.0, 0.0]))  # the proposal: full speed at the disc
+        s, _, _, info = step(s, a)
+        assert not bool(info["collision"]) and not bool(info["contact"])
+    assert float(s.pos[1]) < 25.0  # it drove away west
 
 
 def test_a_prioritized_fleet_shield_sees_the_robot_before_it_move():
