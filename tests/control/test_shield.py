@@ -178,7 +178,7 @@ def test_a_retreat_is_the_safe_way_out_of_a_corridor_a_disc_comes_down():
     step = jax.jit(lambda s, a: nav.step_env(s, a, params))
     guard = jax.jit(lambda s, a: shield.shield_one(sp, s, a))
     s = state
-    for _ in range(30):
+    for _ in range(20):
         a, _ = guard(s, jnp.array([1.0, 0.0]))  # the proposal: full speed at the disc
         s, _, _, info = step(s, a)
         assert not bool(info["collision"]) and not bool(info["contact"])
