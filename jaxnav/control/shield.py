@@ -72,8 +72,8 @@ class ShieldSpec:
     def of_flags(cls, on: bool, ns) -> ShieldSpec | None:
         """The shield asked for by --shield (`on`) and the settings `add_flags` adds, parsed into `ns` (None
         when off; ValueError naming a setting out of range, or given without --shield)."""
-        asked = {name: getattr(ns, f"shield_{name}", getattr(cls, name))  # a flag not added: its default
-                 for name in ("horizon", "margin", "escapes", "retreats", "prioritized")}
+        asked = {f.name: getattr(ns, f"shield_{f.name}", f.default)  # a flag not added: its default
+                 for f in dataclasses.fields(cls)}
         if not on:
             for name, value in asked.items():
                 if value != getattr(cls, name):

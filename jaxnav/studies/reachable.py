@@ -12,29 +12,28 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import os
 import sys
 
 import numpy as np
 
 from jaxnav.env import nav, obstacles
-from jaxnav.env.robot import START_JITTER, fits
+from jaxnav.env.robot import fits
 from jaxnav.evaluation import evaluate
 from jaxnav.maps.errors import MapError
 from jaxnav.maps.families import FAMILIES
 from jaxnav.maps.files import read_blocked
 from jaxnav.maps.grid import components, wall_distance
+from jaxnav.studies.robot import start_clearance
 from jaxnav.train import checkpoint
 
 
-def spots(allowed: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """bool[H, W]: the cells of the allowed components (`allowed`, bool[H, W]) that hold a disc centre
-    (`centres` [K, 2])."""
-    labels = components(~allowed)
+def spots(labels: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """bool[H, W]: the cells of the components that hold a disc centre (`centres` [K, 2]), where `labels`
+    (`grid.components` of the cells a disc centre may not take) numbers the allowed components."""
     cells = np.floor(np.asarray(centres)).astype(int)
     held = {labels[i, j] for i, j in cells if labels[i, j] >= 0}
-    return np.isin(labels, list(held)) & allowed
+    return np.isin(labels, list(held)) & (labels >= 0)
 
 
 def clear_of(spot: np.ndarray, reach: float) -> np.ndarray:
@@ -67,11 +66,11 @@ def on_map(loaded: checkpoint.Loaded, path: str, episodes: int, discs: int, seed
     blocked = read_blocked(path)
     _, params, starts = evaluate.episodes_for(cfg, scene, path, blocked, episodes, cfg.max_steps, seed)
     dist = wall_distance(blocked)
-    allowed = obstacles.centre_grid(dist, scene.discs.radius)
+    labels = components(~obstacles.centre_grid(dist, scene.discs.radius))  # once a map: the same every episode
     body = fits(dist, scene.robot.radius)
     reach = float(nav.hit_radius(params))
     pos, goal, centres = (np.asarray(x) for x in (starts.pos, starts.goal, starts.obstacles.pos))
-    held = [spots(allowed, c) for c in centres]
+    held = [spots(labels, c) for c in centres]
     ok = [reachable(body & clear_of(h, reach), a, b) for h, a, b in zip(held, pos, goal)]
     return float(np.mean(ok)), float(np.mean([h.sum() for h in held])) / max(discs, 1)
 
@@ -102,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     except checkpoint.CheckpointError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    clearance = math.ceil(10 * (loaded.config.robot_radius + START_JITTER)) / 10
+    clearance = start_clearance(loaded.config)
     for name in maps:
         for k in counts:
             try:

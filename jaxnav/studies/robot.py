@@ -11,6 +11,7 @@ run's first N training maps stand in for the families: settings (the shield's) a
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -29,7 +30,9 @@ CONTROLLERS = [("policy", 0, "learned"), ("follow", 0, "follow the guidance"), (
 SHIELD = " + shield"  # a label ending so runs its controller under the safety shield
 ESCAPES = " + shield, escapes"  # and so under the shield with escape continuations
 PRIORITIZED = " + shield, prioritized"  # and so a fleet under the prioritized shield
-FLAGS = ("escapes", "retreats", "prioritized")  # the shield's options a label names without a value
+# the shield's options a label may name: a flag alone, a number with its value (ShieldSpec's fields, whose
+# annotations are strings under postponed evaluation)
+OPTIONS = {f.name: {"bool": None, "int": int, "float": float}[f.type] for f in dataclasses.fields(shield.ShieldSpec)}
 
 
 def guard_of(label: str) -> shield.ShieldSpec | None:
@@ -39,17 +42,24 @@ def guard_of(label: str) -> shield.ShieldSpec | None:
     _, sep, tail = label.rpartition(SHIELD)
     if not sep or (tail and tail[:2] != ", "):
         return None
-    numbers, asked = {"horizon": int, "margin": float}, {}
+    asked = {}
     for option in tail.split(", ")[1:]:
         name, _, value = option.partition(" ")
         try:  # a flag alone, a number with its value: anything else raises
-            asked[name] = True if name in FLAGS and not value else numbers[name](value)
-        except (KeyError, ValueError):
-            raise ValueError(f"label {label!r}: the shield's options are 'escapes', 'retreats', 'prioritized', "
-                             f"'horizon N' and 'margin M'") from None
+            asked[name] = True if OPTIONS[name] is None and not value else OPTIONS[name](value)
+        except (KeyError, TypeError, ValueError):
+            names = [n if kind is None else f"{n} N" for n, kind in OPTIONS.items()]
+            raise ValueError(f"label {label!r}: the shield's options are "
+                             f"{', '.join(map(repr, names[:-1]))} and {names[-1]!r}") from None
     spec = shield.ShieldSpec(**asked)
     spec.check()
     return spec
+
+
+def start_clearance(cfg) -> float:
+    """The starts' and goals' clearance a jittered start of the run's body needs: radius + 0.64, rounded up
+    to a tenth."""
+    return math.ceil(10 * (cfg.robot_radius + START_JITTER)) / 10
 
 
 def named(only: str, label: str) -> bool:
@@ -84,7 +94,7 @@ def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float 
         raise ValueError(f"--bank must be >= 0, got {bank}")
     loaded = checkpoint.load(run)
     cfg = loaded.config
-    clearance = min_clearance or math.ceil(10 * (cfg.robot_radius + START_JITTER)) / 10
+    clearance = min_clearance or start_clearance(cfg)
     maps = ([(name, None) for name in FAMILIES] if not bank else
             [(f"bank-{i} ({name})", blocked) for i, (name, blocked) in enumerate(loaded.bank[:bank])])
     results, skipped = {}, {}

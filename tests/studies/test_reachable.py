@@ -2,6 +2,7 @@
 is reachable around it."""
 import numpy as np
 
+from jaxnav.maps.grid import components
 from jaxnav.studies import reachable
 
 
@@ -9,9 +10,10 @@ def test_a_spot_is_the_allowed_component_a_disc_starts_in():
     allowed = np.zeros((6, 9), bool)
     allowed[1:3, 1:3] = True  # two components of cells a disc centre may take
     allowed[4, 6:8] = True
-    got = reachable.spots(allowed, np.array([[4.5, 6.2]]))
+    labels = components(~allowed)
+    got = reachable.spots(labels, np.array([[4.5, 6.2]]))
     assert got.sum() == 2 and got[4, 6] and got[4, 7] and not got[1:3, 1:3].any()
-    assert reachable.spots(allowed, np.array([[0.5, 0.5]])).sum() == 0  # a centre on no allowed cell holds none
+    assert reachable.spots(labels, np.array([[0.5, 0.5]])).sum() == 0  # a centre on no allowed cell holds none
 
 
 def test_cells_clear_of_a_spot_keep_the_reach_from_every_point_of_it():
