@@ -118,11 +118,11 @@ def test_no_shielded_step_collides_when_a_safe_candidate_exists(kind, extra):
         s = s.replace(obstacles=s.obstacles.replace(pos=jnp.asarray(c, jnp.float32), vel=jnp.asarray(v, jnp.float32),
                                                      prev=jnp.asarray(c - v, jnp.float32)))
         started_clear = shield.clear(sp, s.pos[None], s.obstacles.pos[None])
-        any_safe = jnp.any(jax.vmap(lambda x: shield.safe(sp, s, x))(sp.candidates))
-        plain_safe = jnp.any(jax.vmap(lambda x: shield.safe(plain, s, x))(sp.candidates))
+        centres = shield.disc_courses(sp, s.obstacles, sp.horizon)  # the courses `safe` computes when not given
+        any_safe = jnp.any(jax.vmap(lambda x: shield.safe(sp, s, x, centres))(sp.candidates))
+        plain_safe = jnp.any(jax.vmap(lambda x: shield.safe(plain, s, x, centres))(sp.candidates))
         out, _ = shield.shield_one(sp, s, a)
         info = nav.step_env(s, out, params)[3]
-        centres = shield.disc_courses(sp, s.obstacles, sp.horizon)
         longest = jnp.max(jax.vmap(lambda x: shield.lasts(sp, s, x, centres))(sp.candidates))
         trapped = started_clear & ~any_safe
         kept_longest = shield.lasts(sp, s, out, centres) == longest
