@@ -56,6 +56,9 @@ class TrainConfig:
                              "(default: -1, 32 without --map and none with it)")
     procedural_size: int = _f(64, "side of the generated maps, in cells")
     procedural_seed: int = _f(0, "generated map i uses seed procedural_seed + i")
+    narrow_mazes: int = _f(0, "generated mazes with corridors 6 cells wide (walls 1-2 thick) put before the other "
+                              "generated maps: narrower passages than any other generated kind (seeds procedural_seed "
+                              "+ 90000 + i)")
     guidance: str = _f("geodesic", "goal guidance: geodesic (along the shortest path; d_goal is the shortest-path "
                                    "distance) or euclidean (the straight line, the paper's)")
     guidance_descent: str = _f("central", "geodesic guidance: how the distance field is differenced for its "
@@ -159,7 +162,7 @@ class TrainConfig:
     def map_names(self) -> list[str]:
         """The map files named by --map (globs not yet expanded); train.png when none and no --procedural."""
         names = [n for n in self.map.split(",") if n]
-        return names or ([] if self.procedural_maps else ["train.png"])
+        return names or ([] if self.procedural_maps or self.narrow_mazes else ["train.png"])
 
     @property
     def procedural_maps(self) -> int:
@@ -233,7 +236,7 @@ RANGES = {"num_envs": (1, 1 << 30), "total_steps": (1, 1 << 40), "num_seeds": (1
           "tau": (1e-12, 1.0), "reward_scale": (1e-12, 1000.0),
           "expl_noise": (0.0, 10.0), "target_noise": (0.0, 10.0), "noise_clip": (0.0, 10.0), "lr_decay": (0.0, 1.0),
           "action_reg": (0.0, 100.0), "warmup_steps": (0, 1 << 40), "collision_penalty": (0.0, 10_000.0),
-          "procedural_size": (16, 1024),
+          "procedural_size": (16, 1024), "narrow_mazes": (0, 100_000),
           "robot_radius_m": (0.0, 1000.0), "robot_control_period": (0.0, 3600.0), "robot_max_speed_m": (0.0, 1000.0),
           "resolution": (0.0, 1000.0), "agents": (1, 65_536),
           "horizon": (1, 1_000_000)}  # (learning rates and the gradient clip: any positive value; the NaN guard names
@@ -272,7 +275,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError("--guidance-descent differences the geodesic field: add --guidance geodesic")
     if cfg.fleet not in ("episodic", "lifelong"):
         raise ConfigError(f"--fleet must be episodic or lifelong, got {cfg.fleet!r}")
-    if cfg.resolution and (cfg.procedural_maps or not cfg.map):
+    if cfg.resolution and (cfg.procedural_maps or cfg.narrow_mazes or not cfg.map):
         raise ConfigError("--resolution resamples map files (--map): generated maps are drawn at their --procedural-size")
     if cfg.agents == 1 and cfg.fleet != TrainConfig.fleet:
         raise ConfigError(f"--fleet {cfg.fleet} sets how a fleet's episodes run: add --agents N (N > 1)")
@@ -303,7 +306,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
 
 
 # --help's topics, in its order: each field of TrainConfig in one (the disc_* and robot_* fields by prefix)
-TOPICS = {"map": ("map", "resolution", "unknown_free", "procedural", "procedural_size", "procedural_seed", "guidance",
+TOPICS = {"map": ("map", "resolution", "unknown_free", "procedural", "procedural_size", "procedural_seed", "narrow_mazes",
+                  "guidance",
                   "guidance_descent", "goals_per_map"),
           "episodes": ("max_steps", "min_clearance", "min_goal_dist", "no_margin", "collision_penalty"),
           "discs": ("disc_",), "robot": ("robot_",), "fleet": ("agents", "fleet", "horizon"),

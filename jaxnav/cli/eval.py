@@ -24,7 +24,7 @@ from jaxnav.maps.errors import MapError
 from jaxnav.maps.files import ROS_SUFFIXES, read_blocked, resolve_map_path
 from jaxnav.train import checkpoint
 
-METRICS = ["success", "collision", "timeout", "contact", "length_ratio", "min_clearance", "smoothness", "steps"]
+METRICS = ["success", "collision", "timeout", "stalled", "contact", "length_ratio", "min_clearance", "smoothness", "steps"]
 EVAL_RANGES = {"episodes": (1, 100_000), "max_steps": (1, 100_000), "paths": (0, 1000), "gif_episodes": (1, 16),
                "seed": (0, 2**31 - 1)}
 FLEET_RANGES = {"agents": (1, 65_536), "horizon": (1, 1_000_000)}  # each None: the checkpoint's

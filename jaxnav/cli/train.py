@@ -125,7 +125,8 @@ def start_hosts(ns: argparse.Namespace) -> None:
 
 def default_out(cfg: TrainConfig) -> str:
     names = cfg.map_names
-    stem = os.path.splitext(os.path.basename(names[0]))[0] if len(names) == 1 and not cfg.procedural_maps else "bank"
+    generated = cfg.procedural_maps or cfg.narrow_mazes
+    stem = os.path.splitext(os.path.basename(names[0]))[0] if len(names) == 1 and not generated else "bank"
     return os.path.join("runs", f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 

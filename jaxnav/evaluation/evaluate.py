@@ -71,6 +71,9 @@ def heading_change(path: np.ndarray) -> float:
     return float(np.mean(np.abs(turn)))
 
 
+STALL_STEPS, STALL_CELLS = 100, 1.0  # a timed-out episode "stalled" if it moved less than 1 cell in its last 100 steps
+
+
 def episode_metrics(blocked: np.ndarray, paths: np.ndarray, length: np.ndarray, success: np.ndarray,
                     contacts: np.ndarray, shortest_len: np.ndarray, goals: np.ndarray | None = None,
                     collided: np.ndarray | None = None, body: float = 0.0) -> dict[str, np.ndarray]:
@@ -86,8 +89,10 @@ def episode_metrics(blocked: np.ndarray, paths: np.ndarray, length: np.ndarray, 
     clear = np.minimum.reduceat(clearance(blocked, np.concatenate(walked)), first)  # one call for every point
     ok = success.astype(bool)
     hit = np.zeros(n, bool) if collided is None else collided.astype(bool)
+    still = np.array([np.linalg.norm(np.diff(p[-STALL_STEPS - 1:], axis=0), axis=1).sum() < STALL_CELLS for p in walked])
     return {
         "success": ok.astype(float), "collision": hit.astype(float), "timeout": (~ok & ~hit).astype(float),
+        "stalled": (~ok & ~hit & still).astype(float),
         "contact": contacts / np.maximum(length, 1),
         "length_ratio": np.where(ok, plen / np.maximum(shortest_len, 1e-9), np.nan),
         "min_clearance": clear - body, "smoothness": turn,

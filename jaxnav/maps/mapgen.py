@@ -206,6 +206,16 @@ def procedural_map(size: int, seed: int) -> tuple[str, np.ndarray]:
     return "maze", maze_map(seed, cells, corridor, wall)
 
 
+NARROW_SEED = 90_000  # the narrow mazes' seeds start here, apart from the procedural maps'
+
+
+def narrow_maze_map(size: int, seed: int) -> np.ndarray:
+    """A maze of about `size` x `size` with corridors 6 cells wide, narrower than `procedural_map`'s, and
+    walls 1 or 2 thick as the seed is even or odd."""
+    wall = 1 + seed % 2
+    return maze_map(seed, max(2, (size - wall) // (6 + wall)), 6, wall)
+
+
 def utrap_map(size: int = 60) -> np.ndarray:
     """A held-out map: one deep U-shaped trap open away from the far side, walls 2 thick."""
     blocked = np.zeros((size, size), dtype=bool)

@@ -79,10 +79,10 @@ def write_json(path: str, out: dict) -> bool:
 
 
 def row(ev: evaluate.Evaluation) -> dict:
-    """Success, collision, timeout (means over the episodes; over seeds for a policy) and decision cost."""
+    """Success, collision, timeout, stalled (means over the episodes; over seeds for a policy) and decision cost."""
     mean = lambda k: sum(s[k]["mean"] for s in ev.per_seed) / len(ev.per_seed)
     out = {"success": mean("success"), "collision": mean("collision"), "timeout": mean("timeout"),
-           "decision_ms": ev.decision_ms}
+           "stalled": mean("stalled"), "decision_ms": ev.decision_ms}
     return {**out, "shield": mean("shield")} if "shield" in ev.per_seed[0] else out
 
 

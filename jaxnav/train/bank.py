@@ -29,6 +29,9 @@ def bank_for(cfg: TrainConfig, stored: list[tuple[str, np.ndarray]] | None = Non
         if not found:
             raise MapError(f"map {name}: the pattern matches no file")
         maps += [load_map(f, cfg.unknown_free, cfg.resolution, **kw) for f in found]
+    for i in range(cfg.narrow_mazes):
+        seed = cfg.procedural_seed + mapgen.NARROW_SEED + i
+        maps.append(build_map(mapgen.narrow_maze_map(cfg.procedural_size, seed), name=f"narrow-maze-{seed}", **kw))
     for i in range(cfg.procedural_maps):
         kind, blocked = mapgen.procedural_map(cfg.procedural_size, cfg.procedural_seed + i)
         maps.append(build_map(blocked, name=f"procedural-{cfg.procedural_seed + i}-{kind}", **kw))
@@ -43,7 +46,7 @@ def bank_for(cfg: TrainConfig, stored: list[tuple[str, np.ndarray]] | None = Non
 def ros_resolution(cfg: TrainConfig, flag: str) -> float:
     """The one resolution of the config's maps, all ROS maps (ConfigError naming `flag` or the map that
     cannot give one)."""
-    if cfg.procedural_maps or not cfg.map:
+    if cfg.procedural_maps or cfg.narrow_mazes or not cfg.map:
         raise ConfigError(f"{flag} needs ROS maps (--map office.yaml): generated maps have no resolution")
     resolutions = {}
     for name in cfg.map_names:

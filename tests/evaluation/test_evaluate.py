@@ -105,6 +105,20 @@ def test_metrics_failed_episode():
     assert s["success"]["mean"] == 0.0 and s["length_ratio"]["n"] == 0
 
 
+def test_a_timeout_that_stands_still_at_its_end_is_stalled():
+    # 150 steps each: stands still after 40 (timeout), paces 0.5 a step back and forth (timeout), creeps 0.009
+    # a step (timeout, 0.9 cells in its last 100 steps), stands still after 40 having arrived (success), and
+    # after a hit (collision)
+    t = np.arange(151, dtype=float)
+    rows = [np.minimum(t, 40) * 0.1, 5 + 0.5 * (t % 2), t * 0.009, np.minimum(t, 40) * 0.1, np.minimum(t, 40) * 0.1]
+    paths = np.stack([np.stack([2 + r, np.full_like(r, 3.0)], 1) for r in rows], 1)  # [151, 5, 2]
+    n = paths.shape[1]
+    m = evaluate.episode_metrics(OPEN, paths, np.full(n, 150), np.array([0, 0, 0, 1, 0], bool), np.zeros(n),
+                                 np.full(n, 10.0), collided=np.array([0, 0, 0, 0, 1], bool))
+    np.testing.assert_array_equal(m["stalled"], [1.0, 0.0, 1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(m["timeout"], [1.0, 1.0, 1.0, 0.0, 0.0])
+
+
 def test_scen_and_csv(tmp_path):
     blocked = np.zeros((12, 15), dtype=bool)
     blocked[3, 4] = True

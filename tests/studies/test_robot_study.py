@@ -75,7 +75,7 @@ def test_bank_evaluates_the_runs_own_training_maps(monkeypatch):
 
     def on_map(loaded, path, *a, blocked=None, guard=None, **k):
         seen.append((path, blocked, guard.horizon if guard else None))
-        met = {m: {"mean": 0.5} for m in ("success", "collision", "timeout", "shield")}
+        met = {m: {"mean": 0.5} for m in ("success", "collision", "timeout", "stalled", "shield")}
         return type("E", (), {"per_seed": [met], "decision_ms": 1.0})()
     monkeypatch.setattr(robot.evaluate, "on_map", on_map)
     out = robot.study("r", 10, (24,), None, controllers=[("policy", 0, "learned + shield, horizon 6")], bank=1)

@@ -12,7 +12,7 @@ from jaxnav.control import rollout
 from jaxnav.env import nav, obstacles, physics
 from jaxnav.learn import ddpg
 from jaxnav.maps import geodesic, mapgen
-from jaxnav.maps.grid import build_map, goal_pairs
+from jaxnav.maps.grid import build_map, goal_pairs, wall_distance
 from jaxnav.train import bank, trainer
 
 BANK_SHAPES = [(16, 16), (20, 24), (18, 14)]
@@ -115,6 +115,21 @@ def test_procedural_maps_are_varied_and_usable():
         build_map(blocked, name=kind)  # raises when a map has no valid start/goal pair
         assert blocked.shape[0] <= 48 and blocked.shape[1] <= 48
     assert kinds == {"scattered", "rooms", "corridors", "traps", "maze"}
+
+
+def test_narrow_mazes_have_six_cell_corridors_and_join_the_bank_first():
+    widest = lambda b: float(wall_distance(b)[~b].max())  # 3.5 where 6-cell corridors meet; 7-9 give 4.5 or more
+    assert widest(mapgen.procedural_map(64, 4)[1]) >= 4.5  # the bank's own mazes
+    for seed in (mapgen.NARROW_SEED, mapgen.NARROW_SEED + 1):
+        b, wall = mapgen.narrow_maze_map(64, seed), 1 + seed % 2
+        assert b[:wall].all() and not b[wall].all() and b.shape[0] <= 64  # walls 1 or 2 thick as the seed is even or odd
+        assert widest(b) == 3.5
+        build_map(b, name="narrow")  # its junctions hold starts and goals 3 cells from the walls
+    cfg = TrainConfig(narrow_mazes=2, procedural=1)
+    names = [m.name for m in bank.bank_for(cfg)]
+    assert names == [f"narrow-maze-{mapgen.NARROW_SEED}", f"narrow-maze-{mapgen.NARROW_SEED + 1}", "procedural-0-scattered"]
+    assert TrainConfig(narrow_mazes=2, procedural=0).map_names == []  # no train.png added beside them
+    assert TrainConfig(map="room16.png", narrow_mazes=1).procedural_maps == 0
 
 
 # A short run on a tiny map: constant learning rates and a longer random warm-up than the defaults keep it
