@@ -160,14 +160,19 @@ class TrainConfig:
 
     @property
     def map_names(self) -> list[str]:
-        """The map files named by --map (globs not yet expanded); train.png when none and no --procedural."""
+        """The map files named by --map (globs not yet expanded); train.png when none and no generated maps."""
         names = [n for n in self.map.split(",") if n]
-        return names or ([] if self.procedural_maps or self.narrow_mazes else ["train.png"])
+        return names or ([] if self.generated_maps else ["train.png"])
 
     @property
     def procedural_maps(self) -> int:
         """How many generated maps join the bank: --procedural, or for -1 32 without --map and none with it."""
         return self.procedural if self.procedural >= 0 else (0 if self.map else DEFAULT_PROCEDURAL)
+
+    @property
+    def generated_maps(self) -> int:
+        """How many maps of the bank are generated, not read from files: the narrow mazes and the procedural."""
+        return self.narrow_mazes + self.procedural_maps
 
     def _spec(self, cls, prefix: str):
         """The spec `cls` from this config's fields named `prefix` + each of its fields."""
@@ -275,7 +280,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError("--guidance-descent differences the geodesic field: add --guidance geodesic")
     if cfg.fleet not in ("episodic", "lifelong"):
         raise ConfigError(f"--fleet must be episodic or lifelong, got {cfg.fleet!r}")
-    if cfg.resolution and (cfg.procedural_maps or cfg.narrow_mazes or not cfg.map):
+    if cfg.resolution and (cfg.generated_maps or not cfg.map):
         raise ConfigError("--resolution resamples map files (--map): generated maps are drawn at their --procedural-size")
     if cfg.agents == 1 and cfg.fleet != TrainConfig.fleet:
         raise ConfigError(f"--fleet {cfg.fleet} sets how a fleet's episodes run: add --agents N (N > 1)")

@@ -125,8 +125,7 @@ def start_hosts(ns: argparse.Namespace) -> None:
 
 def default_out(cfg: TrainConfig) -> str:
     names = cfg.map_names
-    generated = cfg.procedural_maps or cfg.narrow_mazes
-    stem = os.path.splitext(os.path.basename(names[0]))[0] if len(names) == 1 and not generated else "bank"
+    stem = os.path.splitext(os.path.basename(names[0]))[0] if len(names) == 1 and not cfg.generated_maps else "bank"
     return os.path.join("runs", f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 

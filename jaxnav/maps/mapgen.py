@@ -202,8 +202,12 @@ def procedural_map(size: int, seed: int) -> tuple[str, np.ndarray]:
     if kind == 3:
         return "traps", traps_map(size, size, seed)
     corridor, wall = int(rng.integers(7, 10)), int(rng.integers(1, 4))
-    cells = max(2, (size - wall) // (corridor + wall))
-    return "maze", maze_map(seed, cells, corridor, wall)
+    return "maze", sized_maze(size, seed, corridor, wall)
+
+
+def sized_maze(size: int, seed: int, corridor: int, wall: int) -> np.ndarray:
+    """`maze_map` with as many cells as fit in about `size` x `size` (at least 2 x 2)."""
+    return maze_map(seed, max(2, (size - wall) // (corridor + wall)), corridor, wall)
 
 
 NARROW_SEED = 90_000  # the narrow mazes' seeds start here, apart from the procedural maps'
@@ -212,8 +216,7 @@ NARROW_SEED = 90_000  # the narrow mazes' seeds start here, apart from the proce
 def narrow_maze_map(size: int, seed: int) -> np.ndarray:
     """A maze of about `size` x `size` with corridors 6 cells wide, narrower than `procedural_map`'s, and
     walls 1 or 2 thick as the seed is even or odd."""
-    wall = 1 + seed % 2
-    return maze_map(seed, max(2, (size - wall) // (6 + wall)), 6, wall)
+    return sized_maze(size, seed, 6, 1 + seed % 2)
 
 
 def utrap_map(size: int = 60) -> np.ndarray:

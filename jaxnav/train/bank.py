@@ -46,7 +46,7 @@ def bank_for(cfg: TrainConfig, stored: list[tuple[str, np.ndarray]] | None = Non
 def ros_resolution(cfg: TrainConfig, flag: str) -> float:
     """The one resolution of the config's maps, all ROS maps (ConfigError naming `flag` or the map that
     cannot give one)."""
-    if cfg.procedural_maps or cfg.narrow_mazes or not cfg.map:
+    if cfg.generated_maps or not cfg.map:
         raise ConfigError(f"{flag} needs ROS maps (--map office.yaml): generated maps have no resolution")
     resolutions = {}
     for name in cfg.map_names:

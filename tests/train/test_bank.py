@@ -127,6 +127,7 @@ def test_narrow_mazes_have_six_cell_corridors_and_join_the_bank_first():
         build_map(b, name="narrow")  # its junctions hold starts and goals 3 cells from the walls
     cfg = TrainConfig(narrow_mazes=2, procedural=1)
     names = [m.name for m in bank.bank_for(cfg)]
+    assert cfg.generated_maps == 3 == len(names)
     assert names == [f"narrow-maze-{mapgen.NARROW_SEED}", f"narrow-maze-{mapgen.NARROW_SEED + 1}", "procedural-0-scattered"]
     assert TrainConfig(narrow_mazes=2, procedural=0).map_names == []  # no train.png added beside them
     assert TrainConfig(map="room16.png", narrow_mazes=1).procedural_maps == 0
