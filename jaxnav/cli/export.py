@@ -30,7 +30,7 @@ def parser() -> argparse.ArgumentParser:
                    "checked against JAX on --check states")
     p.add_argument("--shield-map", default=None, metavar="MAP", help="--shield: the map it guards (default: the run's "
                    "first map)")
-    shield.ShieldSpec.add_flags(p, fleets=False)  # the export guards one robot
+    shield.ShieldSpec.add_flags(p, fleets=False, memory=False)  # the export guards one robot, step by step
     return p
 
 

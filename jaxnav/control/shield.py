@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav.control import rollout
+from jaxnav.control import recovery, rollout
 from jaxnav.control.controllers import Controller
 from jaxnav.env import drive, nav, obstacles, physics
 
@@ -45,12 +45,13 @@ class ShieldSpec:
     escapes: bool = False  # after the first step, also each escape action held, not only the same or braking
     retreats: bool = False  # after the first step, also turning on the spot and then driving straight away
     prioritized: bool = False  # in a fleet, each robot checks against the actions those before it have chosen
+    recover: int = 0  # > 0: after this many steps without progress, follow the guidance as long (`recovery`)
 
     @staticmethod
-    def add_flags(g, fleets: bool = True) -> None:
-        """--shield-horizon, --shield-margin, --shield-escapes, --shield-retreats and (`fleets`)
-        --shield-prioritized on an argparse parser or group (eval.py and jaxnav-export, each with its own
-        --shield)."""
+    def add_flags(g, fleets: bool = True, memory: bool = True) -> None:
+        """--shield-horizon, --shield-margin, --shield-escapes, --shield-retreats, (`memory`) --shield-recover
+        and (`fleets`) --shield-prioritized on an argparse parser or group (eval.py and jaxnav-export, each
+        with its own --shield)."""
         g.add_argument("--shield-horizon", type=int, default=ShieldSpec.horizon,
                        help="--shield: steps checked (default: %(default)s)")
         g.add_argument("--shield-margin", type=float, default=ShieldSpec.margin,
@@ -62,6 +63,11 @@ class ShieldSpec:
                        "try turning on the spot for 1 to a half turn's steps and then driving straight on at full "
                        "speed: how a forward-only robot backs out of a corridor a disc comes down (diff drive; a "
                        "holonomic agent drives away in 8 directions)")
+        if memory:
+            g.add_argument("--shield-recover", type=int, default=ShieldSpec.recover, metavar="N",
+                           help="--shield: a robot that has not moved a cell in N steps steers for N steps to the "
+                           "next cell of the guidance's plan, checked by the shield, as Nav2's progress checker hands "
+                           "a stuck robot to a recovery (default 0: off)")
         if not fleets:
             return
         g.add_argument("--shield-prioritized", action="store_true", help="--shield, in a fleet: robot 0 first, each "
@@ -89,6 +95,8 @@ class ShieldSpec:
             raise ValueError(f"--shield-horizon must be in [1, 64], got {self.horizon}")
         if not 0 <= self.margin <= 4:
             raise ValueError(f"--shield-margin must be in [0, 4] cells, got {self.margin}")
+        if not 0 <= self.recover <= 10_000:
+            raise ValueError(f"--shield-recover must be in [0, 10000] steps, got {self.recover}")
 
 
 @struct.dataclass
@@ -105,6 +113,7 @@ class ShieldParams:
     candidates: jax.Array  # float32[C, 2], the fixed set; the last brakes
     escapes: jax.Array  # float32[E, 2], the continuations after a first step besides holding it (the last brakes)
     retreats: jax.Array  # float32[R, horizon - 1, 2], more continuations, step by step (R = 0: none)
+    plan: recovery.Plan | None  # what the recovery steers by (None without one)
     horizon: int = struct.field(pytree_node=False, default=3)  # steps checked
     window: int = struct.field(pytree_node=False, default=2)  # cells around a sample searched for walls
     diff: bool = struct.field(pytree_node=False, default=False)
@@ -112,6 +121,7 @@ class ShieldParams:
     max_accel: float = struct.field(pytree_node=False, default=0.0)
     max_turn_accel: float = struct.field(pytree_node=False, default=0.0)
     agents: int = struct.field(pytree_node=False, default=0)  # > 0: prioritized over fleets of this many robots
+    recover: int = struct.field(pytree_node=False, default=0)  # > 0: the recovery's patience (`ShieldSpec.recover`)
 
 
 def brake(diff: bool, reverse: bool) -> np.ndarray:
@@ -184,7 +194,7 @@ def make(env_params: nav.EnvParams, spec: ShieldSpec = ShieldSpec(), agents: int
                         escapes=jnp.asarray(escapes(diff, rb.reverse) if spec.escapes else brake(diff, rb.reverse)[None]),
                         retreats=jnp.asarray(retreats(diff, rb.reverse, float(rb.max_turn), horizon - 1) if spec.retreats
                                              else np.zeros((0, max(horizon - 1, 0), 2), np.float32)),
-                        horizon=horizon,
+                        plan=recovery.plan_of(env_params) if spec.recover else None, horizon=horizon, recover=spec.recover,
                         window=int(math.ceil(rb.radius + margin)) + 1, diff=diff, reverse=rb.reverse,
                         max_accel=rb.max_accel, max_turn_accel=rb.max_turn_accel,
                         agents=agents if spec.prioritized else 0)
@@ -345,23 +355,31 @@ def apply(p: ShieldParams, state: nav.EnvState, action: jax.Array) -> tuple[jax.
 
 @struct.dataclass
 class Memory:
-    """The shielded controller's memory: the inner controller's and the interventions counted."""
+    """The shielded controller's memory: the inner controller's, the interventions counted and the
+    recovery's progress checker (() without one)."""
 
     inner: object
     interventions: jax.Array  # int32[B]
+    progress: object = ()
 
 
 def wrap(ctrl: Controller, p: ShieldParams) -> Controller:
-    """`ctrl` with the shield over its actions ("<name> + shield"), counting interventions in its memory."""
+    """`ctrl` with the shield over its actions ("<name> + shield"), counting interventions in its memory;
+    with `p.recover`, under the recovery behaviour (`recovery`) too."""
 
     def init(params, state):
         return Memory(inner=rollout.start_memory(ctrl.init, params[0], state),
-                      interventions=jnp.zeros(state.pos.shape[0], jnp.int32))
+                      interventions=jnp.zeros(state.pos.shape[0], jnp.int32),
+                      progress=recovery.start(state) if p.recover else ())
 
     def act(params, obs, state, memory):
         inner_params, sp = params
         a, inner = rollout.decide(ctrl.act, ctrl.init, inner_params, obs, state, memory.inner)
+        progress = memory.progress
+        if p.recover:
+            progress = recovery.check(progress, state.pos, p.recover)
+            a = recovery.act(progress, sp.plan, state, obs, a)
         a, changed = apply(sp, state, a)
-        return a, Memory(inner=inner, interventions=memory.interventions + changed)
+        return a, Memory(inner=inner, interventions=memory.interventions + changed, progress=progress)
 
     return Controller(f"{ctrl.name} + shield", act, (ctrl.params, p), init)

@@ -48,6 +48,7 @@ def test_a_rows_label_names_its_shield_and_an_unknown_option_is_refused(capsys):
     assert robot.guard_of("learned + shield, escapes").escapes
     out = robot.guard_of("learned + shield, horizon 8, margin 0.1, escapes, retreats")
     assert (out.horizon, out.escapes, out.retreats, plain.retreats) == (8, True, True, False)
+    assert robot.guard_of("learned + shield, recover 25").recover == 25 and plain.recover == 0
     assert robot.main(["no-such-run", "--policy-only", "learned + shield, sideways"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "the shield's options are" in err[0] and "sideways" in err[0]
