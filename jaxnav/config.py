@@ -65,10 +65,6 @@ class TrainConfig:
                                           "direction: central, or upwind (towards the lower reachable neighbour: "
                                           "beside a wall central differences can point into it, where an agent "
                                           "stalls)")
-    guidance_cells: str = _f("centre", "geodesic guidance for a body (--robot-radius): the cells it plans on: centre "
-                                       "(those whose centre the body fits at) or reach (those with any point it fits "
-                                       "at: a corridor two cells wide has no cell of the first kind for a body of "
-                                       "radius 0.5, and the guidance then sees it closed)")
     goals_per_map: int = _f(64, "distinct goal cells per map under geodesic guidance (one distance field each)")
     num_envs: int = _f(512, "environments stepped in parallel")
     total_steps: int = _f(1_024_000, "environment steps in total (all envs together, per seed; rounded up to whole chunks)")
@@ -282,11 +278,6 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(f"--guidance-descent must be central or upwind, got {cfg.guidance_descent!r}")
     if cfg.guidance_descent != TrainConfig.guidance_descent and cfg.guidance != "geodesic":
         raise ConfigError("--guidance-descent differences the geodesic field: add --guidance geodesic")
-    if cfg.guidance_cells not in robots.CELLS:
-        raise ConfigError(f"--guidance-cells must be {' or '.join(robots.CELLS)}, got {cfg.guidance_cells!r}")
-    if cfg.guidance_cells != TrainConfig.guidance_cells and (cfg.guidance != "geodesic" or not (cfg.robot_radius or cfg.robot_radius_m)):
-        raise ConfigError("--guidance-cells chooses the cells geodesic guidance plans on for a body: add --guidance "
-                          "geodesic and --robot-radius")
     if cfg.fleet not in ("episodic", "lifelong"):
         raise ConfigError(f"--fleet must be episodic or lifelong, got {cfg.fleet!r}")
     if cfg.resolution and (cfg.generated_maps or not cfg.map):
@@ -322,7 +313,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
 # --help's topics, in its order: each field of TrainConfig in one (the disc_* and robot_* fields by prefix)
 TOPICS = {"map": ("map", "resolution", "unknown_free", "procedural", "procedural_size", "procedural_seed", "narrow_mazes",
                   "guidance",
-                  "guidance_descent", "guidance_cells", "goals_per_map"),
+                  "guidance_descent", "goals_per_map"),
           "episodes": ("max_steps", "min_clearance", "min_goal_dist", "no_margin", "collision_penalty"),
           "discs": ("disc_",), "robot": ("robot_",), "fleet": ("agents", "fleet", "horizon"),
           "learner": ("batch_size", "updates_per_iter", "buffer_size", "warmup_steps", "actor_lr", "critic_lr", "gamma",

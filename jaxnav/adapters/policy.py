@@ -31,7 +31,7 @@ from jaxnav import compiler
 from jaxnav.control import shield as shields
 from jaxnav.env import drive, nav, obstacles
 from jaxnav.env.discs import Discs
-from jaxnav.env.robot import room as body_room
+from jaxnav.env.robot import fits
 from jaxnav.evaluation import evaluate
 from jaxnav.learn import ddpg
 from jaxnav.maps import geodesic
@@ -87,8 +87,7 @@ class Policy:
             fleet = self.config.agents > 1  # a fleet's robot sees the others: discs of its own radius
             radius = self.config.robot_radius if fleet else self.config.disc_radius
             self._maps[key] = (m, nav.make_params(m, discs=Discs(radius=radius), robot=self.config.robot,
-                                                  descent=self.config.guidance_descent,
-                                                  cells=self.config.guidance_cells))
+                                                  descent=self.config.guidance_descent))
         return (key,) + self._maps[key]
 
     def shield_params(self, blocked: np.ndarray, discs: int, spec: shields.ShieldSpec) -> shields.ShieldParams:
@@ -102,7 +101,7 @@ class Policy:
         table, index = self._fields.get(key, (None, {}))
         new = [c for c in dict.fromkeys(map(tuple, cells.tolist())) if c not in index]
         if new:
-            room = body_room(m.blocked, m.wall_dist, self.config.robot_radius, self.config.guidance_cells)
+            room = m.blocked if not self.config.robot_radius else ~fits(m.wall_dist, self.config.robot_radius)
             used = len(index)
             full = geodesic.field_table(room, np.array(new)) if table is None else jnp.concatenate(
                 [table[:used], geodesic.field_table(room, np.array(new))])

@@ -111,9 +111,6 @@ def parser() -> argparse.ArgumentParser:
     g_ep.add_argument("--guidance-descent", default=None, choices=("central", "upwind"),
                    help="geodesic guidance: how the distance field is differenced for its direction (default: the "
                         "checkpoint's, central without one; see train.py --help)")
-    g_ep.add_argument("--guidance-cells", default=None, choices=robots.CELLS,
-                   help="geodesic guidance for a body: the cells it plans on (default: the checkpoint's, centre "
-                        "without one; see train.py --help)")
     add_spec_flags(p.add_argument_group("discs"), disc_spec.PREFIX, DISC_FIELDS, Discs)
     g_robot = p.add_argument_group("robot")
     add_spec_flags(g_robot, robots.PREFIX, ROBOT_FIELDS, robots.Robot)
@@ -240,11 +237,7 @@ def setup(ns: argparse.Namespace) -> Setup:
                                  f"{robots.flag(name)[2:]} {getattr(cfg.robot, name)}; it cannot drive another")
     robot.strict(ns.min_clearance if ns.min_clearance is not None else cfg.min_clearance)
     # DiscError names a setting out of range
-    if ns.guidance_cells == "reach" and not robot.radius:
-        raise ValueError("--guidance-cells chooses the cells guidance plans on for a body: the robot has none "
-                         "(--robot-radius 0)")
-    scene = evaluate.Scene.of(cfg, guidance=ns.guidance, descent=ns.guidance_descent, cells=ns.guidance_cells,
-                              **changes)
+    scene = evaluate.Scene.of(cfg, guidance=ns.guidance, descent=ns.guidance_descent, **changes)
     scene = dataclasses.replace(scene, robot=robot)
     asked = {k: v for k, v in changes.items() if v is not None and k != "count"}
     Discs(count=scene.discs.count, **asked).strict()  # a setting asked of no disc
@@ -268,7 +261,7 @@ def single_main(ns: argparse.Namespace, s: Setup) -> int:
                          start_rules={"min_clearance": ns.min_clearance, "min_goal_dist": ns.min_goal_dist},
                          spec=s.spec, guard=s.guard)
     result = {"map": s.map_name, "checkpoint": s.path, "controller": ev.controller, "guidance": scene.guidance,
-              "guidance_descent": scene.descent, "guidance_cells": scene.cells,
+              "guidance_descent": scene.descent,
               **{disc_spec.PREFIX + name: getattr(scene.discs, name) for name in DISC_FIELDS},
               **{robots.PREFIX + name: getattr(scene.robot, name) for name in ROBOT_FIELDS},
               "replan_window": ns.replan_window, "replan_horizon": ns.replan_horizon, "episodes": n,

@@ -30,8 +30,7 @@ def fleet_config(ns: argparse.Namespace, cfg: TrainConfig, agents: int, robot: r
                          f"train it with --agents")
     mode = ns.fleet or cfg.fleet
     horizon = ns.horizon if ns.horizon is not None else cfg.horizon
-    rules = {k: getattr(ns, k) for k in ("min_clearance", "min_goal_dist", "guidance", "guidance_descent",
-                                        "guidance_cells")
+    rules = {k: getattr(ns, k) for k in ("min_clearance", "min_goal_dist", "guidance", "guidance_descent")
              if getattr(ns, k) is not None}
     return fleet_eval.fleet_config(dataclasses.replace(cfg, **rules), agents, mode, horizon, ns.max_steps, robot)
 

@@ -19,7 +19,7 @@ Under differential drive both baselines steer the robot's kinematics (`pursue`):
 point one cell along the guidance vector, the replanners the next cell of their path, by pure pursuit
 (turn rate 2 v sin(a) / L for a point at bearing a and distance L, the speed lowered where the turn rate
 would pass its limit, turning on the spot where the point is behind). With a body they plan on the cells
-the guidance plans on (`robot.room`), and treat a disc as larger by the robot's radius.
+its centre fits in, and treat a disc as larger by the robot's radius.
 """
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ from flax import struct
 from jaxnav import compiler
 from jaxnav.control import rollout
 from jaxnav.env import drive, nav, obstacles, sparse
-from jaxnav.env.robot import room as body_room
+from jaxnav.env.robot import fits
 from jaxnav.maps import geodesic
 from jaxnav.maps.grid import wall_distance
 
@@ -141,8 +141,8 @@ def replan(env_params: nav.EnvParams, blocked: np.ndarray, goals: np.ndarray, wi
         raise ValueError(f"the replan window must be >= 0, got {window}")
     if horizon < 0:
         raise ValueError(f"the replan horizon must be >= 0, got {horizon}")
-    if env_params.robot.radius:  # plan on the guidance's cells for the body
-        blocked = body_room(blocked, wall_distance(np.asarray(blocked, bool)), env_params.robot.radius, env_params.cells)
+    if env_params.robot.radius:  # plan on the cells the body's centre fits in
+        blocked = np.asarray(blocked) | ~fits(wall_distance(np.asarray(blocked, bool)), env_params.robot.radius)
     b = jnp.asarray(blocked, bool)
     cells, fields = np.zeros((1, 2), np.int32), jnp.zeros((1, 1, 1), jnp.float32)
     if window or not env_params.discs.count:  # the whole-map replanner with obstacles needs no static field

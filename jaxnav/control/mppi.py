@@ -12,7 +12,7 @@ arc (`drive.arc_point`). The discs, and in a fleet the other robots it sees, rol
 current velocity.
 
 Critics, summed over the horizon (lengths in cells):
-- progress: the geodesic distance to the goal (on the guidance's cells for the body) at each point, w_goal / H;
+- progress: the geodesic distance to the goal (on the cells the body fits in) at each point, w_goal / H;
 - walls: the clearance c (the wall distance, bilinear, less the body's radius) costs `COLLISION` where c <
   `margin` and w_wall (inflation - c) within `inflation`, as Nav2's obstacles critic;
 - discs: the same against the discs' edges, weighted w_disc;
@@ -30,7 +30,7 @@ from flax import struct
 from jaxnav import compiler
 from jaxnav.control.controllers import Controller
 from jaxnav.env import drive, nav
-from jaxnav.env.robot import room as body_room
+from jaxnav.env.robot import fits
 from jaxnav.maps import geodesic
 from jaxnav.maps.grid import wall_distance
 
@@ -120,7 +120,7 @@ def make(env_params: nav.EnvParams, blocked: np.ndarray, goals: np.ndarray, spec
     blocked = np.asarray(blocked, bool)
     wd = wall_distance(blocked)
     rb = env_params.robot
-    fit = body_room(blocked, wd, rb.radius, env_params.cells)  # the guidance's cells
+    fit = blocked | ~fits(wd, rb.radius) if rb.radius else blocked
     cells = np.unique(np.floor(np.asarray(goals)).astype(np.int32), axis=0)
     fields = compiler.jit(jax.vmap(geodesic.distance_field, (None, 0)))(jnp.asarray(fit), jnp.asarray(cells))
     fields = np.stack([filled(f) for f in np.asarray(fields)])

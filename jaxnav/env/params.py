@@ -25,8 +25,7 @@ from flax import struct
 
 from jaxnav.env import obstacles, physics
 from jaxnav.env.discs import Discs, as_discs
-from jaxnav.env.robot import CELLS, Robot
-from jaxnav.env.robot import room as body_room
+from jaxnav.env.robot import Robot, fits
 from jaxnav.maps import geodesic
 from jaxnav.maps.grid import PATCH_SIZE, MapData
 
@@ -78,7 +77,6 @@ class EnvParams:
     patch_size: int = struct.field(pytree_node=False, default=PATCH_SIZE)
     guidance: str = struct.field(pytree_node=False, default="euclidean")
     descent: str = struct.field(pytree_node=False, default="central")  # geodesic: the field's differences
-    cells: str = struct.field(pytree_node=False, default="centre")  # geodesic, a body: the cells it plans on
 
 
 EPISODE = ("goal_radius", "goal_scale", "max_steps")  # EnvParams' own constants
@@ -86,10 +84,10 @@ CONSTS = EPISODE + tuple(f.name for f in dataclasses.fields(Reward))  # what a k
 
 
 def make_params(m: MapData, patch_size: int = PATCH_SIZE, guidance: str = "euclidean", discs: Discs | int = 0,
-                robot: Robot = Robot(), descent: str = "central", cells: str = "centre", **consts) -> EnvParams:
+                robot: Robot = Robot(), descent: str = "central", **consts) -> EnvParams:
     """EnvParams for a precomputed map; `discs` its moving obstacles (a `Discs` spec, or how many with the
     spec's defaults), `robot` its robot; keywords set any of CONSTS (e.g. use_margin=0.0)."""
-    return make_bank_params([m], [m.pairs], patch_size, guidance, discs, robot, descent, cells, **consts)
+    return make_bank_params([m], [m.pairs], patch_size, guidance, discs, robot, descent, **consts)
 
 
 def _constants(consts: dict) -> tuple[dict, Reward]:
@@ -136,7 +134,7 @@ def _centre_tables(maps: list[MapData], h: int, w: int, radius: float) -> tuple[
 
 
 def _guidance_tables(maps: list[MapData], blocked: list[np.ndarray], tables: list[np.ndarray], h: int, w: int,
-                     guidance: str, robot: Robot, cells: str) -> tuple[np.ndarray, ...]:
+                     guidance: str, robot: Robot) -> tuple[np.ndarray, ...]:
     """The stacked start/goal pairs, each pair's field slot, the fields and each field's first stacked row."""
     pitch = h + 2 * physics.PAD
     pairs, slots, fields, row0 = [], [], [], []
@@ -146,8 +144,7 @@ def _guidance_tables(maps: list[MapData], blocked: list[np.ndarray], tables: lis
         if guidance == "geodesic":
             goals, inverse = np.unique(t[:, 2:], axis=0, return_inverse=True)
             slots.append(inverse.reshape(-1).astype(np.int32) + sum(len(f) for f in fields))
-            room = body_room(b[:maps[k].blocked.shape[0], :maps[k].blocked.shape[1]], maps[k].wall_dist,
-                             robot.radius, cells)
+            room = b if not robot.radius else ~fits(maps[k].wall_dist, robot.radius)
             room = np.pad(room, ((0, h - room.shape[0]), (0, w - room.shape[1])), constant_values=True)
             fields.append(np.asarray(geodesic.field_table(room, goals)))
             row0.append(np.full(len(goals), k * pitch, np.float32))
@@ -162,7 +159,7 @@ def _guidance_tables(maps: list[MapData], blocked: list[np.ndarray], tables: lis
 
 def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: int = PATCH_SIZE,
                      guidance: str = "euclidean", discs: Discs | int = 0, robot: Robot = Robot(),
-                     descent: str = "central", cells: str = "centre", **consts) -> EnvParams:
+                     descent: str = "central", **consts) -> EnvParams:
     """EnvParams for a bank of maps, each with its start/goal table (local cells, int[P_m, 4]).
 
     Maps are padded with blocked cells to a common shape. Under geodesic guidance one distance field is
@@ -170,16 +167,13 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
     setting) each map also gets the grid their centres move on (ValueError naming a map that has no room
     for one); a min_count below the count makes each episode draw how many take part, and turn, tumble
     and stop make them wander, tumble and stop and go (all 0: straight courses, the same program as before).
-    A robot with a body plans its geodesic guidance on the cells its centre can occupy (`robot.room`:
-    `cells` "centre", those it fits at the centre of; "reach", those it fits anywhere in).
+    A robot with a body plans its geodesic guidance on the cells its centre can occupy (`robot.fits`).
     `descent` is how geodesic guidance differences its fields (`geodesic.sample`).
     """
     if guidance not in GUIDANCE:
         raise ValueError(f"guidance must be one of {GUIDANCE}, got {guidance!r}")
     if descent not in geodesic.DESCENTS:
         raise ValueError(f"descent must be one of {geodesic.DESCENTS}, got {descent!r}")
-    if cells not in CELLS:
-        raise ValueError(f"cells must be one of {CELLS}, got {cells!r}")
     d = as_discs(discs).checked().effective()
     robot = robot.checked()
     h = max(m.blocked.shape[0] for m in maps)
@@ -188,18 +182,18 @@ def make_bank_params(maps: list[MapData], tables: list[np.ndarray], patch_size: 
     blocked = [fit(m.blocked, True) for m in maps]
     occ = np.concatenate([physics.pad_occupancy(b) for b in blocked])
     wall = _stack_fields([fit(m.wall_dist.astype(np.float32), 0.0) for m in maps])
-    pairs, slots, fields, row0 = _guidance_tables(maps, blocked, tables, h, w, guidance, robot, cells)
+    pairs, slots, fields, row0 = _guidance_tables(maps, blocked, tables, h, w, guidance, robot)
     episode, reward = _constants(consts)
     if d.count:
-        grid, centres, count = _centre_tables(maps, h, w, d.radius)
+        grid, cells, count = _centre_tables(maps, h, w, d.radius)
     else:
-        grid, centres, count = np.zeros((1, 1), np.float32), np.zeros((1, 1, 2), np.int32), np.zeros(1, np.int32)
+        grid, cells, count = np.zeros((1, 1), np.float32), np.zeros((1, 1, 2), np.int32), np.zeros(1, np.int32)
     tables = MapTables(occupancy=jnp.asarray(occ), wall_dist=jnp.asarray(wall), pairs=jnp.asarray(pairs),
                        pair_slot=jnp.asarray(slots), fields=jnp.asarray(fields), slot_row0=jnp.asarray(row0),
-                       disc_grid=jnp.asarray(grid), disc_cells=jnp.asarray(centres), disc_count=jnp.asarray(count),
+                       disc_grid=jnp.asarray(grid), disc_cells=jnp.asarray(cells), disc_count=jnp.asarray(count),
                        hw=(h, w))
     return EnvParams(map=tables, reward=reward, discs=traced(d), robot=traced(robot), patch_size=patch_size,
-                     guidance=guidance, descent=descent, cells=cells, **episode)
+                     guidance=guidance, descent=descent, **episode)
 
 
 def num_maps(params: EnvParams) -> int:

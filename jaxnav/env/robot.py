@@ -11,12 +11,8 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 import jax
 from flax import struct
-
-from jaxnav.maps.grid import wall_distance
 
 PREFIX = "robot_"  # a field's name in the config; its flag is `flag(name)`
 DRIVES = ("holonomic", "diff")
@@ -99,28 +95,3 @@ def fits(wall_dist, radius: float):
     """bool[H, W]: the cells whose centre the body can occupy without touching a wall (`wall_dist` >
     radius; every free cell for a point)."""
     return wall_dist > radius if radius else wall_dist > 0
-
-
-CELLS = ("centre", "reach")  # the cells a body's guidance plans on (`room`)
-REACH_SAMPLES = 5  # `reaches` tests this many points per cell along each axis (odd: the centre is one)
-
-
-def reaches(blocked, radius: float):
-    """bool[H, W]: the cells with a point the body's centre can occupy without touching a wall: the largest
-    clearance over a `REACH_SAMPLES` x `REACH_SAMPLES` grid of points in the cell (the centres of its
-    sub-cells, the exact distance to the nearest blocked square) exceeds `radius`; the centre is one of
-    them, so every cell `fits` finds is one. A corridor two cells wide has no cell whose centre clears a
-    body of radius 0.5, and every cell of it reaches one."""
-    k = REACH_SAMPLES
-    b = np.asarray(blocked, bool)
-    fine = wall_distance(np.kron(b, np.ones((k, k), bool))) / k
-    return fine.reshape(b.shape[0], k, b.shape[1], k).max(axis=(1, 3)) > radius
-
-
-def room(blocked, wall_dist, radius: float, cells: str = "centre"):
-    """bool[H, W]: the cells a body's geodesic guidance plans on, blocked (True) elsewhere: every free cell
-    for a point; for a body, those its centre fits at (`fits`, "centre") or those with a point it fits at
-    (`reaches`, "reach": the gaps and corridors the body passes off their cells' centres open too)."""
-    if not radius:
-        return np.asarray(blocked, bool)
-    return ~(reaches(blocked, radius) if cells == "reach" else fits(wall_dist, radius))

@@ -130,16 +130,13 @@ class Scene:
     discs: Discs = Discs()  # every disc in every episode (min_count -1)
     robot: Robot = Robot()  # the run's robot (a policy only drives the robot it was trained as)
     descent: str = "central"  # how geodesic guidance differences its fields (`geodesic.sample`)
-    cells: str = "centre"  # the cells a body's geodesic guidance plans on (`robot.room`)
 
     @classmethod
-    def of(cls, cfg: TrainConfig, guidance: str | None = None, descent: str | None = None, cells: str | None = None,
-           **changes) -> Scene:
-        """A config's scene, its guidance, descent, cells and discs' fields changed by `changes` (None keeps
-        the config's; DiscError names a setting out of range); without discs nothing wanders, tumbles or stops."""
+    def of(cls, cfg: TrainConfig, guidance: str | None = None, descent: str | None = None, **changes) -> Scene:
+        """A config's scene, its guidance, descent and discs' fields changed by `changes` (None keeps the
+        config's; DiscError names a setting out of range); without discs nothing wanders, tumbles or stops."""
         discs = dataclasses.replace(cfg.discs, min_count=-1, **{k: v for k, v in changes.items() if v is not None})
-        return cls(guidance or cfg.guidance, discs.checked().effective(), cfg.robot, descent or cfg.guidance_descent,
-                   cells or cfg.guidance_cells)
+        return cls(guidance or cfg.guidance, discs.checked().effective(), cfg.robot, descent or cfg.guidance_descent)
 
 
 @dataclasses.dataclass
@@ -173,7 +170,7 @@ def guided(m: MapData, starts: nav.EnvState, params: nav.EnvParams, guidance: st
         return params, starts
     cells = np.floor(np.concatenate([np.asarray(starts.pos), np.asarray(starts.goal)], axis=1)).astype(np.int32)
     geo = nav.make_bank_params([m], [cells], params.patch_size, guidance, params.discs.on_host(),
-                               params.robot.on_host(), params.descent, params.cells, **nav.constants(params))
+                               params.robot.on_host(), params.descent, **nav.constants(params))
     return geo, starts.replace(slot=geo.map.pair_slot)
 
 
@@ -188,7 +185,7 @@ def episodes_for(cfg: TrainConfig, scene: Scene, map_path: str, blocked: np.ndar
     try:
         params = nav.make_params(m, discs=scene.discs, robot=scene.robot, use_margin=0.0 if cfg.no_margin else 1.0,
                                  max_steps=max_steps, collision_penalty=cfg.collision_penalty,
-                                 descent=scene.descent, cells=scene.cells)
+                                 descent=scene.descent)
     except ValueError as e:
         raise MapError(str(e)) from None
     starts = episode_starts(m, pairs, episodes, jax.random.PRNGKey(seed), params)

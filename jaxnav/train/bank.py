@@ -100,8 +100,7 @@ def tables_for(maps: list[MapData], cfg: TrainConfig, seed: int, n_goals: int) -
 def env_consts(cfg: TrainConfig) -> dict:
     """The environment constants a config sets (keywords of `nav.make_bank_params`)."""
     return dict(use_margin=0.0 if cfg.no_margin else 1.0, max_steps=cfg.max_steps, discs=cfg.discs,
-                collision_penalty=cfg.collision_penalty, robot=cfg.robot, descent=cfg.guidance_descent,
-                cells=cfg.guidance_cells)
+                collision_penalty=cfg.collision_penalty, robot=cfg.robot, descent=cfg.guidance_descent)
 
 
 def env_params_for(maps: list[MapData], cfg: TrainConfig, seed: int = 0,

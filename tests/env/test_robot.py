@@ -377,34 +377,3 @@ def test_a_body_hits_a_disc_at_the_sum_of_the_radii():
         if not hit:
             # it ends at (10, 15.5), 0.5 cells past the disc's column: the body's clearance from the disc
             assert float(info["d_wall"]) == pytest.approx(np.hypot(gap, 0.5) - 1.0 - 0.5, abs=1e-4)
-
-
-@pytest.mark.parametrize("radius", [0.3, 0.5, 0.8])
-def test_reach_cells_against_brute_force_clearance(radius):
-    from jaxnav.env.robot import REACH_SAMPLES, fits, reaches
-    b = random_map(np.random.default_rng(int(radius * 10)), size=10, density=0.3)
-    k = REACH_SAMPLES
-    sub = (np.arange(k) + 0.5) / k  # the sample points' offsets within a cell
-    got = reaches(b, radius)
-    for i, j in np.ndindex(b.shape):
-        pts = np.stack(np.meshgrid(i + sub, j + sub, indexing="ij"), -1).reshape(-1, 2)
-        assert got[i, j] == (not b[i, j] and clearance_np(b, pts).max() > radius), (i, j)
-    assert np.all(got[fits(wall_distance(b), radius)])  # every cell whose centre fits
-
-
-def test_a_corridor_two_cells_wide_is_open_to_a_body_on_reach_cells_only():
-    from jaxnav.env import nav
-    from jaxnav.env.discs import Discs
-    from jaxnav.env.robot import Robot, room
-    b = np.ones((12, 20), bool)
-    b[1:9, 1:4] = b[1:9, 16:19] = False  # two rooms ...
-    b[3:5, 4:16] = False  # ... joined by a corridor two cells wide
-    m = build_map(b, min_clearance=1.0, min_goal_dist=2.0, max_pairs=1)
-    assert room(b, m.wall_dist, 0.5)[3:5, 4:16].all()  # no cell of it has its centre 0.5 clear
-    assert not room(b, m.wall_dist, 0.5, "reach")[3:5, 4:16].any()
-    pair = np.array([[3, 2, 3, 17]], np.int32)
-    for cells, joined in (("centre", False), ("reach", True)):
-        p = nav.make_bank_params([m], [pair], guidance="geodesic", robot=Robot(radius=0.5), cells=cells,
-                                 discs=Discs(count=1, radius=0.3))
-        assert (float(p.map.fields[0, 2 + 3, 2 + 2]) < 1e5) == joined  # the field (2-cell border) reaches the start
-        assert p.cells == cells  # as evaluation rebuilds the tables from it
