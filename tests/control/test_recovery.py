@@ -48,7 +48,8 @@ def test_the_waypoint_is_the_centre_of_the_plans_next_cell_from_anywhere_in_a_ce
     p = recovery.plan_of(params)
     rng = np.random.default_rng(0)
     slot = 0
-    field = np.asarray(params.map.fields[slot])[geodesic.FIELD_PAD:-geodesic.FIELD_PAD, geodesic.FIELD_PAD:-geodesic.FIELD_PAD]
+    pad = geodesic.FIELD_PAD
+    field = np.asarray(params.map.fields[slot])[pad:-pad, pad:-pad]
     goal = jnp.array([10.5, 3.5])
     blocked = jnp.asarray(field >= geodesic.BIG / 2)
     checked = 0
