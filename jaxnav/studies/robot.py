@@ -108,7 +108,7 @@ def study(run: str, episodes: int, discs: tuple[int, ...], min_clearance: float 
                     ev = evaluate.on_map(loaded, path, episodes, cfg.max_steps, seed, n_pictures=0,
                                          controller=controller, scene=scene, window=WINDOW, horizon=horizon,
                                          start_rules={"min_clearance": clearance}, guard=guard, blocked=blocked)
-                except (MapError, ValueError) as e:
+                except MapError as e:  # a map the scene cannot use; any other error ends the study, named
                     skipped[name] = str(e)
                     break
                 results.setdefault(name, {}).setdefault(str(k), {})[label] = row(ev)

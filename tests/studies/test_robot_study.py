@@ -90,3 +90,26 @@ def test_only_picks_labels_that_hold_a_comma():
     assert robot.named("follow the guidance,replan, foreseeing 16 steps", "follow the guidance")
     assert not robot.named("replan, foreseeing 16 steps", "replan every step")
     assert not robot.named("MPPI", "learned")
+
+
+def test_a_map_the_scene_cannot_use_is_skipped_and_any_other_error_ends_the_study(monkeypatch, capsys):
+    import types
+
+    from jaxnav.config import TrainConfig
+    from jaxnav.maps.errors import MapError
+    fake = types.SimpleNamespace(config=TrainConfig(robot_radius=0.5, min_clearance=1.2), bank=[])
+    monkeypatch.setattr(robot.checkpoint, "load", lambda run: fake)
+
+    def unusable(*a, **k):
+        raise MapError("map m: no room")
+
+    monkeypatch.setattr(robot.evaluate, "on_map", unusable)
+    out = robot.study("r", 1, (8,), None, controllers=[("policy", 0, "learned")])
+    assert out["results"] == {} and set(out["skipped"]) == set(robot.FAMILIES)
+
+    def broken(*a, **k):
+        raise ValueError("a bug's message")
+
+    monkeypatch.setattr(robot.evaluate, "on_map", broken)
+    assert robot.main(["r", "--discs", "8", "--policy-only", "learned"]) == 2
+    assert "a bug's message" in capsys.readouterr().err  # one error, not every map skipped
