@@ -230,18 +230,28 @@ def next_cell(blocked: jax.Array, field: jax.Array, cell: jax.Array) -> tuple[ja
     return steps[best], jnp.isfinite(d[best])
 
 
+def step_target(state: nav.EnvState, step: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """One agent's (target, whether the goal's cell is next to its own): the centre of the cell `step` from
+    its own, or the goal itself once its cell is next."""
+    near = jnp.all(jnp.abs(jnp.floor(state.goal) - jnp.floor(state.pos)) <= 1)
+    return jnp.where(near, state.goal, jnp.floor(state.pos) + step + 0.5), near
+
+
+def head_for(k: Kinematics | None, state: nav.EnvState, target: jax.Array) -> jax.Array:
+    """One agent's action towards `target` at full speed: the velocity, or under diff drive its pursuit."""
+    if k is None:
+        return full_speed(target - state.pos)
+    return pursue(drive.to_robot(target - state.pos, state.drive.heading), k)
+
+
 def replan_one(p: ReplanParams, state: nav.EnvState) -> jax.Array:
     """One agent's action: full speed towards the centre of the next cell of its plan, or towards the goal
     itself once the goal's cell is next to its own; zero (wait) when no path exists."""
     blocked, field, cell = plan(p, state)
     step, ok = next_cell(blocked, field, cell)
-    target = jnp.floor(state.pos) + step + 0.5
-    near = jnp.all(jnp.abs(jnp.floor(state.goal) - jnp.floor(state.pos)) <= 1)
-    target = jnp.where(near, state.goal, target)
-    if p.kinematics is None:
-        return jnp.where(ok | near, full_speed(target - state.pos), 0.0)
-    wait = pursue(jnp.zeros(2), p.kinematics)  # standing still, not turning
-    return jnp.where(ok | near, pursue(drive.to_robot(target - state.pos, state.drive.heading), p.kinematics), wait)
+    target, near = step_target(state, step)
+    wait = 0.0 if p.kinematics is None else pursue(jnp.zeros(2), p.kinematics)  # standing still, not turning
+    return jnp.where(ok | near, head_for(p.kinematics, state, target), wait)
 
 
 def replan_act(p: ReplanParams, obs: nav.Observation, state: nav.EnvState) -> jax.Array:

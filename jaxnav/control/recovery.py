@@ -18,8 +18,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxnav.control.controllers import Kinematics, follow_act, full_speed, kinematics, next_cell, pursue
-from jaxnav.env import drive, nav
+from jaxnav.control.controllers import Kinematics, follow_act, head_for, kinematics, next_cell, step_target
+from jaxnav.env import nav
 from jaxnav.maps import geodesic
 
 RADIUS = 1.0  # cells an agent must move to count as progress
@@ -70,14 +70,14 @@ def check(m: Progress, pos: jax.Array, patience: int) -> Progress:
 
 def waypoint(p: Plan, state: nav.EnvState) -> tuple[jax.Array, jax.Array]:
     """One agent's (target [2], whether the plan has one): the centre of the next cell of the plan from its
-    cell, or the goal once the goal's cell is next to its own; none where no cell around it is on the plan
-    (the body left the cells it fits in through a gap the plan does not pass)."""
+    cell, or the goal once the goal's cell is next to its own (`controllers.step_target`); none where no
+    cell around it is on the plan (the body left the cells it fits in through a gap the plan does not pass)."""
     local = jnp.floor(state.pos - jnp.stack([p.slot_row0[state.slot], 0.0])).astype(jnp.int32)
     corner = (state.slot, local[0] - 1 + geodesic.FIELD_PAD, local[1] - 1 + geodesic.FIELD_PAD)
     win = jax.lax.dynamic_slice(p.fields, corner, (1, 3, 3))[0]
     step, ok = next_cell(win >= geodesic.BIG / 2, win, jnp.array([1, 1]))
-    near = jnp.all(jnp.abs(jnp.floor(state.goal) - jnp.floor(state.pos)) <= 1)
-    return jnp.where(near, state.goal, jnp.floor(state.pos) + step + 0.5), ok | near
+    target, near = step_target(state, step)
+    return target, ok | near
 
 
 def steer(p: Plan, state: nav.EnvState, obs: nav.Observation) -> jax.Array:
@@ -86,11 +86,12 @@ def steer(p: Plan, state: nav.EnvState, obs: nav.Observation) -> jax.Array:
     follow = follow_act(p.kinematics, obs)
     if not p.geodesic:
         return follow
-    target, ok = jax.vmap(lambda s: waypoint(p, s))(state)
-    if p.kinematics is None:
-        toward = full_speed(target - state.pos)
-    else:
-        toward = pursue(jax.vmap(drive.to_robot)(target - state.pos, state.drive.heading), p.kinematics)
+
+    def one(s):
+        target, ok = waypoint(p, s)
+        return head_for(p.kinematics, s, target), ok
+
+    toward, ok = jax.vmap(one)(state)
     return jnp.where(ok[:, None], toward, follow)
 
 

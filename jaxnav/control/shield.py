@@ -45,7 +45,7 @@ class ShieldSpec:
     escapes: bool = False  # after the first step, also each escape action held, not only the same or braking
     retreats: bool = False  # after the first step, also turning on the spot and then driving straight away
     prioritized: bool = False  # in a fleet, each robot checks against the actions those before it have chosen
-    recover: int = 0  # > 0: after this many steps without progress, follow the guidance as long (`recovery`)
+    recover: int = 0  # > 0: after this many steps without progress, steer to the plan's next cell as long (`recovery`)
 
     @staticmethod
     def add_flags(g, fleets: bool = True, memory: bool = True) -> None:

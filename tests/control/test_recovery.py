@@ -21,7 +21,7 @@ def test_no_progress_for_patience_steps_starts_the_behaviour_for_as_long():
     m = recovery.start(nav.EnvState(pos=jnp.asarray([still, moving]), goal=None, time=None, slot=None,
                                     obstacles=None))
     lefts = []
-    for t in range(1, 13):
+    for _ in range(12):
         moving = moving + np.array([0.0, 1.0])  # a cell a step: progress every step
         m = recovery.check(m, jnp.asarray([still, moving]), patience=4)
         lefts.append(np.asarray(m.left).tolist())
